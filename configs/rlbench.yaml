@@ -1,0 +1,23 @@
+# RLBench demos as LaST0 uses them: front camera, PerAct keyframes, H = 4, 7-d state
+# (gripper xyz, Euler xyz of the gripper quaternion wrapped to [0, 2 pi), gripper_open) and the
+# 7-d keyframe action (delta xyz, absolute Euler, gripper).
+name: rlbench
+input:
+  format: rlbench
+  path: ../shared/data/rlbench/reach_target
+  cameras: [front]
+  depth: true
+  state: last0
+keyframes:
+  policy: peract
+  horizon: 4
+  padding: repeat_last
+tokenize:
+  # mask defaults to every dimension but gripper_open (LaST0: 6 x True, then False)
+  state: {mode: bounds_q99}
+  action: {mode: bounds_q99}
+assemble:
+  modalities: [state]
+  cameras: [front]
+  action: {mode: keyframe_delta, chunk: 1, delta_dims: [0, 1, 2]}
+  ratios: [1, 2, 4]

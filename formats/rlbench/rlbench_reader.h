@@ -1,0 +1,90 @@
+// RLBench reader (stepjam/RLBench demos as saved by its dataset generator):
+//
+//   <task>/variation<V>/episodes/episode<E>/{front,left_shoulder,right_shoulder,overhead,wrist}_
+//       {rgb,depth,mask}/<step>.png  +  low_dim_obs.pkl  (+ variation_descriptions.pkl)
+//
+// Input: a task folder (variation*/ inside), a variation folder (episodes/ inside) or a single
+// episode folder (low_dim_obs.pkl inside). Episodes are read in numeric (variation, episode) order,
+// one RawItem per episode folder; Decode() reads the folder (ingest runs it in parallel across
+// episodes). low_dim_obs.pkl is decoded with the safe unpickler (formats/pickle): nothing in it is
+// executed, and any global other than numpy's and rlbench's Demo/Observation is an error.
+//
+// Options (the recipe's `input` mapping; unknown keys are an error naming them):
+//   dataset:         Episode::dataset. Default null = the task folder name ("reach_target").
+//   cameras:         list out of front, left_shoulder, right_shoulder, overhead, wrist.
+//                    Default null = each of those, in that order, whose <cam>_rgb folder exists.
+//   depth:           true. Decode <cam>_depth PNGs to metres (false: colour and camera only).
+//   state:           "last0" (default): x, y, z, euler_x, euler_y, euler_z, gripper_open, as
+//                        LaST0 trains on: gripper_pose xyz, then the gripper quaternion (RLBench /
+//                        PyRep order x, y, z, w) as scipy's Rotation.from_quat(q).as_euler('xyz')
+//                        (extrinsic x-y-z; at gimbal lock the z angle is 0, as in scipy), each angle
+//                        wrapped to [0, 2 pi).
+//                    "gripper_pose": x, y, z, qx, qy, qz, qw, gripper_open.
+//                    "joint_positions": joint_0..joint_<n-1> (7 on Panda), gripper_open.
+//   control_rate_hz: 0 (default, unknown): timestamps_s = step index. Otherwise step / rate.
+//                    RLBench stores no times, so timestamps are always marked synthetic.
+//   instruction:     used when variation_descriptions.pkl (episode folder first, then variation
+//                    folder) is missing or is not a list of strings; else its first string is.
+//                    Default null = the task name with '_' -> ' ' ("reach target"). A
+//                    variation_descriptions.pkl that does not decode (corrupt, forbidden global)
+//                    is an error, never silently replaced.
+//   format, path:    accepted and ignored: they belong to ingest's part of the `input` mapping.
+// EffectiveOptions() reports null for the input-derived defaults; feeding it back gives the
+// same result.
+//
+// Per episode: id "<task>/variation<V>/episode<E>" (from folder names; a lone episode folder
+// outside that layout gets task = its parent folder's name and V = 0). Per step: state (above);
+// action, LaST0's step action toward the next step, [dx, dy, dz, euler_x, euler_y, euler_z,
+// gripper_open] = [next xyz - xyz, next Euler (wrapped), next gripper_open], and for the last step
+// [0, 0, 0, own Euler, own gripper_open]; gripper_open; joint_velocities (joint_0..). Per camera:
+// rgb = the PNG bytes as stored (size from the PNG header), depth_m = near + d (far - near) with
+// d = (R*65536 + G*256 + B) / (2^24 - 1) from the packed 24-bit PNG and misc <cam>_camera_near /
+// _far of that step, intrinsics = misc <cam>_camera_intrinsics (as stored: negative focal
+// length), world_from_camera = misc <cam>_camera_extrinsics, near_m / far_m. success = true
+// (RLBench saves successful demos only).
+//
+// Errors name the episode, step and file:
+//   "episode reach_target/variation0/episode0: step 12: front_depth/12.png: missing"
+//
+// Usage:
+//   LASTCOT_ASSIGN_OR_RETURN(auto reader, CreateReader("rlbench", {{"cameras", {"front"}}}));
+//   LASTCOT_ASSIGN_OR_RETURN(auto cursor, reader->Open("/data/rlbench/reach_target"));
+#pragma once
+
+#include <array>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "pipeline/reader.h"
+#include "pipeline/status.h"
+
+namespace lastcot {
+
+struct RlbenchOptions {
+  std::optional<std::string> dataset;               // nullopt = task folder name
+  std::optional<std::vector<std::string>> cameras;  // nullopt = every standard camera present
+  bool depth = true;
+  std::string state = "last0";  // "last0" | "gripper_pose" | "joint_positions"
+  double control_rate_hz = 0.0;  // >= 0; 0 = unknown
+  std::optional<std::string> instruction;  // nullopt = task name with '_' -> ' '
+
+  // Parses and validates; errors name the option ("rlbench options: state: ...").
+  static Result<RlbenchOptions> FromJson(const nlohmann::json& j);
+  nlohmann::json ToJson() const;
+};
+
+// The standard RLBench camera names, in the order the default `cameras` uses.
+const std::vector<std::string>& RlbenchCameraNames();
+
+// scipy's Rotation.from_quat([x, y, z, w]).as_euler('xyz'): extrinsic x-y-z angles in (-pi, pi],
+// the z angle 0 at gimbal lock. The quaternion is normalised first; it must not be zero.
+std::array<double, 3> EulerXyzFromQuaternion(double x, double y, double z, double w);
+// Maps an angle to [0, 2 pi), as LaST0 does with its Euler state.
+double WrapToTwoPi(double angle);
+
+ReaderRegistration RlbenchReaderRegistration();
+
+}  // namespace lastcot

@@ -1,0 +1,84 @@
+#include "pipeline/episode.h"
+
+#include <cmath>
+#include <string>
+
+namespace lastcot {
+namespace {
+
+Status CheckRows(const NamedMatrix& m, int64_t steps, const char* what) {
+  if (m.empty()) return Status::Ok();
+  if (m.rows != steps) {
+    return InvalidData(std::string(what) + " has " + std::to_string(m.rows) + " rows, expected " +
+                       std::to_string(steps) + " (one per step)");
+  }
+  if (static_cast<int64_t>(m.values.size()) != m.rows * m.cols()) {
+    return Internal(std::string(what) + ": values size does not match rows x names");
+  }
+  for (int64_t r = 0; r < m.rows; ++r) {
+    for (int64_t c = 0; c < m.cols(); ++c) {
+      if (!std::isfinite(m.at(r, c))) {
+        return InvalidData("step " + std::to_string(r) + ": " + what + "[" + m.names[c] +
+                           "] is not finite (" + std::to_string(m.at(r, c)) + ")");
+      }
+    }
+  }
+  return Status::Ok();
+}
+
+template <typename V>
+Status CheckPerStep(const V& v, int64_t steps, const std::string& what) {
+  if (v.empty() || static_cast<int64_t>(v.size()) == steps) return Status::Ok();
+  return InvalidData(what + " has " + std::to_string(v.size()) + " entries, expected " +
+                     std::to_string(steps));
+}
+
+}  // namespace
+
+Status Episode::Validate() const {
+  Status st = [&]() -> Status {
+    const int64_t n = num_steps();
+    if (n <= 0) return InvalidData("episode has no steps");
+    for (int64_t i = 1; i < n; ++i) {
+      if (!std::isfinite(timestamps_s[i]) || timestamps_s[i] < timestamps_s[i - 1]) {
+        return InvalidData("step " + std::to_string(i) + ": timestamp " +
+                           std::to_string(timestamps_s[i]) + " is not finite or goes backwards");
+      }
+    }
+    if (state.empty()) return InvalidData("episode has no proprio state");
+    LASTCOT_RETURN_IF_ERROR(CheckRows(state, n, "state"));
+    LASTCOT_RETURN_IF_ERROR(CheckRows(action, n, "action"));
+    LASTCOT_RETURN_IF_ERROR(CheckRows(joint_velocities, n, "joint_velocities"));
+    LASTCOT_RETURN_IF_ERROR(CheckPerStep(gripper_open, n, "gripper_open"));
+    for (size_t i = 0; i < gripper_open.size(); ++i) {
+      if (!std::isfinite(gripper_open[i])) {
+        return InvalidData("step " + std::to_string(i) + ": gripper_open is not finite");
+      }
+    }
+    for (const CameraStream& cam : cameras) {
+      const std::string c = "camera " + cam.name;
+      LASTCOT_RETURN_IF_ERROR(CheckPerStep(cam.rgb, n, c + " rgb"));
+      LASTCOT_RETURN_IF_ERROR(CheckPerStep(cam.depth_m, n, c + " depth"));
+      LASTCOT_RETURN_IF_ERROR(CheckPerStep(cam.intrinsics, n, c + " intrinsics"));
+      LASTCOT_RETURN_IF_ERROR(CheckPerStep(cam.world_from_camera, n, c + " world_from_camera"));
+      LASTCOT_RETURN_IF_ERROR(CheckPerStep(cam.near_m, n, c + " near_m"));
+      LASTCOT_RETURN_IF_ERROR(CheckPerStep(cam.far_m, n, c + " far_m"));
+      const size_t pixels = static_cast<size_t>(cam.depth_width) * cam.depth_height;
+      for (size_t i = 0; i < cam.depth_m.size(); ++i) {
+        if (cam.depth_m[i].size() != pixels) {
+          return InvalidData("step " + std::to_string(i) + ": " + c + " depth has " +
+                             std::to_string(cam.depth_m[i].size()) + " values, expected " +
+                             std::to_string(cam.depth_width) + "x" +
+                             std::to_string(cam.depth_height));
+        }
+      }
+      if (!cam.rgb.empty() && cam.rgb_encoding.empty()) {
+        return InvalidData(c + " has colour bytes but no encoding");
+      }
+    }
+    return Status::Ok();
+  }();
+  return st.WithContext("episode " + id);
+}
+
+}  // namespace lastcot

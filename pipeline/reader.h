@@ -1,0 +1,86 @@
+// The reader interface: every input format is one source file in formats/<name>/ implementing
+// EpisodeReader, registered by one explicit line in formats/registry/registry.cc.
+//
+// Ingest drives a reader as a streaming pipeline with bounded memory:
+//   Open(input) -> ItemCursor::Next() (serial, cheap: frames a record or lists a folder)
+//              -> Decode(item) (parallel on the thread pool, the expensive part)
+//              -> the shard writer (serial, in item order, so output does not depend on threads).
+//
+// Usage:
+//   LASTCOT_ASSIGN_OR_RETURN(auto reader, CreateReader("rlds", recipe["input"]));
+//   LASTCOT_ASSIGN_OR_RETURN(auto cursor, reader->Open("/data/bridge/1.0.0"));
+//   while (true) {
+//     LASTCOT_ASSIGN_OR_RETURN(std::optional<RawItem> item, cursor->Next());
+//     if (!item) break;
+//     Result<Episode> ep = reader->Decode(*item);   // failed -> recorded, skipped
+//   }
+#pragma once
+
+#include <functional>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "pipeline/episode.h"
+#include "pipeline/status.h"
+
+namespace lastcot {
+
+// One unit of work: one episode's worth of undecoded input.
+struct RawItem {
+  int64_t ordinal = 0;       // position in the cursor's deterministic order, from 0
+  std::string source_file;   // file (or episode folder) it came from, for errors and provenance
+  int64_t record_index = 0;  // record index within source_file
+  std::string episode_hint;  // an id the reader can form before decoding (for error messages)
+  std::string bytes;         // the raw record, when the format frames records (RLDS); else empty
+  // A framing error for this item (e.g. CRC mismatch). Decode() returns it; ingest records the
+  // episode as failed and continues with the next item when the framing allows it.
+  Status read_status;
+};
+
+class ItemCursor {
+ public:
+  virtual ~ItemCursor() = default;
+  // Next item, or nullopt at the end. An error here is fatal for the whole input (e.g. the
+  // input folder is unreadable); per-episode problems go into RawItem::read_status instead.
+  virtual Result<std::optional<RawItem>> Next() = 0;
+};
+
+class EpisodeReader {
+ public:
+  virtual ~EpisodeReader() = default;
+  virtual std::string name() const = 0;
+  // The files whose size and mtime decide whether ingest output is up to date, sorted.
+  virtual Result<std::vector<std::string>> InputFiles(const std::string& input) const = 0;
+  virtual Result<std::unique_ptr<ItemCursor>> Open(const std::string& input) const = 0;
+  // Thread-safe; called concurrently on different items. Errors name file, episode and step.
+  virtual Result<Episode> Decode(const RawItem& item) const = 0;
+  // The reader's effective options (recipe mapping with defaults filled in), for the manifest.
+  virtual nlohmann::json EffectiveOptions() const = 0;
+};
+
+// Returns true when `input` looks like this format (used to guess the format when the recipe
+// does not name one).
+using SniffFn = std::function<bool(const std::string& input)>;
+using ReaderFactory =
+    std::function<Result<std::unique_ptr<EpisodeReader>>(const nlohmann::json& options)>;
+
+struct ReaderRegistration {
+  std::string name;
+  std::string description;
+  SniffFn sniff;
+  ReaderFactory create;
+};
+
+// The registry (formats/registry/registry.cc lists every reader explicitly).
+const std::vector<ReaderRegistration>& RegisteredReaders();
+// Creates the reader `name`; an unknown name gives an error listing the known ones.
+Result<std::unique_ptr<EpisodeReader>> CreateReader(const std::string& name,
+                                                    const nlohmann::json& options);
+// Name of the first registered reader whose sniff accepts `input`, or an error listing them all.
+Result<std::string> SniffFormat(const std::string& input);
+
+}  // namespace lastcot

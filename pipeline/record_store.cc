@@ -1,0 +1,84 @@
+#include "pipeline/record_store.h"
+
+#include <cstdio>
+
+namespace lastcot {
+
+ShardedRecordWriter::ShardedRecordWriter(std::string dir, std::string prefix, ShardLimits limits)
+    : dir_(std::move(dir)), prefix_(std::move(prefix)), limits_(limits) {}
+
+std::string ShardedRecordWriter::ShardName(const std::string& prefix, int64_t shard) {
+  char buf[32];
+  std::snprintf(buf, sizeof(buf), "-%05lld.tfrecord", static_cast<long long>(shard));
+  return prefix + buf;
+}
+
+Status ShardedRecordWriter::Add(std::string_view record, int64_t* shard, int64_t* index) {
+  const int64_t framed = static_cast<int64_t>(record.size()) + 16;
+  if (current_ && (current_records_ >= limits_.max_records ||
+                   (current_records_ > 0 && current_bytes_ + framed > limits_.max_bytes))) {
+    LASTCOT_RETURN_IF_ERROR(CloseCurrent());
+  }
+  if (!current_) {
+    LASTCOT_ASSIGN_OR_RETURN(
+        current_, AtomicFile::Create(dir_ + "/" + ShardName(prefix_, done_.size())));
+  }
+  // Frame through TfRecordWriter into a string so AtomicFile hashes what is written.
+  std::string framedbuf;
+  framedbuf.reserve(record.size() + 16);
+  char header[12];
+  const uint64_t len = record.size();
+  for (int i = 0; i < 8; ++i) header[i] = static_cast<char>((len >> (8 * i)) & 0xff);
+  const uint32_t len_crc = MaskCrc(Crc32c(std::string_view(header, 8)));
+  for (int i = 0; i < 4; ++i) header[8 + i] = static_cast<char>((len_crc >> (8 * i)) & 0xff);
+  framedbuf.append(header, 12);
+  framedbuf.append(record);
+  const uint32_t data_crc = MaskCrc(Crc32c(record));
+  char footer[4];
+  for (int i = 0; i < 4; ++i) footer[i] = static_cast<char>((data_crc >> (8 * i)) & 0xff);
+  framedbuf.append(footer, 4);
+  LASTCOT_RETURN_IF_ERROR(current_->Write(framedbuf));
+  if (shard) *shard = static_cast<int64_t>(done_.size());
+  if (index) *index = current_records_;
+  ++current_records_;
+  current_bytes_ += framed;
+  return Status::Ok();
+}
+
+Status ShardedRecordWriter::CloseCurrent() {
+  if (!current_) return Status::Ok();
+  LASTCOT_ASSIGN_OR_RETURN(FileInfo info, current_->Commit());
+  ShardFile f;
+  f.file = ShardName(prefix_, done_.size());
+  f.num_records = current_records_;
+  f.info = info;
+  done_.push_back(f);
+  current_.reset();
+  current_records_ = 0;
+  current_bytes_ = 0;
+  return Status::Ok();
+}
+
+Result<std::vector<ShardFile>> ShardedRecordWriter::Finish() {
+  LASTCOT_RETURN_IF_ERROR(CloseCurrent());
+  std::vector<std::string> keep;
+  for (const auto& f : done_) keep.push_back(f.file);
+  // Shards beyond the new count, left by an earlier run with more data, are stale.
+  LASTCOT_RETURN_IF_ERROR(RemoveFilesNotIn(dir_, prefix_ + "-", keep));
+  return done_;
+}
+
+Result<bool> ShardedRecordReader::Next(std::string* record) {
+  while (true) {
+    if (!reader_) {
+      if (next_file_ >= files_.size()) return false;
+      LASTCOT_ASSIGN_OR_RETURN(reader_, TfRecordReader::Open(dir_ + "/" + files_[next_file_]));
+      ++next_file_;
+    }
+    LASTCOT_ASSIGN_OR_RETURN(bool more, reader_->Next(record));
+    if (more) return true;
+    reader_.reset();
+  }
+}
+
+}  // namespace lastcot

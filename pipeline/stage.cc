@@ -1,0 +1,112 @@
+#include "pipeline/stage.h"
+
+#include <CLI/CLI.hpp>
+
+#include <filesystem>
+#include <thread>
+
+#include "pipeline/files.h"
+#include "pipeline/log.h"
+
+namespace lastcot {
+namespace fs = std::filesystem;
+
+int CommonOptions::ResolvedThreads() const {
+  if (threads > 0) return threads;
+  const unsigned hw = std::thread::hardware_concurrency();
+  return hw > 0 ? static_cast<int>(hw) : 1;
+}
+
+void AddCommonFlags(CLI::App* app, CommonOptions* opts) {
+  app->add_option("--workspace,-w", opts->workspace, "workspace directory")->required();
+  app->add_option("--recipe,-r", opts->recipe,
+                  "recipe YAML (default: the workspace's recipe.json from the last run)");
+  app->add_option("--set", opts->overrides,
+                  "override a recipe value, e.g. --set keyframes.policy=stride (repeatable)");
+  app->add_option("--threads,-j", opts->threads, "worker threads (0 = all cores)")
+      ->check(CLI::NonNegativeNumber);
+  app->add_flag("--force", opts->force, "run even when the outputs are up to date");
+  app->add_flag("--quiet,-q", opts->quiet, "print warnings and errors only");
+}
+
+std::string StageDir(const std::string& workspace, const std::string& stage) {
+  return workspace + "/" + stage;
+}
+
+Result<Json> LoadRecipe(const CommonOptions& opts) {
+  Json recipe;
+  if (!opts.recipe.empty()) {
+    LASTCOT_ASSIGN_OR_RETURN(recipe, LoadYamlFile(opts.recipe));
+  } else {
+    const std::string saved = opts.workspace + "/recipe.json";
+    if (!fs::exists(saved)) {
+      return InvalidArgument("no --recipe given and " + saved +
+                             " does not exist (run lastcot-ingest or lastcot-run with --recipe)");
+    }
+    LASTCOT_ASSIGN_OR_RETURN(recipe, LoadJsonFile(saved));
+  }
+  if (!recipe.is_object()) return InvalidArgument("recipe must be a mapping");
+  for (const std::string& o : opts.overrides) LASTCOT_RETURN_IF_ERROR(ApplyOverride(&recipe, o));
+  return recipe;
+}
+
+Status SaveRecipe(const std::string& workspace, const Json& recipe) {
+  LASTCOT_RETURN_IF_ERROR(MakeDirs(workspace));
+  return WriteFileAtomic(workspace + "/recipe.json", DumpJson(recipe));
+}
+
+Result<Json> LoadStageManifest(const std::string& workspace, const std::string& stage) {
+  return LoadJsonFile(StageDir(workspace, stage) + "/manifest.json");
+}
+
+Result<std::string> StageFingerprint(const std::string& workspace, const std::string& stage,
+                                     const Json& options,
+                                     const std::vector<std::string>& upstream_stages,
+                                     const Json& extra_inputs) {
+  Json f;
+  f["stage"] = stage;
+  f["tool_version"] = LASTCOT_VERSION;
+  f["options"] = options;
+  f["extra_inputs"] = extra_inputs;
+  for (const std::string& up : upstream_stages) {
+    const std::string path = StageDir(workspace, up) + "/manifest.json";
+    Result<std::string> h = Sha256OfFile(path);
+    if (!h.ok()) {
+      return NotFound("stage '" + stage + "' needs the output of stage '" + up + "' (" + path +
+                      " is missing): run lastcot-" + up + " first");
+    }
+    f["upstream"][up] = *h;
+  }
+  return Sha256Hex(f.dump());
+}
+
+bool StageUpToDate(const std::string& workspace, const std::string& stage,
+                   const std::string& fingerprint, int64_t* recorded_failed) {
+  Result<Json> m = LoadStageManifest(workspace, stage);
+  if (!m.ok() || !m->is_object()) return false;
+  if (m->value("fingerprint", "") != fingerprint) return false;
+  const std::string dir = StageDir(workspace, stage);
+  for (const Json& o : m->value("outputs", Json::array())) {
+    std::error_code ec;
+    const std::string p = dir + "/" + o.value("file", "");
+    if (!fs::exists(p, ec) || fs::file_size(p, ec) != o.value("bytes", uint64_t{0})) return false;
+  }
+  if (recorded_failed) *recorded_failed = m->value("/counts/failed"_json_pointer, int64_t{0});
+  return true;
+}
+
+Status WriteStageManifest(const std::string& workspace, const std::string& stage, Json manifest) {
+  manifest["stage"] = stage;
+  manifest["tool_version"] = LASTCOT_VERSION;
+  return WriteFileAtomic(StageDir(workspace, stage) + "/manifest.json", DumpJson(manifest));
+}
+
+int ExitCodeFor(const Result<StageOutcome>& r) {
+  if (!r.ok()) {
+    LogError(r.status().ToString());
+    return kExitFatal;
+  }
+  return r->failed > 0 ? kExitEpisodesFailed : kExitOk;
+}
+
+}  // namespace lastcot

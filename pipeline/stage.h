@@ -1,0 +1,75 @@
+// What every stage shares: the workspace layout, the recipe, stage manifests, the up-to-date
+// check and exit codes. Stages meet only through these files; a stage never includes another
+// stage's headers.
+//
+// Workspace layout (DIR is --workspace):
+//   DIR/recipe.json            the effective recipe of the last run (stages run alone read it)
+//   DIR/<stage>/manifest.json  what the stage produced, from what, with which options
+//   DIR/ingest/                episodes-NNNNN.tfrecord, lowdim-NNNNN.tfrecord, episodes.jsonl
+//   DIR/keyframes/             keyframes.jsonl
+//   DIR/tokenize/              dataset_statistics.json, tokens-NNNNN.tfrecord
+//   DIR/dataset/               the assembled WebDataset shards and dataset manifest
+//
+// A stage is up to date when its manifest exists, its fingerprint equals the one computed now
+// (stage name, tool version, effective options, and the sha256 of each upstream manifest) and
+// every output file it lists exists with the recorded size. Upstream manifests are byte-identical
+// when their contents are, so a re-run that changes nothing upstream skips everything downstream.
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "pipeline/json_util.h"
+#include "pipeline/status.h"
+
+namespace CLI {
+class App;
+}
+
+namespace lastcot {
+
+// Exit codes of every executable.
+inline constexpr int kExitOk = 0;
+inline constexpr int kExitEpisodesFailed = 1;  // ran to the end; some episodes failed (listed)
+inline constexpr int kExitFatal = 2;           // could not run (bad options, unreadable input)
+
+struct CommonOptions {
+  std::string workspace;              // --workspace DIR (required)
+  std::string recipe;                 // --recipe FILE; default DIR/recipe.json
+  std::vector<std::string> overrides; // --set key.path=value (YAML value), applied in order
+  int threads = 0;                    // --threads N; 0 = all hardware threads
+  bool force = false;                 // --force: run even when up to date
+  bool quiet = false;                 // --quiet: warnings and errors only
+  int ResolvedThreads() const;
+};
+
+void AddCommonFlags(CLI::App* app, CommonOptions* opts);
+
+// Loads the recipe (YAML) from opts.recipe or DIR/recipe.json, applies --set overrides.
+Result<Json> LoadRecipe(const CommonOptions& opts);
+// Writes DIR/recipe.json (only when it changed).
+Status SaveRecipe(const std::string& workspace, const Json& recipe);
+
+std::string StageDir(const std::string& workspace, const std::string& stage);
+
+struct StageOutcome {
+  bool skipped = false;     // up to date, nothing done
+  int64_t processed = 0;    // episodes (or samples) done
+  int64_t failed = 0;       // episodes failed (this run or, when skipped, the recorded run)
+};
+
+// Fingerprint of a stage run: sha256 over stage, tool version, options and upstream manifests.
+Result<std::string> StageFingerprint(const std::string& workspace, const std::string& stage,
+                                     const Json& options,
+                                     const std::vector<std::string>& upstream_stages,
+                                     const Json& extra_inputs = Json());
+// True when DIR/<stage>/manifest.json has this fingerprint and all its outputs exist.
+bool StageUpToDate(const std::string& workspace, const std::string& stage,
+                   const std::string& fingerprint, int64_t* recorded_failed);
+Result<Json> LoadStageManifest(const std::string& workspace, const std::string& stage);
+// Writes the manifest atomically. It must contain "outputs": [{"file", "bytes", "sha256"}].
+Status WriteStageManifest(const std::string& workspace, const std::string& stage, Json manifest);
+
+int ExitCodeFor(const Result<StageOutcome>& r);
+
+}  // namespace lastcot

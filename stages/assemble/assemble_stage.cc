@@ -1,0 +1,439 @@
+#include "stages/assemble/assemble_stage.h"
+
+#include <algorithm>
+#include <cstdio>
+#include <fstream>
+#include <sstream>
+
+#include "formats/webdataset/npy.h"
+#include "formats/webdataset/tar_writer.h"
+#include "pipeline/episode_io.h"
+#include "pipeline/files.h"
+#include "pipeline/ingested.h"
+#include "pipeline/log.h"
+#include "pipeline/ordered_pipeline.h"
+#include "pipeline/record_store.h"
+
+namespace lastcot {
+
+Status AssembleOptions::Validate() const {
+  for (const std::string& m : modalities) {
+    if (m != "visual" && m != "geometric" && m != "state") {
+      return InvalidArgument("assemble.modalities: unknown modality '" + m +
+                             "' (known: visual, geometric, state)");
+    }
+    if (m != "state") {
+      return InvalidArgument("assemble.modalities: '" + m +
+                             "' latents need the encode stage, which this version does not have");
+    }
+  }
+  if (std::find(modalities.begin(), modalities.end(), "state") == modalities.end()) {
+    return InvalidArgument("assemble.modalities must include 'state'");
+  }
+  if (action_mode != "source" && action_mode != "keyframe_delta") {
+    return InvalidArgument("assemble.action.mode must be 'source' or 'keyframe_delta', not '" +
+                           action_mode + "'");
+  }
+  if (chunk < 1) return InvalidArgument("assemble.action.chunk must be >= 1");
+  if (action_mode == "keyframe_delta" && chunk != 1) {
+    return InvalidArgument("assemble.action.chunk must be 1 with mode keyframe_delta");
+  }
+  for (int r : ratios) {
+    if (r < 1) return InvalidArgument("assemble.ratios: every ratio must be >= 1");
+  }
+  if (shard_max_samples < 1) return InvalidArgument("assemble.shard_max_samples must be >= 1");
+  if (shard_max_bytes < 4096) return InvalidArgument("assemble.shard_max_bytes must be >= 4096");
+  if (split.empty() || split.find_first_of("/.\\ ") != std::string::npos) {
+    return InvalidArgument("assemble.split must be a plain name without '/', '.' or spaces");
+  }
+  return Status::Ok();
+}
+
+Json AssembleOptions::ToJson() const {
+  return {{"split", split},
+          {"modalities", modalities},
+          {"cameras", cameras},
+          {"action", {{"mode", action_mode}, {"chunk", chunk}, {"delta_dims", delta_dims}}},
+          {"ratios", ratios},
+          {"shard_max_samples", shard_max_samples},
+          {"shard_max_bytes", shard_max_bytes}};
+}
+
+Result<AssembleOptions> AssembleOptions::FromJson(const Json& j) {
+  AssembleOptions o;
+  const std::string w = "assemble";
+  LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(j, {"split", "modalities", "cameras", "action", "ratios",
+                                             "shard_max_samples", "shard_max_bytes"}, w));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(j, "split", &o.split, w));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(j, "modalities", &o.modalities, w));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(j, "cameras", &o.cameras, w));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(j, "ratios", &o.ratios, w));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(j, "shard_max_samples", &o.shard_max_samples, w));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(j, "shard_max_bytes", &o.shard_max_bytes, w));
+  if (j.is_object() && j.contains("action")) {
+    const Json& a = j.at("action");
+    LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(a, {"mode", "chunk", "delta_dims"}, w + ".action"));
+    LASTCOT_RETURN_IF_ERROR(GetOptional(a, "mode", &o.action_mode, w + ".action"));
+    LASTCOT_RETURN_IF_ERROR(GetOptional(a, "chunk", &o.chunk, w + ".action"));
+    LASTCOT_RETURN_IF_ERROR(GetOptional(a, "delta_dims", &o.delta_dims, w + ".action"));
+  }
+  LASTCOT_RETURN_IF_ERROR(o.Validate());
+  return o;
+}
+
+namespace {
+
+using Files = std::vector<std::pair<std::string, std::string>>;
+
+struct Item {
+  int64_t ordinal = 0;
+  std::string episode_record, where, tokens_record;
+  Json keyframes;
+};
+
+struct Built {
+  std::string id;
+  Status status;
+  std::vector<std::pair<std::string, Files>> samples;  // key -> files
+  uint64_t bytes = 0;
+};
+
+std::string SampleKey(int64_t ordinal, int64_t step) {
+  char buf[40];
+  std::snprintf(buf, sizeof(buf), "%08lld_%06lld", static_cast<long long>(ordinal),
+                static_cast<long long>(step));
+  return buf;
+}
+
+std::string ImageExtension(const std::string& encoding) {
+  return encoding == "jpeg" ? "jpg" : encoding;
+}
+
+// Builds every sample of one episode. Pure function of its inputs (runs on worker threads).
+Built BuildEpisode(const Item& it, const AssembleOptions& opt, int horizon,
+                   const std::vector<int32_t>& zero_tokens) {
+  Built b;
+  Result<Episode> parsed = ParseEpisode(it.episode_record, it.where);
+  if (!parsed.ok()) {
+    b.status = parsed.status();
+    return b;
+  }
+  const Episode& ep = *parsed;
+  b.id = ep.id;
+  auto fail = [&](Status s) {
+    b.status = std::move(s).WithContext("episode " + ep.id);
+    b.samples.clear();
+    return b;
+  };
+  if (it.keyframes.contains("error")) {
+    return fail(InvalidData("skipped: keyframes stage failed: " +
+                            it.keyframes["error"].get<std::string>()));
+  }
+  if (it.keyframes.value("id", "") != ep.id) {
+    return fail(Internal("keyframes.jsonl is out of step with the ingest output (found '" +
+                         it.keyframes.value("id", "") + "'); re-run lastcot-keyframes"));
+  }
+  pb::EpisodeTokens tokens;
+  if (!tokens.ParseFromString(it.tokens_record) || tokens.id() != ep.id) {
+    return fail(Internal("tokenize output is out of step with the ingest output; re-run "
+                         "lastcot-tokenize"));
+  }
+  const int64_t n = ep.num_steps();
+  const int64_t d = ep.state.cols();
+  if (tokens.rows() != n || tokens.state_dims() != d) {
+    return fail(Internal("tokenize output has the wrong shape for this episode"));
+  }
+  if (opt.action_mode == "source" && ep.action.empty()) {
+    return fail(InvalidData("assemble.action.mode is 'source' but the episode has no actions"));
+  }
+  for (int dd : opt.delta_dims) {
+    if (opt.action_mode == "keyframe_delta" && (dd < 0 || dd >= d)) {
+      return fail(InvalidArgument("assemble.action.delta_dims: " + std::to_string(dd) +
+                                  " is not a state dimension"));
+    }
+  }
+  std::vector<const CameraStream*> cams;
+  for (const CameraStream& c : ep.cameras) {
+    if (c.rgb.empty()) continue;
+    if (opt.cameras.empty() ||
+        std::find(opt.cameras.begin(), opt.cameras.end(), c.name) != opt.cameras.end()) {
+      cams.push_back(&c);
+    }
+  }
+  for (const std::string& want : opt.cameras) {
+    if (std::none_of(cams.begin(), cams.end(), [&](auto* c) { return c->name == want; })) {
+      return fail(NotFound("assemble.cameras names '" + want + "', which this episode has no colour stream for"));
+    }
+  }
+
+  const Json& samples = it.keyframes["samples"];
+  const int64_t num_samples = static_cast<int64_t>(samples.size());
+  std::vector<int64_t> slow_steps;
+  for (const Json& s : samples) slow_steps.push_back(s["slow_step"].get<int64_t>());
+
+  for (int64_t si = 0; si < num_samples; ++si) {
+    const Json& s = samples[si];
+    const int64_t t = slow_steps[si];
+    const std::string key = SampleKey(it.ordinal, t);
+    const std::string where = "step " + std::to_string(t);
+    std::vector<int64_t> future = s["future"].get<std::vector<int64_t>>();
+    std::vector<bool> valid = s["valid"].get<std::vector<bool>>();
+    if (static_cast<int>(future.size()) != horizon || valid.size() != future.size() || t < 0 ||
+        t >= n) {
+      return fail(Internal(where + ": keyframes sample does not match horizon " +
+                           std::to_string(horizon)));
+    }
+    std::vector<float> state(ep.state.row(t), ep.state.row(t) + d);
+    std::vector<float> future_state(horizon * d, 0.0f);
+    std::vector<int32_t> z(horizon * d, 0);
+    for (int k = 0; k < horizon; ++k) {
+      const int64_t f = future[k];
+      if (f >= n) return fail(Internal(where + ": future step " + std::to_string(f) + " is past the end"));
+      for (int64_t c = 0; c < d; ++c) {
+        future_state[k * d + c] = f < 0 ? 0.0f : static_cast<float>(ep.state.at(f, c));
+        z[k * d + c] = f < 0 ? zero_tokens[c] : tokens.state_tokens(f * d + c);
+      }
+    }
+    std::vector<float> action;
+    int64_t action_dims = 0;
+    if (opt.action_mode == "source") {
+      action_dims = ep.action.cols();
+      for (int c = 0; c < opt.chunk; ++c) {
+        const int64_t row = std::min<int64_t>(t + c, n - 1);
+        action.insert(action.end(), ep.action.row(row), ep.action.row(row) + action_dims);
+      }
+    } else {
+      action_dims = d;
+      const int64_t f = future[0] < 0 ? t : future[0];
+      for (int64_t c = 0; c < d; ++c) action.push_back(static_cast<float>(ep.state.at(f, c)));
+      for (int dd : opt.delta_dims) {
+        action[dd] = static_cast<float>(ep.state.at(f, dd) - ep.state.at(t, dd));
+      }
+    }
+
+    Json meta;
+    meta["key"] = key;
+    meta["dataset"] = ep.dataset;
+    meta["episode_id"] = ep.id;
+    meta["episode_ordinal"] = it.ordinal;
+    meta["step"] = t;
+    meta["sample_index"] = si;
+    meta["num_samples_in_episode"] = num_samples;
+    meta["num_steps_in_episode"] = n;
+    meta["timestamp_s"] = ep.timestamps_s[t];
+    meta["instruction"] = ep.instruction;
+    meta["future_steps"] = future;
+    meta["future_valid"] = valid;
+    meta["modality_order"] = opt.modalities;
+    Json anchors = Json::object();
+    for (int r : opt.ratios) {
+      const int64_t a = (si / r) * r;
+      anchors[std::to_string(r)] = {{"key", SampleKey(it.ordinal, slow_steps[a])},
+                                    {"sample_index", a},
+                                    {"step", slow_steps[a]}};
+    }
+    meta["anchors"] = anchors;
+    Json images = Json::object();
+    for (const CameraStream* c : cams) images[c->name] = c->name + "." + ImageExtension(c->rgb_encoding);
+    meta["images"] = images;
+
+    Files files;
+    files.emplace_back("meta.json", meta.dump());
+    for (const CameraStream* c : cams) {
+      files.emplace_back(c->name + "." + ImageExtension(c->rgb_encoding), c->rgb[t]);
+    }
+    auto add = [&](const std::string& name, Result<std::string> r) -> Status {
+      if (!r.ok()) return r.status().WithContext(where + ": " + name);
+      files.emplace_back(name, std::move(r).value());
+      return Status::Ok();
+    };
+    Status st = add("state.npy", EncodeNpyF32(state, {d}));
+    if (st.ok()) st = add("action.npy", EncodeNpyF32(action, {static_cast<int64_t>(action.size()) / action_dims, action_dims}));
+    if (st.ok()) st = add("future_state.npy", EncodeNpyF32(future_state, {horizon, d}));
+    if (st.ok()) st = add("future_valid.npy", EncodeNpyBool(valid, {horizon}));
+    if (st.ok()) st = add("z_state.npy", EncodeNpyI32(z, {horizon, d}));
+    if (!st.ok()) return fail(st);
+    for (const auto& [name, bytes] : files) b.bytes += 512 + ((bytes.size() + 511) / 512) * 512;
+    b.samples.emplace_back(key, std::move(files));
+  }
+  return b;
+}
+
+}  // namespace
+
+Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe) {
+  const std::string stage = "assemble";
+  LASTCOT_ASSIGN_OR_RETURN(AssembleOptions opts,
+                           AssembleOptions::FromJson(recipe.value(stage, Json::object())));
+  const std::string dataset_name = recipe.value("name", std::string("dataset"));
+  const Json options = {{"assemble", opts.ToJson()}, {"name", dataset_name}};
+  LASTCOT_ASSIGN_OR_RETURN(
+      std::string fingerprint,
+      StageFingerprint(common.workspace, stage, options, {"ingest", "keyframes", "tokenize"}));
+  int64_t recorded_failed = 0;
+  if (!common.force && StageUpToDate(common.workspace, stage, fingerprint, &recorded_failed)) {
+    LogInfo("assemble: up to date, nothing to do");
+    return StageOutcome{true, 0, recorded_failed};
+  }
+  const std::string dir = StageDir(common.workspace, stage);
+  LASTCOT_RETURN_IF_ERROR(MakeDirs(dir));
+  LASTCOT_RETURN_IF_ERROR(RemoveStaleTemporaries(dir));
+
+  LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes, IngestedEpisodes::Open(common.workspace, false));
+  LASTCOT_ASSIGN_OR_RETURN(Json kf_manifest, LoadStageManifest(common.workspace, "keyframes"));
+  LASTCOT_ASSIGN_OR_RETURN(Json tok_manifest, LoadStageManifest(common.workspace, "tokenize"));
+  const int horizon = kf_manifest.at("/options/horizon"_json_pointer).get<int>();
+  const std::vector<int32_t> zero_tokens =
+      tok_manifest.at("zero_state_tokens").get<std::vector<int32_t>>();
+  std::ifstream kf_in(StageDir(common.workspace, "keyframes") + "/keyframes.jsonl");
+  if (!kf_in) return NotFound("keyframes.jsonl missing: run lastcot-keyframes");
+  std::vector<std::string> token_files;
+  for (const Json& s : tok_manifest.at("shards")) token_files.push_back(s.at("file").get<std::string>());
+  ShardedRecordReader tokens_in(StageDir(common.workspace, "tokenize"), token_files);
+
+  const std::string prefix = dataset_name + "-" + opts.split + "-";
+  LASTCOT_RETURN_IF_ERROR(ValidateSampleKey(dataset_name));
+  std::unique_ptr<TarShardWriter> shard;
+  std::unique_ptr<WebDatasetSampleWriter> samples_writer;
+  int64_t shard_samples = 0;
+  uint64_t shard_bytes = 0;
+  Json shards = Json::array();
+  Json outputs = Json::array();
+  std::vector<std::string> shard_names;
+  auto close_shard = [&]() -> Status {
+    if (!shard) return Status::Ok();
+    LASTCOT_ASSIGN_OR_RETURN(ShardInfo info, shard->Finish());
+    const std::string file = shard_names.back();
+    shards.push_back({{"file", file}, {"samples", shard_samples}, {"bytes", info.num_bytes}, {"sha256", info.sha256}});
+    outputs.push_back({{"file", file}, {"bytes", info.num_bytes}, {"sha256", info.sha256}});
+    samples_writer.reset();
+    shard.reset();
+    shard_samples = 0;
+    shard_bytes = 0;
+    return Status::Ok();
+  };
+  LASTCOT_ASSIGN_OR_RETURN(auto index_file, AtomicFile::Create(dir + "/episodes.jsonl"));
+
+  Progress progress(stage, "episodes", episodes.num_episodes());
+  int64_t ok = 0, failed = 0, total_samples = 0, ordinal = 0;
+  Json failed_preview = Json::array();
+  const int threads = common.ResolvedThreads();
+  Status run = RunOrdered<Item, Built>(
+      threads, 2 * threads,
+      [&](Item* it) -> Result<bool> {
+        LASTCOT_ASSIGN_OR_RETURN(bool more, episodes.NextRecord(&it->episode_record));
+        if (!more) return false;
+        it->where = episodes.where();
+        it->ordinal = ordinal++;
+        std::string line;
+        if (!std::getline(kf_in, line)) {
+          return Internal("keyframes.jsonl has fewer lines than the ingest output has episodes; "
+                          "re-run lastcot-keyframes");
+        }
+        try {
+          it->keyframes = Json::parse(line);
+        } catch (const std::exception& e) {
+          return DataLoss("keyframes.jsonl line " + std::to_string(it->ordinal + 1) + ": " + e.what());
+        }
+        LASTCOT_ASSIGN_OR_RETURN(bool tok_more, tokens_in.Next(&it->tokens_record));
+        if (!tok_more) return Internal("tokenize output has fewer episodes than ingest; re-run lastcot-tokenize");
+        return true;
+      },
+      [&](Item&& it) -> Built { return BuildEpisode(it, opts, horizon, zero_tokens); },
+      [&](Built&& b) -> Status {
+        progress.Add();
+        if (!b.status.ok()) {
+          ++failed;
+          LogWarn("assemble: episode failed, skipped: " + b.status.message());
+          if (failed_preview.size() < 100) failed_preview.push_back({{"id", b.id}, {"error", b.status.message()}});
+          return Status::Ok();
+        }
+        if (b.samples.empty()) {
+          ++ok;
+          return Status::Ok();
+        }
+        // An episode's samples stay in one shard so that a loader pairing a fast step with an
+        // older slow step (fast:slow ratios) finds both in the same shard.
+        if (shard && (shard_samples + static_cast<int64_t>(b.samples.size()) > opts.shard_max_samples ||
+                      shard_bytes + b.bytes > static_cast<uint64_t>(opts.shard_max_bytes))) {
+          LASTCOT_RETURN_IF_ERROR(close_shard());
+        }
+        if (!shard) {
+          char num[16];
+          std::snprintf(num, sizeof(num), "%06zu", shard_names.size());
+          shard_names.push_back(prefix + num + ".tar");
+          LASTCOT_ASSIGN_OR_RETURN(shard, TarShardWriter::Create(dir + "/" + shard_names.back()));
+          samples_writer = std::make_unique<WebDatasetSampleWriter>(shard.get());
+        }
+        Json line = {{"id", b.id}, {"shard", shard_names.back()}, {"first_key", b.samples.front().first},
+                     {"samples", b.samples.size()}};
+        for (const auto& [key, files] : b.samples) {
+          LASTCOT_RETURN_IF_ERROR(samples_writer->AddSample(key, files));
+        }
+        shard_samples += b.samples.size();
+        shard_bytes += b.bytes;
+        total_samples += b.samples.size();
+        ++ok;
+        return index_file->Write(line.dump() + "\n");
+      });
+  LASTCOT_RETURN_IF_ERROR(run);
+  LASTCOT_RETURN_IF_ERROR(close_shard());
+  LASTCOT_RETURN_IF_ERROR(RemoveFilesNotIn(dir, prefix, shard_names));
+  LASTCOT_ASSIGN_OR_RETURN(FileInfo index_info, index_file->Commit());
+  outputs.push_back({{"file", "episodes.jsonl"}, {"bytes", index_info.num_bytes}, {"sha256", index_info.sha256}});
+
+  LASTCOT_ASSIGN_OR_RETURN(Json statistics,
+                           LoadJsonFile(StageDir(common.workspace, "tokenize") + "/dataset_statistics.json"));
+  FileInfo stats_info;
+  LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(dir + "/dataset_statistics.json", DumpJson(statistics), &stats_info));
+  outputs.push_back({{"file", "dataset_statistics.json"}, {"bytes", stats_info.num_bytes}, {"sha256", stats_info.sha256}});
+
+  const Json& schema_in = episodes.manifest()["schema"];
+  const int64_t d = schema_in["state_names"].size();
+  const int64_t a = opts.action_mode == "source" ? static_cast<int64_t>(schema_in["action_names"].size()) : d;
+  Json images = Json::object();
+  for (const Json& c : schema_in["cameras"]) {
+    const std::string name = c["name"].get<std::string>();
+    if (c["rgb_encoding"].get<std::string>().empty()) continue;
+    if (opts.cameras.empty() || std::find(opts.cameras.begin(), opts.cameras.end(), name) != opts.cameras.end()) {
+      images[name] = {{"file", name + "." + ImageExtension(c["rgb_encoding"].get<std::string>())},
+                      {"encoding", c["rgb_encoding"]}};
+    }
+  }
+  Json schema;
+  schema["modality_order"] = opts.modalities;
+  schema["horizon"] = horizon;
+  schema["cot_layout"] = "for k in range(horizon): for m in modality_order: z_<m>[k]";
+  schema["latents"] = {{"state", {{"file", "z_state.npy"}, {"dtype", "<i4"}, {"shape", {horizon, d}},
+                                  {"meaning", "OpenVLA token ids of the normalised future states"}}}};
+  schema["arrays"] = {
+      {"state", {{"file", "state.npy"}, {"dtype", "<f4"}, {"shape", {d}}, {"names", schema_in["state_names"]}}},
+      {"action", {{"file", "action.npy"}, {"dtype", "<f4"}, {"shape", {opts.chunk, a}},
+                  {"names", opts.action_mode == "source" ? schema_in["action_names"] : schema_in["state_names"]},
+                  {"mode", opts.action_mode}}},
+      {"future_state", {{"file", "future_state.npy"}, {"dtype", "<f4"}, {"shape", {horizon, d}}}},
+      {"future_valid", {{"file", "future_valid.npy"}, {"dtype", "|b1"}, {"shape", {horizon}}}},
+      {"z_state", schema["latents"]["state"]}};
+  schema["images"] = images;
+  schema["meta"] = "meta.json";
+
+  Json manifest;
+  manifest["fingerprint"] = fingerprint;
+  manifest["options"] = options;
+  manifest["recipe"] = recipe;
+  manifest["format"] = "webdataset";
+  manifest["shards"] = shards;
+  manifest["outputs"] = outputs;
+  manifest["schema"] = schema;
+  manifest["statistics"] = statistics;
+  manifest["tokenizer"] = tok_manifest["options"];
+  manifest["keyframes"] = kf_manifest["options"];
+  manifest["counts"] = {{"episodes", ok}, {"failed", failed}, {"samples", total_samples}, {"shards", shards.size()}};
+  manifest["failed_preview"] = failed_preview;
+  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage, manifest));
+  progress.Finish(std::to_string(total_samples) + " samples in " + std::to_string(shards.size()) +
+                  " shards from " + std::to_string(ok) + " episodes, " + std::to_string(failed) + " failed");
+  return StageOutcome{false, ok, failed};
+}
+
+}  // namespace lastcot

@@ -1,0 +1,57 @@
+// Assemble stage: writes the sharded, interleaved CoT dataset as WebDataset tar shards, one
+// sample per slow step, readable with Python's tarfile + numpy alone.
+//
+//   DIR/assemble/<dataset>-<split>-NNNNNN.tar   samples, an episode's samples never split
+//   DIR/assemble/episodes.jsonl                 episode -> shard, first key, sample count
+//   DIR/assemble/dataset_statistics.json        copy of the tokenize stage's statistics
+//   DIR/assemble/manifest.json                  shards (samples, bytes, sha256), schema,
+//                                               modality order, statistics, effective recipe
+//
+// A sample with key K (= "<episode ordinal:08d>_<slow step:06d>") holds
+//   K.meta.json        episode id, step, future steps + validity, instruction, modality order,
+//                      anchors for fast:slow ratios
+//   K.<camera>.jpg|png the current images, the source's bytes
+//   K.state.npy        float32 (D,)     current proprio state, raw units
+//   K.action.npy       float32 (C, A)   the action chunk (C = assemble.action.chunk)
+//   K.future_state.npy float32 (H, D)   raw future states (zeros where padded with zeros)
+//   K.future_valid.npy bool (H,)        false where the future step was padded
+//   K.z_state.npy      int32 (H, D)     the state latent targets: tokens of the future states
+// The CoT sequence is, for k in 0..H-1, for m in manifest["schema"]["modality_order"]: z_m[k].
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "pipeline/json_util.h"
+#include "pipeline/stage.h"
+
+namespace lastcot {
+
+struct AssembleOptions {
+  std::string split = "train";  // used in shard names
+  // Latent modalities in CoT order. Known: "visual", "geometric", "state"; only "state" can be
+  // produced until the encode stage exists (asking for another one is an error, not a silent
+  // omission).
+  std::vector<std::string> modalities = {"state"};
+  std::vector<std::string> cameras;  // current images to include; empty = all cameras
+  // Action per sample. "source": the source's actions [t, t + chunk), end-padded with the last
+  // action. "keyframe_delta": LaST0's RLBench keyframe action computed from states: the state of
+  // the first future step with `delta_dims` replaced by their change since the slow step
+  // (delta xyz, absolute Euler, gripper for LaST0's 7-d state); chunk must be 1.
+  std::string action_mode = "source";
+  int chunk = 1;
+  std::vector<int> delta_dims = {0, 1, 2};
+  // fast:slow ratios a loader may train with; each sample lists the key of its anchor sample
+  // (sample index (i // r) * r of the same episode) for each r.
+  std::vector<int> ratios = {1, 2, 4};
+  int64_t shard_max_samples = 1000;         // samples per tar shard
+  int64_t shard_max_bytes = int64_t{1} << 30;  // bytes per tar shard (an episode is never split)
+
+  Status Validate() const;
+  Json ToJson() const;
+  static Result<AssembleOptions> FromJson(const Json& j);
+};
+
+Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe);
+
+}  // namespace lastcot

@@ -1,0 +1,39 @@
+// Ingest stage: reads a source dataset through its registered reader into canonical episodes,
+// stored in the workspace as immutable shards plus a manifest.
+//
+//   DIR/ingest/episodes-NNNNN.tfrecord  full episodes (pb::Episode per record)
+//   DIR/ingest/lowdim-NNNNN.tfrecord    the same without colour/depth bytes, for light stages
+//   DIR/ingest/episodes.jsonl           one line per episode: id, shard, index, steps, sha256
+//   DIR/ingest/failed.jsonl             one line per failed episode: id, source, error
+//   DIR/ingest/manifest.json            options, input files, shards, counts, schema
+//
+// Usage:
+//   IngestOptions o;  // from recipe["ingest"]
+//   Result<StageOutcome> r = RunIngest(common, recipe, "/data/bridge/1.0.0");
+#pragma once
+
+#include <string>
+
+#include "pipeline/json_util.h"
+#include "pipeline/stage.h"
+
+namespace lastcot {
+
+struct IngestOptions {
+  // Episodes per workspace shard. Smaller shards parallelise later stages better across
+  // machines; larger ones mean fewer files. 256 Bridge episodes are ~35 MB.
+  int64_t episodes_per_shard = 256;
+  // A new shard starts before a shard would exceed this many bytes (an episode is never split).
+  int64_t shard_max_bytes = int64_t{1} << 30;
+
+  Status Validate() const;
+  Json ToJson() const;
+  static Result<IngestOptions> FromJson(const Json& j);
+};
+
+// `input` overrides recipe["input"]["path"]. The recipe's "input" section names the format
+// ("format", or sniffed) and carries the reader's options.
+Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
+                               const std::string& input);
+
+}  // namespace lastcot

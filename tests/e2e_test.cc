@@ -1,0 +1,322 @@
+// End-to-end tests: the real executables on the real Bridge sample (shipped in tests/data) and
+// the RLBench sample (../shared/data, skipped with a message when absent).
+#include <gtest/gtest.h>
+#include <sys/stat.h>
+
+#include <cstdlib>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <sstream>
+
+#include "pipeline/files.h"
+#include "pipeline/json_util.h"
+
+namespace lastcot {
+namespace {
+namespace fs = std::filesystem;
+
+const std::string kBin = std::string(LASTCOT_BINARY_DIR) + "/tools/";
+const std::string kRepo = LASTCOT_SOURCE_DIR;
+const std::string kBridge = kRepo + "/tests/data/bridge_debug/1.0.0";
+const std::string kRlbench = std::string(LASTCOT_SHARED_DATA) + "/rlbench/reach_target/variation0";
+
+class E2e : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    tmp_ = fs::temp_directory_path() /
+           ("lastcot_e2e_" + std::to_string(::getpid()) + "_" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(tmp_);
+    fs::create_directories(tmp_);
+  }
+  void TearDown() override { fs::remove_all(tmp_); }
+
+  // Runs a command, stderr to a log file; returns the exit status.
+  int Run(const std::string& cmd) {
+    log_ = (tmp_ / "log.txt").string();
+    const int rc = std::system((cmd + " 2> " + log_).c_str());
+    return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
+  }
+  std::string Log() { return ReadFileToString(log_).value(); }
+  int RunBridge(const std::string& ws, const std::string& extra = "",
+                const std::string& input = kBridge) {
+    return Run(kBin + "lastcot-run " + kRepo + "/configs/bridge.yaml --workspace " + ws +
+               " --input " + input + " " + extra);
+  }
+  Json Manifest(const std::string& ws, const std::string& stage) {
+    return LoadJsonFile(ws + "/" + stage + "/manifest.json").value();
+  }
+  // Every file under ws: relative path -> sha256.
+  std::map<std::string, std::string> Tree(const std::string& ws) {
+    std::map<std::string, std::string> t;
+    for (const auto& e : fs::recursive_directory_iterator(ws)) {
+      if (e.is_regular_file()) {
+        t[fs::relative(e.path(), ws).string()] = Sha256OfFile(e.path().string()).value();
+      }
+    }
+    return t;
+  }
+  std::map<std::string, fs::file_time_type> Mtimes(const std::string& ws) {
+    std::map<std::string, fs::file_time_type> t;
+    for (const auto& e : fs::recursive_directory_iterator(ws)) {
+      if (e.is_regular_file()) t[fs::relative(e.path(), ws).string()] = e.last_write_time();
+    }
+    return t;
+  }
+  void ExpectNoTemporaries(const std::string& dir) {
+    for (const auto& e : fs::recursive_directory_iterator(dir)) {
+      EXPECT_EQ(e.path().filename().string().find(".tmp"), std::string::npos) << e.path();
+    }
+  }
+  std::string CopyBridge() {
+    const std::string dst = (tmp_ / "bridge").string();
+    fs::copy(kBridge, dst, fs::copy_options::recursive);
+    for (const auto& e : fs::directory_iterator(dst)) {
+      fs::permissions(e.path(), fs::perms::owner_write, fs::perm_options::add);
+    }
+    return dst;
+  }
+  std::string BridgeShard(const std::string& dir) {
+    return dir + "/bridge_dataset-train.tfrecord-00000-of-00001";
+  }
+  // Byte offsets of the records of a TFRecord file.
+  std::vector<uint64_t> RecordOffsets(const std::string& path) {
+    std::string d = ReadFileToString(path).value();
+    std::vector<uint64_t> off;
+    uint64_t p = 0;
+    while (p + 12 <= d.size()) {
+      uint64_t n = 0;
+      std::memcpy(&n, d.data() + p, 8);
+      off.push_back(p);
+      p += 12 + n + 4;
+    }
+    return off;
+  }
+
+  fs::path tmp_;
+  std::string log_;
+};
+
+TEST_F(E2e, BridgeConvertsEveryEpisode) {
+  const std::string ws = (tmp_ / "ws").string();
+  ASSERT_EQ(RunBridge(ws), 0) << Log();
+  Json ingest = Manifest(ws, "ingest");
+  EXPECT_EQ(ingest["counts"]["episodes"], 25);
+  EXPECT_EQ(ingest["counts"]["steps"], 250);
+  EXPECT_EQ(ingest["counts"]["failed"], 0);
+  Json ds = Manifest(ws, "assemble");
+  EXPECT_EQ(ds["counts"]["samples"], 250);  // stride policy: every frame is a slow step
+  EXPECT_EQ(ds["schema"]["modality_order"], Json::array({"state"}));
+  EXPECT_EQ(ds["schema"]["arrays"]["z_state"]["shape"], Json::array({4, 7}));
+  EXPECT_FALSE(ds["shards"].empty());
+  for (const Json& s : ds["shards"]) {
+    EXPECT_GT(s["samples"].get<int>(), 0);
+    EXPECT_EQ(Sha256OfFile(ws + "/assemble/" + s["file"].get<std::string>()).value(), s["sha256"]);
+  }
+  EXPECT_NE(Log().find("done:"), std::string::npos) << "stages end with a summary line";
+  ExpectNoTemporaries(ws);
+}
+
+TEST_F(E2e, RerunDoesNoWorkAndRewritesNothing) {
+  const std::string ws = (tmp_ / "ws").string();
+  ASSERT_EQ(RunBridge(ws), 0) << Log();
+  const auto before = Mtimes(ws);
+  ASSERT_EQ(RunBridge(ws), 0) << Log();
+  const std::string log = Log();
+  for (const char* s : {"ingest", "keyframes", "tokenize", "assemble"}) {
+    EXPECT_NE(log.find(std::string(s) + ": up to date"), std::string::npos) << s << "\n" << log;
+  }
+  EXPECT_EQ(Mtimes(ws), before);
+}
+
+TEST_F(E2e, ChangingTheStrideRerunsOnlyKeyframesAndAssemble) {
+  const std::string ws = (tmp_ / "ws").string();
+  ASSERT_EQ(RunBridge(ws), 0) << Log();
+  const auto before = Mtimes(ws);
+  ASSERT_EQ(RunBridge(ws, "--set keyframes.stride=4"), 0) << Log();
+  const std::string log = Log();
+  EXPECT_NE(log.find("ingest: up to date"), std::string::npos) << log;
+  EXPECT_NE(log.find("tokenize: up to date"), std::string::npos) << log;
+  EXPECT_EQ(log.find("keyframes: up to date"), std::string::npos) << log;
+  EXPECT_EQ(log.find("assemble: up to date"), std::string::npos) << log;
+  const auto after = Mtimes(ws);
+  EXPECT_EQ(after.at("ingest/manifest.json"), before.at("ingest/manifest.json"));
+  EXPECT_EQ(after.at("tokenize/manifest.json"), before.at("tokenize/manifest.json"));
+  EXPECT_NE(after.at("keyframes/manifest.json"), before.at("keyframes/manifest.json"));
+  EXPECT_EQ(Manifest(ws, "keyframes")["options"]["stride"], 4);
+}
+
+TEST_F(E2e, TouchedInputRechecksIngestButRewritesNothing) {
+  const std::string src = CopyBridge();
+  const std::string ws = (tmp_ / "ws").string();
+  ASSERT_EQ(RunBridge(ws, "", src), 0) << Log();
+  auto before = Mtimes(ws);
+  fs::last_write_time(BridgeShard(src), fs::file_time_type::clock::now());
+  ASSERT_EQ(RunBridge(ws, "", src), 0) << Log();
+  const std::string log = Log();
+  EXPECT_EQ(log.find("ingest: up to date"), std::string::npos) << "ingest must re-read";
+  EXPECT_NE(log.find("keyframes: up to date"), std::string::npos) << log;
+  EXPECT_NE(log.find("assemble: up to date"), std::string::npos) << log;
+  auto after = Mtimes(ws);
+  before.erase("ingest/.stamp.json");
+  after.erase("ingest/.stamp.json");
+  EXPECT_EQ(after, before) << "identical outputs are not rewritten";
+}
+
+TEST_F(E2e, OutputsAreByteIdenticalAcrossRunsAndThreadCounts) {
+  const std::string ws1 = (tmp_ / "ws1").string(), ws2 = (tmp_ / "ws2").string(),
+                    ws3 = (tmp_ / "ws3").string();
+  ASSERT_EQ(RunBridge(ws1, "--threads 1"), 0) << Log();
+  ASSERT_EQ(RunBridge(ws2, "--threads 2"), 0) << Log();
+  ASSERT_EQ(RunBridge(ws3, "--threads 7 --force"), 0) << Log();
+  const auto t1 = Tree(ws1);
+  EXPECT_GT(t1.size(), 10u);
+  EXPECT_EQ(t1, Tree(ws2));
+  EXPECT_EQ(t1, Tree(ws3));
+}
+
+TEST_F(E2e, StagesRunAloneOnAWorkspace) {
+  const std::string ws = (tmp_ / "ws").string();
+  const std::string recipe = kRepo + "/configs/bridge.yaml";
+  ASSERT_EQ(Run(kBin + "lastcot-ingest --workspace " + ws + " --recipe " + recipe + " --input " + kBridge), 0) << Log();
+  ASSERT_EQ(Run(kBin + "lastcot-keyframes --workspace " + ws), 0) << Log();
+  ASSERT_EQ(Run(kBin + "lastcot-tokenize --workspace " + ws), 0) << Log();
+  ASSERT_EQ(Run(kBin + "lastcot-assemble --workspace " + ws + " --threads 1"), 0) << Log();
+  EXPECT_EQ(Manifest(ws, "assemble")["counts"]["samples"], 250);
+  // Assemble before tokenize in a fresh workspace: a clear error, exit 2.
+  const std::string ws2 = (tmp_ / "ws2").string();
+  ASSERT_EQ(Run(kBin + "lastcot-ingest --workspace " + ws2 + " --recipe " + recipe + " --input " + kBridge), 0);
+  EXPECT_EQ(Run(kBin + "lastcot-assemble --workspace " + ws2), 2);
+  EXPECT_NE(Log().find("run lastcot-keyframes first"), std::string::npos) << Log();
+}
+
+TEST_F(E2e, FlippedCrcByteFailsOneEpisodeOthersConvert) {
+  const std::string src = CopyBridge();
+  const std::string shard = BridgeShard(src);
+  const auto off = RecordOffsets(shard);
+  ASSERT_EQ(off.size(), 25u);
+  {
+    std::fstream f(shard, std::ios::in | std::ios::out | std::ios::binary);
+    f.seekp(off[3] + 100);  // inside record 3's payload
+    char c;
+    f.seekg(off[3] + 100);
+    f.get(c);
+    f.seekp(off[3] + 100);
+    f.put(static_cast<char>(c ^ 0x40));
+  }
+  const std::string ws = (tmp_ / "ws").string();
+  EXPECT_EQ(RunBridge(ws, "", src), 1) << Log();
+  Json ingest = Manifest(ws, "ingest");
+  EXPECT_EQ(ingest["counts"]["episodes"], 24);
+  EXPECT_EQ(ingest["counts"]["failed"], 1);
+  const std::string err = ingest["failed_preview"][0]["error"].get<std::string>();
+  EXPECT_NE(err.find("CRC"), std::string::npos) << err;
+  EXPECT_NE(err.find(shard), std::string::npos) << "names the file: " << err;
+  EXPECT_NE(ingest["failed_preview"][0]["id"].get<std::string>().find("/3"), std::string::npos)
+      << ingest["failed_preview"][0];
+  EXPECT_EQ(Manifest(ws, "assemble")["counts"]["samples"], 240);
+  ExpectNoTemporaries(ws);
+}
+
+TEST_F(E2e, TruncatedTfRecordKeepsTheEpisodesBeforeIt) {
+  const std::string src = CopyBridge();
+  const std::string shard = BridgeShard(src);
+  const auto off = RecordOffsets(shard);
+  fs::resize_file(shard, off[20] + 500);  // cut inside record 20
+  const std::string ws = (tmp_ / "ws").string();
+  EXPECT_EQ(RunBridge(ws, "", src), 1) << Log();
+  Json ingest = Manifest(ws, "ingest");
+  EXPECT_EQ(ingest["counts"]["episodes"], 20);
+  EXPECT_EQ(ingest["counts"]["failed"], 1);
+  const std::string err = ingest["failed_preview"][0]["error"].get<std::string>();
+  EXPECT_NE(err.find("truncated"), std::string::npos) << err;
+  EXPECT_NE(err.find(shard), std::string::npos) << err;
+  ExpectNoTemporaries(ws);
+}
+
+TEST_F(E2e, UnknownRecipeOptionIsAFatalErrorNamingIt) {
+  const std::string ws = (tmp_ / "ws").string();
+  EXPECT_EQ(RunBridge(ws, "--set keyframes.strid=4"), 2);
+  EXPECT_NE(Log().find("strid"), std::string::npos) << Log();
+}
+
+class RlbenchE2e : public E2e {
+ protected:
+  void SetUp() override {
+    E2e::SetUp();
+    if (!fs::exists(kRlbench)) GTEST_SKIP() << "RLBench sample not found at " << kRlbench;
+  }
+  int RunRlbench(const std::string& ws, const std::string& input) {
+    return Run(kBin + "lastcot-run " + kRepo + "/configs/rlbench.yaml --workspace " + ws +
+               " --input " + input);
+  }
+  // A task folder with variation0 holding copies of episode0 as episode0 and episode1.
+  std::string TwoEpisodeTask() {
+    const fs::path task = tmp_ / "reach_target";
+    const fs::path eps = task / "variation0" / "episodes";
+    fs::create_directories(eps);
+    for (const char* e : {"episode0", "episode1"}) {
+      fs::copy(kRlbench + "/episodes/episode0", eps / e, fs::copy_options::recursive);
+    }
+    for (const auto& e : fs::recursive_directory_iterator(task)) {
+      fs::permissions(e.path(), fs::perms::owner_write, fs::perm_options::add);
+    }
+    return task.string();
+  }
+};
+
+TEST_F(RlbenchE2e, ReachTargetKeyframesAndKeyframeActions) {
+  const std::string ws = (tmp_ / "ws").string();
+  ASSERT_EQ(RunRlbench(ws, kRlbench), 0) << Log();
+  Json ds = Manifest(ws, "assemble");
+  // The sample's gripper never toggles and the arm never stops: PerAct keyframes only the last
+  // frame, so the single slow step 0 has futures [69, 69, 69, 69], only the first valid.
+  EXPECT_EQ(ds["counts"]["samples"], 1);
+  std::string kf = ReadFileToString(ws + "/keyframes/keyframes.jsonl").value();
+  Json line = Json::parse(kf.substr(0, kf.find('\n')));
+  EXPECT_EQ(line["keyframes"].size(), 1u) << line;
+  EXPECT_EQ(line["keyframes"][0]["index"], 69);
+  EXPECT_EQ(line["samples"][0]["future"], Json::array({69, 69, 69, 69}));
+  EXPECT_EQ(line["samples"][0]["valid"], Json::array({true, false, false, false}));
+  EXPECT_EQ(ds["schema"]["arrays"]["action"]["shape"], Json::array({1, 7}));
+  ExpectNoTemporaries(ws);
+}
+
+TEST_F(RlbenchE2e, MissingDepthPngFailsThatEpisodeOnly) {
+  const std::string task = TwoEpisodeTask();
+  fs::remove(task + "/variation0/episodes/episode1/front_depth/12.png");
+  const std::string ws = (tmp_ / "ws").string();
+  EXPECT_EQ(RunRlbench(ws, task), 1) << Log();
+  Json ingest = Manifest(ws, "ingest");
+  EXPECT_EQ(ingest["counts"]["episodes"], 1);
+  EXPECT_EQ(ingest["counts"]["failed"], 1);
+  const std::string err = ingest["failed_preview"][0]["error"].get<std::string>();
+  EXPECT_NE(err.find("episode1"), std::string::npos) << err;
+  EXPECT_NE(err.find("step 12"), std::string::npos) << err;
+  EXPECT_NE(err.find("front_depth/12.png"), std::string::npos) << err;
+  ExpectNoTemporaries(ws);
+}
+
+TEST_F(RlbenchE2e, PickleWithForbiddenGlobalIsRejected) {
+  const std::string task = TwoEpisodeTask();
+  // protocol 2: PROTO 2, GLOBAL 'os system', 'echo pwned' as argument, REDUCE, STOP.
+  const std::string evil = std::string("\x80\x02") + "cos\nsystem\n" + "X\x0a\x00\x00\x00" +
+                           "echo pwned" + "\x85R.";
+  {
+    std::ofstream f(task + "/variation0/episodes/episode0/low_dim_obs.pkl", std::ios::binary);
+    f << evil;
+  }
+  const std::string ws = (tmp_ / "ws").string();
+  EXPECT_EQ(RunRlbench(ws, task), 1) << Log();
+  Json ingest = Manifest(ws, "ingest");
+  EXPECT_EQ(ingest["counts"]["episodes"], 1);
+  const std::string err = ingest["failed_preview"][0]["error"].get<std::string>();
+  EXPECT_NE(err.find("os.system"), std::string::npos) << err;
+  EXPECT_NE(err.find("episode0"), std::string::npos) << err;
+  EXPECT_NE(err.find("low_dim_obs.pkl"), std::string::npos) << err;
+}
+
+}  // namespace
+}  // namespace lastcot

@@ -1,0 +1,61 @@
+// One executable per stage, each runnable alone on a workspace:
+//   lastcot-ingest    --workspace DIR --recipe R [--input PATH]
+//   lastcot-keyframes --workspace DIR [--recipe R] [--set keyframes.policy=stride]
+//   lastcot-tokenize  --workspace DIR
+//   lastcot-assemble  --workspace DIR
+// Exit status: 0 ok, 1 finished but some episodes failed (see the stage manifest), 2 fatal.
+#include <CLI/CLI.hpp>
+
+#include "pipeline/log.h"
+#include "pipeline/stage.h"
+
+#if defined(LASTCOT_STAGE_ingest)
+#include "stages/ingest/ingest_stage.h"
+#define STAGE_NAME "ingest"
+#define STAGE_HELP "read a source dataset into canonical episodes in the workspace"
+#elif defined(LASTCOT_STAGE_keyframes)
+#include "stages/keyframes/keyframes_stage.h"
+#define STAGE_NAME "keyframes"
+#define STAGE_HELP "choose slow steps and their future steps (PerAct keyframes or a stride)"
+#elif defined(LASTCOT_STAGE_tokenize)
+#include "stages/tokenize/tokenize_stage.h"
+#define STAGE_NAME "tokenize"
+#define STAGE_HELP "dataset statistics, normalisation and state tokens"
+#elif defined(LASTCOT_STAGE_assemble)
+#include "stages/assemble/assemble_stage.h"
+#define STAGE_NAME "assemble"
+#define STAGE_HELP "write the sharded, interleaved CoT dataset (WebDataset tar shards)"
+#endif
+
+int main(int argc, char** argv) {
+  CLI::App app{"lastcot-" STAGE_NAME ": " STAGE_HELP};
+  lastcot::CommonOptions common;
+  lastcot::AddCommonFlags(&app, &common);
+  std::string input;
+#if defined(LASTCOT_STAGE_ingest)
+  app.add_option("--input,-i", input, "input dataset path (default: the recipe's input.path)");
+#endif
+  CLI11_PARSE(app, argc, argv);
+  lastcot::SetLogQuiet(common.quiet);
+  lastcot::Result<lastcot::Json> recipe = lastcot::LoadRecipe(common);
+  if (!recipe.ok()) {
+    lastcot::LogError(recipe.status().ToString());
+    return lastcot::kExitFatal;
+  }
+#if defined(LASTCOT_STAGE_ingest)
+  if (!common.recipe.empty() || !common.overrides.empty()) {
+    lastcot::Status s = lastcot::SaveRecipe(common.workspace, *recipe);
+    if (!s.ok()) {
+      lastcot::LogError(s.ToString());
+      return lastcot::kExitFatal;
+    }
+  }
+  return lastcot::ExitCodeFor(lastcot::RunIngest(common, *recipe, input));
+#elif defined(LASTCOT_STAGE_keyframes)
+  return lastcot::ExitCodeFor(lastcot::RunKeyframes(common, *recipe));
+#elif defined(LASTCOT_STAGE_tokenize)
+  return lastcot::ExitCodeFor(lastcot::RunTokenize(common, *recipe));
+#elif defined(LASTCOT_STAGE_assemble)
+  return lastcot::ExitCodeFor(lastcot::RunAssemble(common, *recipe));
+#endif
+}
