@@ -23,21 +23,8 @@ Status ShardedRecordWriter::Add(std::string_view record, int64_t* shard, int64_t
     LASTCOT_ASSIGN_OR_RETURN(
         current_, AtomicFile::Create(dir_ + "/" + ShardName(prefix_, done_.size())));
   }
-  // Frame through TfRecordWriter into a string so AtomicFile hashes what is written.
-  std::string framedbuf;
-  framedbuf.reserve(record.size() + 16);
-  char header[12];
-  const uint64_t len = record.size();
-  for (int i = 0; i < 8; ++i) header[i] = static_cast<char>((len >> (8 * i)) & 0xff);
-  const uint32_t len_crc = MaskCrc(Crc32c(std::string_view(header, 8)));
-  for (int i = 0; i < 4; ++i) header[8 + i] = static_cast<char>((len_crc >> (8 * i)) & 0xff);
-  framedbuf.append(header, 12);
-  framedbuf.append(record);
-  const uint32_t data_crc = MaskCrc(Crc32c(record));
-  char footer[4];
-  for (int i = 0; i < 4; ++i) footer[i] = static_cast<char>((data_crc >> (8 * i)) & 0xff);
-  framedbuf.append(footer, 4);
-  LASTCOT_RETURN_IF_ERROR(current_->Write(framedbuf));
+  // Framed here so that AtomicFile hashes exactly the bytes written.
+  LASTCOT_RETURN_IF_ERROR(current_->Write(FrameTfRecord(record)));
   if (shard) *shard = static_cast<int64_t>(done_.size());
   if (index) *index = current_records_;
   ++current_records_;

@@ -13,16 +13,96 @@
 namespace lastcot::pickle {
 namespace {
 
+// Opcodes, named as in CPython's Lib/pickle.py.
+enum Op : uint8_t {
+  kMark = '(',
+  kStop = '.',
+  kPop = '0',
+  kPopMark = '1',
+  kDup = '2',
+  kFloat = 'F',
+  kInt = 'I',
+  kBinInt = 'J',
+  kBinInt1 = 'K',
+  kLong = 'L',
+  kBinInt2 = 'M',
+  kNone = 'N',
+  kPersId = 'P',
+  kBinPersId = 'Q',
+  kReduce = 'R',
+  kString = 'S',
+  kBinString = 'T',
+  kShortBinString = 'U',
+  kUnicode = 'V',
+  kBinUnicode = 'X',
+  kAppend = 'a',
+  kBuild = 'b',
+  kGlobal = 'c',
+  kDict = 'd',
+  kEmptyDict = '}',
+  kAppends = 'e',
+  kGet = 'g',
+  kBinGet = 'h',
+  kInst = 'i',
+  kLongBinGet = 'j',
+  kList = 'l',
+  kEmptyList = ']',
+  kObj = 'o',
+  kPut = 'p',
+  kBinPut = 'q',
+  kLongBinPut = 'r',
+  kSetItem = 's',
+  kTuple = 't',
+  kEmptyTuple = ')',
+  kSetItems = 'u',
+  kBinFloat = 'G',
+  kProto = 0x80,
+  kNewObj = 0x81,
+  kExt1 = 0x82,
+  kExt2 = 0x83,
+  kExt4 = 0x84,
+  kTuple1 = 0x85,
+  kTuple2 = 0x86,
+  kTuple3 = 0x87,
+  kNewTrue = 0x88,
+  kNewFalse = 0x89,
+  kLong1 = 0x8a,
+  kLong4 = 0x8b,
+  kBinBytes = 'B',
+  kShortBinBytes = 'C',
+  kShortBinUnicode = 0x8c,
+  kBinUnicode8 = 0x8d,
+  kBinBytes8 = 0x8e,
+  kEmptySet = 0x8f,
+  kAddItems = 0x90,
+  kFrozenSet = 0x91,
+  kNewObjEx = 0x92,
+  kStackGlobal = 0x93,
+  kMemoize = 0x94,
+  kFrame = 0x95,
+  kByteArray8 = 0x96,
+  kNextBuffer = 0x97,
+  kReadonlyBuffer = 0x98,
+};
+
 // What an allowlisted global means. Everything is interpreted here; nothing is looked up or run.
 enum class Global {
-  kReconstruct, kFromBuffer, kNdarrayClass, kDtypeClass, kScalar, kEncode, kBytes, kClass
+  kReconstruct,
+  kFromBuffer,
+  kNdarrayClass,
+  kDtypeClass,
+  kScalar,
+  kEncode,
+  kBytes,
+  kClass
 };
 
 // `name` is "module.name"; protocols 0-2 write Python 2 module names, mapped as Python 3 does.
 const Global* LookupGlobal(std::string_view name) {
   std::string fixed;
-  for (auto [py2, py3] : {std::pair<std::string_view, std::string_view>{"__builtin__.", "builtins."},
-                          {"copy_reg.", "copyreg."}}) {
+  for (auto [py2, py3] :
+       {std::pair<std::string_view, std::string_view>{"__builtin__.", "builtins."},
+        {"copy_reg.", "copyreg."}}) {
     if (name.substr(0, py2.size()) == py2) {
       fixed = std::string(py3) + std::string(name.substr(py2.size()));
       name = fixed;
@@ -86,11 +166,20 @@ bool ElementToDouble(const Dtype& dt, const char* p, double* out) {
   if (n > 8 || std::strchr("biuf", dt.kind) == nullptr) return false;
   const uint64_t bits = LoadUint(p, n, dt.byte_order == '>');
   switch (dt.kind) {
-    case 'b': *out = bits != 0 ? 1.0 : 0.0; return n == 1;
-    case 'i': *out = static_cast<double>(SignExtend(bits, n)); return n == 1 || n == 2 || n == 4 || n == 8;
-    case 'u': *out = static_cast<double>(bits); return n == 1 || n == 2 || n == 4 || n == 8;
+    case 'b':
+      *out = bits != 0 ? 1.0 : 0.0;
+      return n == 1;
+    case 'i':
+      *out = static_cast<double>(SignExtend(bits, n));
+      return n == 1 || n == 2 || n == 4 || n == 8;
+    case 'u':
+      *out = static_cast<double>(bits);
+      return n == 1 || n == 2 || n == 4 || n == 8;
     case 'f':
-      if (n == 2) { *out = HalfToDouble(static_cast<uint16_t>(bits)); return true; }
+      if (n == 2) {
+        *out = HalfToDouble(static_cast<uint16_t>(bits));
+        return true;
+      }
       if (n == 4) {
         float f;
         const uint32_t b32 = static_cast<uint32_t>(bits);
@@ -98,9 +187,13 @@ bool ElementToDouble(const Dtype& dt, const char* p, double* out) {
         *out = f;
         return true;
       }
-      if (n == 8) { std::memcpy(out, &bits, 8); return true; }
+      if (n == 8) {
+        std::memcpy(out, &bits, 8);
+        return true;
+      }
       return false;
-    default: return false;
+    default:
+      return false;
   }
 }
 
@@ -139,7 +232,8 @@ bool Utf8ToLatin1(std::string_view s, std::string* out) {
       out->push_back(static_cast<char>(c));
     } else if ((c == 0xc2 || c == 0xc3) && i + 1 < s.size() &&
                (static_cast<uint8_t>(s[i + 1]) & 0xc0) == 0x80) {
-      out->push_back(static_cast<char>(((c & 0x03) << 6) | (static_cast<uint8_t>(s[i + 1]) & 0x3f)));
+      out->push_back(
+          static_cast<char>(((c & 0x03) << 6) | (static_cast<uint8_t>(s[i + 1]) & 0x3f)));
       ++i;
     } else {
       return false;
@@ -159,9 +253,10 @@ int HexDigit(char c) {
 // escapes \uXXXX and \UXXXXXXXX.
 bool DecodeRawUnicodeEscape(std::string_view s, std::string* out) {
   for (size_t i = 0; i < s.size(); ++i) {
-    const size_t digits = (s[i] == '\\' && i + 1 < s.size())
-                              ? (s[i + 1] == 'u' ? 4 : s[i + 1] == 'U' ? 8 : 0)
-                              : 0;
+    const size_t digits = (s[i] == '\\' && i + 1 < s.size()) ? (s[i + 1] == 'u'   ? 4
+                                                                : s[i + 1] == 'U' ? 8
+                                                                                  : 0)
+                                                             : 0;
     if (digits == 0) {
       AppendUtf8(static_cast<uint8_t>(s[i]), out);
       continue;
@@ -182,7 +277,8 @@ bool DecodeRawUnicodeEscape(std::string_view s, std::string* out) {
 
 std::string_view Trim(std::string_view s) {
   while (!s.empty() && (s.front() == ' ' || s.front() == '\t')) s.remove_prefix(1);
-  while (!s.empty() && (s.back() == ' ' || s.back() == '\t' || s.back() == '\r')) s.remove_suffix(1);
+  while (!s.empty() && (s.back() == ' ' || s.back() == '\t' || s.back() == '\r'))
+    s.remove_suffix(1);
   return s;
 }
 
@@ -212,20 +308,34 @@ const Value* ChildAt(const Value& v, size_t i) {
 
 const char* KindName(Kind kind) {
   switch (kind) {
-    case Kind::kNone: return "None";
-    case Kind::kBool: return "bool";
-    case Kind::kInt: return "int";
-    case Kind::kFloat: return "float";
-    case Kind::kString: return "str";
-    case Kind::kBytes: return "bytes";
-    case Kind::kList: return "list";
-    case Kind::kTuple: return "tuple";
-    case Kind::kSet: return "set";
-    case Kind::kDict: return "dict";
-    case Kind::kObject: return "object";
-    case Kind::kNdArray: return "ndarray";
-    case Kind::kDtype: return "dtype";
-    case Kind::kGlobal: return "global";
+    case Kind::kNone:
+      return "None";
+    case Kind::kBool:
+      return "bool";
+    case Kind::kInt:
+      return "int";
+    case Kind::kFloat:
+      return "float";
+    case Kind::kString:
+      return "str";
+    case Kind::kBytes:
+      return "bytes";
+    case Kind::kList:
+      return "list";
+    case Kind::kTuple:
+      return "tuple";
+    case Kind::kSet:
+      return "set";
+    case Kind::kDict:
+      return "dict";
+    case Kind::kObject:
+      return "object";
+    case Kind::kNdArray:
+      return "ndarray";
+    case Kind::kDtype:
+      return "dtype";
+    case Kind::kGlobal:
+      return "global";
   }
   return "?";
 }
@@ -264,10 +374,14 @@ const Value* Value::Find(std::string_view key) const {
 
 double Value::AsDouble() const {
   switch (kind) {
-    case Kind::kBool: return boolean ? 1.0 : 0.0;
-    case Kind::kInt: return static_cast<double>(integer);
-    case Kind::kFloat: return number;
-    default: return 0.0;
+    case Kind::kBool:
+      return boolean ? 1.0 : 0.0;
+    case Kind::kInt:
+      return static_cast<double>(integer);
+    case Kind::kFloat:
+      return number;
+    default:
+      return 0.0;
   }
 }
 
@@ -288,7 +402,7 @@ class Unpickler {
       op_pos_ = pos_;
       if (pos_ >= in_.size()) return Error(StatusCode::kDataLoss, "input ends before STOP");
       const uint8_t op = static_cast<uint8_t>(in_[pos_++]);
-      if (op == '.') break;
+      if (op == kStop) break;
       LASTCOT_RETURN_IF_ERROR(Step(op));
     }
     LASTCOT_ASSIGN_OR_RETURN(Value * root, Pop());
@@ -331,13 +445,14 @@ class Unpickler {
   // A length-prefixed payload: `len_bytes` little-endian length then the bytes.
   Result<std::string_view> ReadCounted(int len_bytes, bool is_signed, const char* what) {
     LASTCOT_ASSIGN_OR_RETURN(uint64_t n, ReadUint(len_bytes, what));
-    if (is_signed && SignExtend(n, len_bytes) < 0) return Bad(std::string(what) + ": negative length");
+    if (is_signed && SignExtend(n, len_bytes) < 0)
+      return Bad(std::string(what) + ": negative length");
     return Take(n, what);
   }
   Status Charge(uint64_t bytes) {
     if (static_cast<int64_t>(bytes) > expansion_budget_) {
-      return Bad("pickle expands beyond the limit of " +
-                 std::to_string(limits_.expansion_factor) + "x its size");
+      return Bad("pickle expands beyond the limit of " + std::to_string(limits_.expansion_factor) +
+                 "x its size");
     }
     expansion_budget_ -= static_cast<int64_t>(bytes);
     return Status::Ok();
@@ -379,7 +494,8 @@ class Unpickler {
   Result<Value*> PopKind(Kind kind, const char* what) {
     LASTCOT_ASSIGN_OR_RETURN(Value * v, Pop());
     if (v->kind != kind) {
-      return Bad(std::string(what) + " must be a " + KindName(kind) + ", got a " + KindName(v->kind));
+      return Bad(std::string(what) + " must be a " + KindName(kind) + ", got a " +
+                 KindName(v->kind));
     }
     return v;
   }
@@ -513,8 +629,10 @@ class Unpickler {
   Result<Value*> Call(const Value* fn, const Value* args) {
     const size_t n = args->items.size();
     switch (*LookupGlobal(fn->text)) {
-      case Global::kClass: return NewObject(fn, args);
-      case Global::kNdarrayClass: return Bad("numpy.ndarray called directly");
+      case Global::kClass:
+        return NewObject(fn, args);
+      case Global::kNdarrayClass:
+        return Bad("numpy.ndarray called directly");
       case Global::kReconstruct: {
         // _reconstruct(ndarray, (0,), b'b') makes an empty int8 array that BUILD then fills.
         if (n != 3 || Arg(args, 0)->kind != Kind::kGlobal ||
@@ -528,12 +646,14 @@ class Unpickler {
         return v;
       }
       case Global::kDtypeClass: {
-        if (n < 1 || Arg(args, 0)->kind != Kind::kString) return Bad("numpy.dtype expects a type string");
+        if (n < 1 || Arg(args, 0)->kind != Kind::kString)
+          return Bad("numpy.dtype expects a type string");
         LASTCOT_ASSIGN_OR_RETURN(Value * v, New(Kind::kDtype));
         LASTCOT_ASSIGN_OR_RETURN(v->dtype, ParseTypestr(Arg(args, 0)->text));
         return v;
       }
-      case Global::kScalar: return MakeScalar(args);
+      case Global::kScalar:
+        return MakeScalar(args);
       case Global::kFromBuffer: {
         if (n != 4 || Arg(args, 0)->kind != Kind::kBytes || Arg(args, 1)->kind != Kind::kDtype ||
             Arg(args, 3)->kind != Kind::kString) {
@@ -598,16 +718,30 @@ class Unpickler {
       return false;
     };
     switch (dt.kind) {
-      case 'b': if (!valid({1})) return Bad("unsupported numpy dtype " + quoted); break;
+      case 'b':
+        if (!valid({1})) return Bad("unsupported numpy dtype " + quoted);
+        break;
       case 'i':
-      case 'u': if (!valid({1, 2, 4, 8})) return Bad("unsupported numpy dtype " + quoted); break;
-      case 'f': if (!valid({2, 4, 8, 12, 16})) return Bad("unsupported numpy dtype " + quoted); break;
-      case 'c': if (!valid({8, 16, 24, 32})) return Bad("unsupported numpy dtype " + quoted); break;
-      case 'O': count = 8; break;
+      case 'u':
+        if (!valid({1, 2, 4, 8})) return Bad("unsupported numpy dtype " + quoted);
+        break;
+      case 'f':
+        if (!valid({2, 4, 8, 12, 16})) return Bad("unsupported numpy dtype " + quoted);
+        break;
+      case 'c':
+        if (!valid({8, 16, 24, 32})) return Bad("unsupported numpy dtype " + quoted);
+        break;
+      case 'O':
+        count = 8;
+        break;
       case 'S':
-      case 'V': break;
-      case 'U': count *= 4; break;
-      default: return Bad("unsupported numpy dtype " + quoted);
+      case 'V':
+        break;
+      case 'U':
+        count *= 4;
+        break;
+      default:
+        return Bad("unsupported numpy dtype " + quoted);
     }
     dt.itemsize = count;
     NormaliseByteOrder(&dt);
@@ -633,7 +767,8 @@ class Unpickler {
     const auto& st = state->items;
     if (st[0]->integer >= 3 && st.size() >= 6) {
       for (int i = 2; i <= 4; ++i) {
-        if (st[i]->kind != Kind::kNone) return Bad("structured or sub-array numpy dtypes are not supported");
+        if (st[i]->kind != Kind::kNone)
+          return Bad("structured or sub-array numpy dtypes are not supported");
       }
       // Flexible dtypes (strings, void) carry their real itemsize here.
       const bool flexible = std::strchr("SUV", target->dtype.kind) != nullptr;
@@ -658,15 +793,16 @@ class Unpickler {
     const Value* fortran = state->items[o + 2];
     if (dtype->kind != Kind::kDtype || !fortran->is_number()) return Bad("bad numpy array state");
     NdArray fresh;
-    LASTCOT_RETURN_IF_ERROR(
-        FillArray(&fresh, dtype->dtype, state->items[o], fortran->AsDouble() != 0, state->items[o + 3]));
+    LASTCOT_RETURN_IF_ERROR(FillArray(&fresh, dtype->dtype, state->items[o],
+                                      fortran->AsDouble() != 0, state->items[o + 3]));
     *target->array = std::move(fresh);
     return Status::Ok();
   }
 
   Status FillArray(NdArray* a, const Dtype& dtype, const Value* shape, bool fortran,
                    const Value* data) {
-    if (shape->kind != Kind::kTuple && shape->kind != Kind::kList) return Bad("array shape is not a tuple");
+    if (shape->kind != Kind::kTuple && shape->kind != Kind::kList)
+      return Bad("array shape is not a tuple");
     if (shape->items.size() > 64) return Bad("array has more than 64 dimensions");
     int64_t count = 1;
     for (const Value* d : shape->items) {
@@ -699,8 +835,8 @@ class Unpickler {
     const int64_t have = static_cast<int64_t>(raw.size());
     const bool fits = item == 0 ? have == 0 : count <= have / item && count * item == have;
     if (!fits) {
-      return Bad("array of " + std::to_string(count) + " x " + dtype.str() + " does not match its " +
-                 std::to_string(have) + " data bytes");
+      return Bad("array of " + std::to_string(count) + " x " + dtype.str() +
+                 " does not match its " + std::to_string(have) + " data bytes");
     }
     LASTCOT_RETURN_IF_ERROR(Charge(raw.size()));
     if (!fortran || a->shape.size() < 2) {
@@ -801,33 +937,37 @@ class Unpickler {
         if (target->state != nullptr) return Bad("object state set twice");
         target->state = state;
         return Status::Ok();
-      case Kind::kNdArray: return BuildArray(target, state);
-      case Kind::kDtype: return BuildDtype(target, state);
-      default: return Bad(std::string("BUILD on a ") + KindName(target->kind));
+      case Kind::kNdArray:
+        return BuildArray(target, state);
+      case Kind::kDtype:
+        return BuildDtype(target, state);
+      default:
+        return Bad(std::string("BUILD on a ") + KindName(target->kind));
     }
   }
 
   Status Step(uint8_t op) {
     switch (op) {
-      case 0x80: {  // PROTO
+      case kProto: {
         LASTCOT_ASSIGN_OR_RETURN(uint64_t proto, ReadUint(1, "PROTO"));
         if (proto > 5) return Bad("unsupported pickle protocol " + std::to_string(proto));
         return Status::Ok();
       }
-      case 0x95: {  // FRAME: only a read-ahead hint; opcodes are parsed the same either way
+      case kFrame: {  // only a read-ahead hint: opcodes are parsed the same either way
         LASTCOT_ASSIGN_OR_RETURN(uint64_t n, ReadUint(8, "FRAME"));
         if (n > in_.size() - pos_) {
-          return Error(StatusCode::kDataLoss, "FRAME of " + std::to_string(n) + " bytes exceeds the input");
+          return Error(StatusCode::kDataLoss,
+                       "FRAME of " + std::to_string(n) + " bytes exceeds the input");
         }
         return Status::Ok();
       }
-      case '(':  // MARK
+      case kMark:
         if (static_cast<int64_t>(marks_.size()) >= limits_.max_marks) {
           return Bad("more than " + std::to_string(limits_.max_marks) + " nested MARKs");
         }
         marks_.push_back(stack_.size());
         return Status::Ok();
-      case '0':  // POP (pops the mark itself when the frame is empty, as Python does)
+      case kPop:
         if (stack_.size() > FrameBase()) {
           stack_.pop_back();
         } else if (!marks_.empty()) {
@@ -836,161 +976,174 @@ class Unpickler {
           return Bad("stack underflow");
         }
         return Status::Ok();
-      case '1': return PopMark().status();  // POP_MARK
-      case '2': {  // DUP
+      case kPopMark:
+        return PopMark().status();
+      case kDup: {
         LASTCOT_ASSIGN_OR_RETURN(Value * v, Top());
         return Push(v);
       }
-      case 'N': return Push(none_);
-      case 0x88: return Push(true_);
-      case 0x89: return Push(false_);
-      case 'I': {
+      case kNone:
+        return Push(none_);
+      case kNewTrue:
+        return Push(true_);
+      case kNewFalse:
+        return Push(false_);
+      case kInt: {
         LASTCOT_ASSIGN_OR_RETURN(std::string_view line, ReadLine("INT"));
         return PushTextInt(line, false);
       }
-      case 'L': {
+      case kLong: {
         LASTCOT_ASSIGN_OR_RETURN(std::string_view line, ReadLine("LONG"));
         return PushTextInt(line, true);
       }
-      case 'J': {
+      case kBinInt: {
         LASTCOT_ASSIGN_OR_RETURN(uint64_t v, ReadUint(4, "BININT"));
         return PushInt(SignExtend(v, 4));
       }
-      case 'K': {
+      case kBinInt1: {
         LASTCOT_ASSIGN_OR_RETURN(uint64_t v, ReadUint(1, "BININT1"));
         return PushInt(static_cast<int64_t>(v));
       }
-      case 'M': {
+      case kBinInt2: {
         LASTCOT_ASSIGN_OR_RETURN(uint64_t v, ReadUint(2, "BININT2"));
         return PushInt(static_cast<int64_t>(v));
       }
-      case 0x8a: {
+      case kLong1: {
         LASTCOT_ASSIGN_OR_RETURN(std::string_view b, ReadCounted(1, false, "LONG1"));
         return PushLong(b);
       }
-      case 0x8b: {
+      case kLong4: {
         LASTCOT_ASSIGN_OR_RETURN(std::string_view b, ReadCounted(4, true, "LONG4"));
         return PushLong(b);
       }
-      case 'F': {
+      case kFloat: {
         LASTCOT_ASSIGN_OR_RETURN(std::string_view line, ReadLine("FLOAT"));
         return PushTextFloat(line);
       }
-      case 'G': {
+      case kBinFloat: {
         LASTCOT_ASSIGN_OR_RETURN(std::string_view b, Take(8, "BINFLOAT"));
         const uint64_t bits = LoadUint(b.data(), 8, true);
         double d;
         std::memcpy(&d, &bits, 8);
         return PushFloat(d);
       }
-      case 'X': {
+      case kBinUnicode: {
         LASTCOT_ASSIGN_OR_RETURN(std::string_view s, ReadCounted(4, false, "BINUNICODE"));
         return PushText(Kind::kString, std::string(s));
       }
-      case 0x8c: {
+      case kShortBinUnicode: {
         LASTCOT_ASSIGN_OR_RETURN(std::string_view s, ReadCounted(1, false, "SHORT_BINUNICODE"));
         return PushText(Kind::kString, std::string(s));
       }
-      case 0x8d: {
+      case kBinUnicode8: {
         LASTCOT_ASSIGN_OR_RETURN(std::string_view s, ReadCounted(8, false, "BINUNICODE8"));
         return PushText(Kind::kString, std::string(s));
       }
-      case 'V': {
+      case kUnicode: {
         LASTCOT_ASSIGN_OR_RETURN(std::string_view line, ReadLine("UNICODE"));
         std::string text;
         if (!DecodeRawUnicodeEscape(line, &text)) return Bad("bad escape in UNICODE");
         LASTCOT_RETURN_IF_ERROR(Charge(text.size()));
         return PushText(Kind::kString, std::move(text));
       }
-      case 'T':
-      case 'U': {  // BINSTRING / SHORT_BINSTRING: py2 str, decoded as latin1 like encoding='latin1'
+      case kBinString:
+      case kShortBinString: {  // py2 str, decoded as latin1 like encoding='latin1'
         LASTCOT_ASSIGN_OR_RETURN(std::string_view s,
-                                 op == 'T' ? ReadCounted(4, true, "BINSTRING")
-                                           : ReadCounted(1, false, "SHORT_BINSTRING"));
+                                 op == kBinString ? ReadCounted(4, true, "BINSTRING")
+                                                  : ReadCounted(1, false, "SHORT_BINSTRING"));
         std::string text = Latin1ToUtf8(s);
         LASTCOT_RETURN_IF_ERROR(Charge(text.size()));
         return PushText(Kind::kString, std::move(text));
       }
-      case 'B': {
+      case kBinBytes: {
         LASTCOT_ASSIGN_OR_RETURN(std::string_view s, ReadCounted(4, false, "BINBYTES"));
         return PushText(Kind::kBytes, std::string(s));
       }
-      case 'C': {
+      case kShortBinBytes: {
         LASTCOT_ASSIGN_OR_RETURN(std::string_view s, ReadCounted(1, false, "SHORT_BINBYTES"));
         return PushText(Kind::kBytes, std::string(s));
       }
-      case 0x8e:
-      case 0x96: {  // BINBYTES8, BYTEARRAY8
+      case kBinBytes8:
+      case kByteArray8: {
         LASTCOT_ASSIGN_OR_RETURN(std::string_view s, ReadCounted(8, false, "BINBYTES8"));
         return PushText(Kind::kBytes, std::string(s));
       }
-      case 0x97: return Bad("out-of-band buffers (NEXT_BUFFER) are not supported");
-      case 0x98: return Top().status();  // READONLY_BUFFER: a flag we do not keep
-      case ')': return PushNew(Kind::kTuple).status();
-      case 0x85: return PushTupleOf(1);
-      case 0x86: return PushTupleOf(2);
-      case 0x87: return PushTupleOf(3);
-      case 't': {
+      case kNextBuffer:
+        return Bad("out-of-band buffers (NEXT_BUFFER) are not supported");
+      case kReadonlyBuffer:
+        return Top().status();  // a flag we do not keep
+      case kEmptyTuple:
+        return PushNew(Kind::kTuple).status();
+      case kTuple1:
+        return PushTupleOf(1);
+      case kTuple2:
+        return PushTupleOf(2);
+      case kTuple3:
+        return PushTupleOf(3);
+      case kTuple: {
         LASTCOT_ASSIGN_OR_RETURN(auto items, PopMark());
         return PushSequence(Kind::kTuple, std::move(items));
       }
-      case ']': return PushNew(Kind::kList).status();
-      case 'l': {
+      case kEmptyList:
+        return PushNew(Kind::kList).status();
+      case kList: {
         LASTCOT_ASSIGN_OR_RETURN(auto items, PopMark());
         return PushSequence(Kind::kList, std::move(items));
       }
-      case 'a': {
+      case kAppend: {
         LASTCOT_ASSIGN_OR_RETURN(Value * v, Pop());
         LASTCOT_ASSIGN_OR_RETURN(Value * list, TopKind(Kind::kList, "APPEND"));
         list->items.push_back(v);
         return Status::Ok();
       }
-      case 'e': {
+      case kAppends: {
         LASTCOT_ASSIGN_OR_RETURN(auto items, PopMark());
         LASTCOT_ASSIGN_OR_RETURN(Value * list, TopKind(Kind::kList, "APPENDS"));
         list->items.insert(list->items.end(), items.begin(), items.end());
         return Status::Ok();
       }
-      case '}': return PushNew(Kind::kDict).status();
-      case 'd': {
+      case kEmptyDict:
+        return PushNew(Kind::kDict).status();
+      case kDict: {
         LASTCOT_ASSIGN_OR_RETURN(auto kv, PopMark());
         LASTCOT_ASSIGN_OR_RETURN(Value * dict, PushNew(Kind::kDict));
         return AddPairs(dict, kv);
       }
-      case 's': {
+      case kSetItem: {
         LASTCOT_ASSIGN_OR_RETURN(Value * v, Pop());
         LASTCOT_ASSIGN_OR_RETURN(Value * k, Pop());
         LASTCOT_ASSIGN_OR_RETURN(Value * dict, TopKind(Kind::kDict, "SETITEM"));
         dict->entries.emplace_back(k, v);
         return Status::Ok();
       }
-      case 'u': {
+      case kSetItems: {
         LASTCOT_ASSIGN_OR_RETURN(auto kv, PopMark());
         LASTCOT_ASSIGN_OR_RETURN(Value * dict, TopKind(Kind::kDict, "SETITEMS"));
         return AddPairs(dict, kv);
       }
-      case 0x8f: return PushNew(Kind::kSet).status();
-      case 0x90: {  // ADDITEMS
+      case kEmptySet:
+        return PushNew(Kind::kSet).status();
+      case kAddItems: {
         LASTCOT_ASSIGN_OR_RETURN(auto items, PopMark());
         LASTCOT_ASSIGN_OR_RETURN(Value * set, TopKind(Kind::kSet, "ADDITEMS"));
         set->items.insert(set->items.end(), items.begin(), items.end());
         return Status::Ok();
       }
-      case 0x91: {  // FROZENSET
+      case kFrozenSet: {
         LASTCOT_ASSIGN_OR_RETURN(auto items, PopMark());
         return PushSequence(Kind::kSet, std::move(items));
       }
-      case 'c': {
+      case kGlobal: {
         LASTCOT_ASSIGN_OR_RETURN(std::string_view module, ReadLine("GLOBAL"));
         LASTCOT_ASSIGN_OR_RETURN(std::string_view name, ReadLine("GLOBAL"));
         return PushGlobal(module, name);
       }
-      case 0x93: {  // STACK_GLOBAL
+      case kStackGlobal: {
         LASTCOT_ASSIGN_OR_RETURN(Value * name, PopKind(Kind::kString, "STACK_GLOBAL name"));
         LASTCOT_ASSIGN_OR_RETURN(Value * module, PopKind(Kind::kString, "STACK_GLOBAL module"));
         return PushGlobal(module->text, name->text);
       }
-      case 'i': {  // INST: module\nname\n, arguments since MARK
+      case kInst: {  // module\nname\n, arguments since MARK
         LASTCOT_ASSIGN_OR_RETURN(std::string_view module, ReadLine("INST"));
         LASTCOT_ASSIGN_OR_RETURN(std::string_view name, ReadLine("INST"));
         LASTCOT_RETURN_IF_ERROR(PushGlobal(module, name));
@@ -998,65 +1151,71 @@ class Unpickler {
         LASTCOT_ASSIGN_OR_RETURN(auto items, PopMark());
         return CallWithItems(cls, std::move(items));
       }
-      case 'o': {  // OBJ: MARK cls args... OBJ
+      case kObj: {  // MARK cls args... OBJ
         LASTCOT_ASSIGN_OR_RETURN(auto items, PopMark());
         if (items.empty() || items[0]->kind != Kind::kGlobal) return Bad("OBJ without a class");
         const Value* cls = items[0];
         items.erase(items.begin());
         return CallWithItems(cls, std::move(items));
       }
-      case 'R': {  // REDUCE
+      case kReduce: {
         LASTCOT_ASSIGN_OR_RETURN(Value * args, PopKind(Kind::kTuple, "REDUCE arguments"));
         LASTCOT_ASSIGN_OR_RETURN(Value * fn, PopKind(Kind::kGlobal, "REDUCE callable"));
         LASTCOT_ASSIGN_OR_RETURN(Value * v, Call(fn, args));
         return Push(v);
       }
-      case 0x81: {  // NEWOBJ
+      case kNewObj: {
         LASTCOT_ASSIGN_OR_RETURN(Value * args, PopKind(Kind::kTuple, "NEWOBJ arguments"));
         LASTCOT_ASSIGN_OR_RETURN(Value * cls, PopKind(Kind::kGlobal, "NEWOBJ class"));
         LASTCOT_ASSIGN_OR_RETURN(Value * v, NewObject(cls, args));
         return Push(v);
       }
-      case 0x92: {  // NEWOBJ_EX
-        LASTCOT_ASSIGN_OR_RETURN(Value * kwargs, PopKind(Kind::kDict, "NEWOBJ_EX keyword arguments"));
+      case kNewObjEx: {
+        LASTCOT_ASSIGN_OR_RETURN(Value * kwargs,
+                                 PopKind(Kind::kDict, "NEWOBJ_EX keyword arguments"));
         LASTCOT_ASSIGN_OR_RETURN(Value * args, PopKind(Kind::kTuple, "NEWOBJ_EX arguments"));
         LASTCOT_ASSIGN_OR_RETURN(Value * cls, PopKind(Kind::kGlobal, "NEWOBJ_EX class"));
         if (!kwargs->entries.empty()) return Bad("NEWOBJ_EX keyword arguments are not supported");
         LASTCOT_ASSIGN_OR_RETURN(Value * v, NewObject(cls, args));
         return Push(v);
       }
-      case 'b': return Build();
-      case 'p': {
+      case kBuild:
+        return Build();
+      case kPut: {
         LASTCOT_ASSIGN_OR_RETURN(uint64_t i, LineIndex("PUT"));
         return MemoPut(i);
       }
-      case 'q': {
+      case kBinPut: {
         LASTCOT_ASSIGN_OR_RETURN(uint64_t i, ReadUint(1, "BINPUT"));
         return MemoPut(i);
       }
-      case 'r': {
+      case kLongBinPut: {
         LASTCOT_ASSIGN_OR_RETURN(uint64_t i, ReadUint(4, "LONG_BINPUT"));
         return MemoPut(i);
       }
-      case 0x94: return MemoPut(memo_.size());  // MEMOIZE
-      case 'g': {
+      case kMemoize:
+        return MemoPut(memo_.size());
+      case kGet: {
         LASTCOT_ASSIGN_OR_RETURN(uint64_t i, LineIndex("GET"));
         return MemoGet(i);
       }
-      case 'h': {
+      case kBinGet: {
         LASTCOT_ASSIGN_OR_RETURN(uint64_t i, ReadUint(1, "BINGET"));
         return MemoGet(i);
       }
-      case 'j': {
+      case kLongBinGet: {
         LASTCOT_ASSIGN_OR_RETURN(uint64_t i, ReadUint(4, "LONG_BINGET"));
         return MemoGet(i);
       }
-      case 'S': return Bad("opcode STRING (protocol 0 py2 str) is not supported");
-      case 'P':
-      case 'Q': return Bad("persistent ids are not supported");
-      case 0x82:
-      case 0x83:
-      case 0x84: return Bad("copyreg extension codes are not supported");
+      case kString:
+        return Bad("opcode STRING (protocol 0 py2 str) is not supported");
+      case kPersId:
+      case kBinPersId:
+        return Bad("persistent ids are not supported");
+      case kExt1:
+      case kExt2:
+      case kExt4:
+        return Bad("copyreg extension codes are not supported");
       default: {
         char hex[8];
         std::snprintf(hex, sizeof hex, "0x%02x", op);
@@ -1076,7 +1235,7 @@ class Unpickler {
   // recursion every consumer writes loop or overflow. One iterative pass over the result rejects
   // them, so the returned graph is a DAG of bounded depth.
   Status CheckGraph(const Value* root) {
-    op_pos_ = pos_ - 1;  // errors here point at STOP
+    op_pos_ = pos_ - 1;                            // errors here point at STOP
     std::unordered_map<const Value*, int> height;  // 0 while on the current path
     struct Frame {
       const Value* v;

@@ -40,18 +40,18 @@ namespace lastcot::pickle {
 enum class Kind {
   kNone,
   kBool,
-  kInt,      // fits int64 (a larger Python int is an error)
+  kInt,  // fits int64 (a larger Python int is an error)
   kFloat,
-  kString,   // UTF-8
-  kBytes,    // bytes and bytearray
+  kString,  // UTF-8
+  kBytes,   // bytes and bytearray
   kList,
   kTuple,
-  kSet,      // set and frozenset, in pickled order
-  kDict,     // ordered (key, value) pairs as pickled
-  kObject,   // an allowlisted class instance: class_name, args, state
+  kSet,     // set and frozenset, in pickled order
+  kDict,    // ordered (key, value) pairs as pickled
+  kObject,  // an allowlisted class instance: class_name, args, state
   kNdArray,
-  kDtype,    // a numpy dtype appearing as a value of its own
-  kGlobal,   // an allowlisted class or function referenced as a value (e.g. numpy.ndarray)
+  kDtype,   // a numpy dtype appearing as a value of its own
+  kGlobal,  // an allowlisted class or function referenced as a value (e.g. numpy.ndarray)
 };
 const char* KindName(Kind kind);
 
@@ -84,21 +84,23 @@ struct NdArray {
 // most Limits::max_depth deep, so plain recursion over it terminates.
 struct Value {
   Kind kind = Kind::kNone;
-  bool boolean = false;     // kBool
-  int64_t integer = 0;      // kInt
-  double number = 0.0;      // kFloat
-  std::string text;         // kString, kBytes; kObject / kGlobal: "module.name"
-  std::vector<const Value*> items;                           // kList, kTuple, kSet
+  bool boolean = false;             // kBool
+  int64_t integer = 0;              // kInt
+  double number = 0.0;              // kFloat
+  std::string text;                 // kString, kBytes; kObject / kGlobal: "module.name"
+  std::vector<const Value*> items;  // kList, kTuple, kSet
   std::vector<std::pair<const Value*, const Value*>> entries;  // kDict
-  const Value* args = nullptr;   // kObject: the constructor arguments (a tuple)
-  const Value* state = nullptr;  // kObject: what BUILD set (usually a dict); nullptr when none
+  const Value* args = nullptr;     // kObject: the constructor arguments (a tuple)
+  const Value* state = nullptr;    // kObject: what BUILD set (usually a dict); nullptr when none
   std::unique_ptr<NdArray> array;  // kNdArray
   Dtype dtype;                     // kDtype
 
   // Dict lookup by string key; on a kObject it looks in the state dict (an object's attributes).
   // With duplicate keys the last one wins, as in Python. nullptr when absent or not a mapping.
   const Value* Find(std::string_view key) const;
-  bool is_number() const { return kind == Kind::kBool || kind == Kind::kInt || kind == Kind::kFloat; }
+  bool is_number() const {
+    return kind == Kind::kBool || kind == Kind::kInt || kind == Kind::kFloat;
+  }
   double AsDouble() const;  // bool, int or float as a double; 0 for anything else
 };
 

@@ -1,5 +1,6 @@
 #include "formats/pickle/unpickler.h"
 
+#include <gtest/gtest.h>
 #include <unistd.h>
 
 #include <cstdio>
@@ -7,11 +8,9 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <random>
 #include <string>
-
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
 
 #include "formats/pickle/testdata/embedded_pickles.h"
 
@@ -60,15 +59,24 @@ json Tag(const Value& v) {
     return a;
   };
   switch (v.kind) {
-    case Kind::kNone: return {"none"};
-    case Kind::kBool: return {"bool", v.boolean};
-    case Kind::kInt: return {"int", std::to_string(v.integer)};
-    case Kind::kFloat: return {"float", FloatBits(v.number)};
-    case Kind::kString: return {"str", v.text};
-    case Kind::kBytes: return {"bytes", ToHex(v.text)};
-    case Kind::kList: return {"list", tags(v.items)};
-    case Kind::kTuple: return {"tuple", tags(v.items)};
-    case Kind::kSet: return {"set", tags(v.items)};
+    case Kind::kNone:
+      return {"none"};
+    case Kind::kBool:
+      return {"bool", v.boolean};
+    case Kind::kInt:
+      return {"int", std::to_string(v.integer)};
+    case Kind::kFloat:
+      return {"float", FloatBits(v.number)};
+    case Kind::kString:
+      return {"str", v.text};
+    case Kind::kBytes:
+      return {"bytes", ToHex(v.text)};
+    case Kind::kList:
+      return {"list", tags(v.items)};
+    case Kind::kTuple:
+      return {"tuple", tags(v.items)};
+    case Kind::kSet:
+      return {"set", tags(v.items)};
     case Kind::kDict: {
       json a = json::array();
       for (const auto& [k, val] : v.entries) a.push_back(json::array({Tag(*k), Tag(*val)}));
@@ -81,8 +89,10 @@ json Tag(const Value& v) {
       return {"ndarray", a.dtype.str(), a.shape,
               a.dtype.kind == 'O' ? tags(a.objects) : json(ToHex(a.data))};
     }
-    case Kind::kDtype: return {"dtype", v.dtype.str()};
-    case Kind::kGlobal: return {"global", v.text};
+    case Kind::kDtype:
+      return {"dtype", v.dtype.str()};
+    case Kind::kGlobal:
+      return {"global", v.text};
   }
   return {"?"};
 }
@@ -93,7 +103,8 @@ std::string FirstDiff(const json& a, const json& b, const std::string& path = "$
     for (size_t i = 0; i < std::min(a.size(), b.size()); ++i) {
       if (a[i] != b[i]) return FirstDiff(a[i], b[i], path + "[" + std::to_string(i) + "]");
     }
-    if (a.size() != b.size()) return path + ": sizes " + std::to_string(a.size()) + " vs " + std::to_string(b.size());
+    if (a.size() != b.size())
+      return path + ": sizes " + std::to_string(a.size()) + " vs " + std::to_string(b.size());
     return "";
   }
   if (a != b) return path + ": " + a.dump().substr(0, 300) + " vs " + b.dump().substr(0, 300);
@@ -130,8 +141,8 @@ class PythonFixtureTest : public ::testing::Test {
       return;
     }
     dir_ = (fs::temp_directory_path() / ("lastcot_unpickler_" + std::to_string(getpid()))).string();
-    const std::string cmd = "/usr/bin/python3 " LASTCOT_SOURCE_DIR
-                            "/formats/pickle/testdata/make_fixtures.py " + dir_;
+    const std::string cmd =
+        "/usr/bin/python3 " LASTCOT_SOURCE_DIR "/formats/pickle/testdata/make_fixtures.py " + dir_;
     generated_ = std::system(cmd.c_str()) == 0;
   }
   static void TearDownTestSuite() {
@@ -190,7 +201,8 @@ TEST_F(PythonFixtureTest, ArraysAndScalarsHaveTypedValues) {
     for (int i = 0; i < 24; ++i) ASSERT_EQ(f3d[i], i);
 
     const Value* f2 = root.Find("f2");
-    EXPECT_EQ(f2->array->ToDoubles().value(), (std::vector<double>{0.5, -2.0, 65504.0, 5.960464477539063e-08}));
+    EXPECT_EQ(f2->array->ToDoubles().value(),
+              (std::vector<double>{0.5, -2.0, 65504.0, 5.960464477539063e-08}));
 
     const auto& scalars = root.Find("scalars")->items;
     EXPECT_EQ(scalars[0]->kind, Kind::kFloat);
@@ -269,14 +281,22 @@ std::string Le32(uint32_t v) { return std::string(reinterpret_cast<const char*>(
 // A uint8 numpy array pickle (protocol 3 opcodes) of `count` elements whose data is produced by
 // `data_op` (an opcode pushing bytes), as numpy writes it.
 std::string U8ArrayPickle(uint32_t count, const std::string& data_op) {
-  return "cnumpy.core.multiarray\n_reconstruct\ncnumpy\nndarray\nK\x00\x85"s + "C\x01" "b\x87R" +
-         "(K\x01J" + Le32(count) + "\x85" "cnumpy\ndtype\nX\x02\x00\x00\x00u1\x89\x88\x87R"s +
-         "(K\x03X\x01\x00\x00\x00|NNNJ\xff\xff\xff\xffJ\xff\xff\xff\xffK\x00tb\x89"s + data_op + "tb";
+  return "cnumpy.core.multiarray\n_reconstruct\ncnumpy\nndarray\nK\x00\x85"s +
+         "C\x01"
+         "b\x87R" +
+         "(K\x01J" + Le32(count) +
+         "\x85"
+         "cnumpy\ndtype\nX\x02\x00\x00\x00u1\x89\x88\x87R"s +
+         "(K\x03X\x01\x00\x00\x00|NNNJ\xff\xff\xff\xffJ\xff\xff\xff\xffK\x00tb\x89"s + data_op +
+         "tb";
 }
 
 TEST(UnpicklerSafety, OsSystemIsRejectedNamingIt) {
   // What pickle.dumps writes for an object whose __reduce__ returns (os.system, ('echo hi',)).
-  const std::string evil = "\x80\x02" "cos\nsystem\nq\x00X\x07\x00\x00\x00" "echo hiq\x01\x85q\x02Rq\x03."s;
+  const std::string evil =
+      "\x80\x02"
+      "cos\nsystem\nq\x00X\x07\x00\x00\x00"
+      "echo hiq\x01\x85q\x02Rq\x03."s;
   Status st = UnpickleStatus(evil);
   EXPECT_EQ(st.code(), StatusCode::kInvalidData);
   EXPECT_EQ(st.message(), "pickle byte 2: forbidden pickle global 'os.system'");
@@ -287,38 +307,56 @@ TEST(UnpicklerSafety, OsSystemIsRejectedNamingIt) {
 
 TEST(UnpicklerSafety, BuiltinsEvalIsRejectedNamingIt) {
   // Protocol 4 STACK_GLOBAL form; the STACK_GLOBAL opcode is byte 20.
-  const std::string evil = "\x80\x04\x8c\x08" "builtins\x94\x8c\x04" "eval\x94\x93\x8c\x03" "1+1\x94\x85R."s;
+  const std::string evil =
+      "\x80\x04\x8c\x08"
+      "builtins\x94\x8c\x04"
+      "eval\x94\x93\x8c\x03"
+      "1+1\x94\x85R."s;
   Status st = UnpickleStatus(evil);
   EXPECT_EQ(st.code(), StatusCode::kInvalidData);
   EXPECT_EQ(st.message(), "pickle byte 20: forbidden pickle global 'builtins.eval'");
   // Protocol 2 GLOBAL with the Python 2 module name.
-  st = UnpickleStatus("\x80\x02" "c__builtin__\neval\n."s);
+  st = UnpickleStatus(
+      "\x80\x02"
+      "c__builtin__\neval\n."s);
   EXPECT_EQ(st.message(), "pickle byte 2: forbidden pickle global '__builtin__.eval'");
 }
 
 TEST(UnpicklerSafety, LengthsBeyondTheInputAreErrorsNotAllocations) {
   // BINUNICODE8 / BINBYTES8 / BYTEARRAY8 claiming 2^63 bytes.
   for (const char* op : {"\x8d", "\x8e", "\x96"}) {
-    Status st = UnpickleStatus("\x80\x05"s + op + "\x00\x00\x00\x00\x00\x00\x00\x80" "ab."s);
+    Status st = UnpickleStatus("\x80\x05"s + op +
+                               "\x00\x00\x00\x00\x00\x00\x00\x80"
+                               "ab."s);
     EXPECT_EQ(st.code(), StatusCode::kDataLoss);
     const std::string name = op[0] == '\x8d' ? "BINUNICODE8" : "BINBYTES8";
     EXPECT_EQ(st.message(),
               "pickle byte 2: " + name + " needs 9223372036854775808 bytes but only 3 are left");
   }
-  EXPECT_EQ(UnpickleStatus("B\xff\xff\xff\xff" "ab."s).code(), StatusCode::kDataLoss);
-  EXPECT_EQ(UnpickleStatus("\x8b\xff\xff\xff\xff."s).code(), StatusCode::kInvalidData);  // LONG4 < 0
-  EXPECT_EQ(UnpickleStatus("\x95\xff\xff\x00\x00\x00\x00\x00\x00N."s).code(), StatusCode::kDataLoss);
+  EXPECT_EQ(UnpickleStatus("B\xff\xff\xff\xff"
+                           "ab."s)
+                .code(),
+            StatusCode::kDataLoss);
+  EXPECT_EQ(UnpickleStatus("\x8b\xff\xff\xff\xff."s).code(),
+            StatusCode::kInvalidData);  // LONG4 < 0
+  EXPECT_EQ(UnpickleStatus("\x95\xff\xff\x00\x00\x00\x00\x00\x00N."s).code(),
+            StatusCode::kDataLoss);
   // An array shape promising more elements than its data holds.
-  Status st = UnpickleStatus(U8ArrayPickle(1u << 30, "C\x03" "abc") + ".");
+  Status st = UnpickleStatus(U8ArrayPickle(1u << 30,
+                                           "C\x03"
+                                           "abc") +
+                             ".");
   EXPECT_EQ(st.code(), StatusCode::kInvalidData);
   EXPECT_NE(st.message().find("array of 1073741824 x |u1 does not match its 3 data bytes"),
-            std::string::npos) << st.message();
+            std::string::npos)
+      << st.message();
 }
 
 TEST(UnpicklerSafety, LimitsAreEnforced) {
   Limits small;
   small.max_memo_entries = 2;
-  EXPECT_NE(UnpickleStatus("Nq\x00q\x01q\x02."s, small).message().find("memo entries"), std::string::npos);
+  EXPECT_NE(UnpickleStatus("Nq\x00q\x01q\x02."s, small).message().find("memo entries"),
+            std::string::npos);
   small = Limits();
   small.max_stack = 3;
   EXPECT_NE(UnpickleStatus("NNNN.", small).message().find("on the stack"), std::string::npos);
@@ -327,7 +365,8 @@ TEST(UnpicklerSafety, LimitsAreEnforced) {
   EXPECT_NE(UnpickleStatus("(((.", small).message().find("nested MARKs"), std::string::npos);
   small = Limits();
   small.max_nodes = 10;
-  EXPECT_NE(UnpickleStatus(std::string(20, ']') + ".", small).message().find("values"), std::string::npos);
+  EXPECT_NE(UnpickleStatus(std::string(20, ']') + ".", small).message().find("values"),
+            std::string::npos);
 
   // Nesting: 200 tuples deep is fine, 300 is not (default max_depth 256).
   EXPECT_TRUE(UnpickleStatus("N" + std::string(200, '\x85') + ".").ok());
@@ -343,7 +382,11 @@ TEST(UnpicklerSafety, LimitsAreEnforced) {
   EXPECT_NE(UnpickleStatus(chain).message().find("nested deeper"), std::string::npos);
 
   // A list containing itself.
-  EXPECT_NE(UnpickleStatus("]q\x00h\x00" "a."s).message().find("reference cycle"), std::string::npos);
+  EXPECT_NE(UnpickleStatus("]q\x00h\x00"
+                           "a."s)
+                .message()
+                .find("reference cycle"),
+            std::string::npos);
 
   // 2^100 paths through 100 shared levels: checked in linear time, and accepted.
   std::string dag = "N";
@@ -353,7 +396,12 @@ TEST(UnpicklerSafety, LimitsAreEnforced) {
 
 TEST(UnpicklerSafety, ExpansionIsBounded) {
   // One 64 KiB bytes object (memo 0) used as the data of one array: fine; of 1000 arrays: refused.
-  std::string p = "\x80\x03" "B"s + Le32(65536) + std::string(65536, 'x') + "q\x00" "0"s;
+  std::string p =
+      "\x80\x03"
+      "B"s +
+      Le32(65536) + std::string(65536, 'x') +
+      "q\x00"
+      "0"s;
   Result<Document> doc = Unpickle(p + U8ArrayPickle(65536, "h\x00"s) + ".");
   ASSERT_TRUE(doc.ok()) << doc.status().ToString();
   EXPECT_EQ(doc->root().array->size(), 65536);
@@ -365,7 +413,13 @@ TEST(UnpicklerSafety, ExpansionIsBounded) {
 
 TEST(UnpicklerSafety, StructuralErrorsAreReported) {
   EXPECT_NE(UnpickleStatus("a.").message().find("stack underflow"), std::string::npos);
-  EXPECT_NE(UnpickleStatus("(N" "0" "0" "a.").message().find("stack underflow"), std::string::npos);
+  EXPECT_NE(UnpickleStatus("(N"
+                           "0"
+                           "0"
+                           "a.")
+                .message()
+                .find("stack underflow"),
+            std::string::npos);
   EXPECT_NE(UnpickleStatus("Nh\x05.").message().find("memo key 5 is not set"), std::string::npos);
   EXPECT_NE(UnpickleStatus("NNa.").message().find("APPEND on a None"), std::string::npos);
   EXPECT_NE(UnpickleStatus("\x97.").message().find("out-of-band"), std::string::npos);
@@ -375,16 +429,27 @@ TEST(UnpicklerSafety, StructuralErrorsAreReported) {
             std::string::npos);  // bytes(5) would allocate: refused
   EXPECT_EQ(UnpickleStatus("N").code(), StatusCode::kDataLoss);
   // An integer beyond 64 bits (2**64 as LONG1).
-  EXPECT_NE(UnpickleStatus("\x8a\x09\x00\x00\x00\x00\x00\x00\x00\x00\x01."s).message().find("64 bits"),
-            std::string::npos);
+  EXPECT_NE(
+      UnpickleStatus("\x8a\x09\x00\x00\x00\x00\x00\x00\x00\x00\x01."s).message().find("64 bits"),
+      std::string::npos);
   // Protocol 0 text opcodes.
   Result<Document> doc = Unpickle("(I7\nL-12L\nF2.5\nI01\nV\\u00e9x\nt.");
   ASSERT_TRUE(doc.ok()) << doc.status().ToString();
-  const json want = json::array({"tuple", json::array({json::array({"int", "7"}), json::array({"int", "-12"}),
-                                                       json::array({"float", FloatBits(2.5)}),
-                                                       json::array({"bool", true}),
-                                                       json::array({"str", "\xc3\xa9x"})})});
+  const json want = json::array(
+      {"tuple", json::array({json::array({"int", "7"}), json::array({"int", "-12"}),
+                             json::array({"float", FloatBits(2.5)}), json::array({"bool", true}),
+                             json::array({"str", "\xc3\xa9x"})})});
   EXPECT_EQ(Tag(doc->root()), want);
+}
+
+TEST(UnpicklerSafety, EveryTruncationOfEmbeddedPicklesIsDataLoss) {
+  for (const char* hex : {testdata::kNumpyP2, testdata::kNumpyP5, testdata::kDemoP3}) {
+    const std::string full = FromHex(hex);
+    for (size_t n = 0; n < full.size(); ++n) {
+      Status st = UnpickleStatus(std::string_view(full).substr(0, n));
+      ASSERT_EQ(st.code(), StatusCode::kDataLoss) << n << ": " << st.ToString();
+    }
+  }
 }
 
 // ---- random mutations of real pickles: errors, never crashes or hangs ----
@@ -393,8 +458,10 @@ void MutationLoop(const std::string& base, int iterations, uint64_t seed) {
   ASSERT_TRUE(UnpickleStatus(base).ok());
   std::mt19937_64 rng(seed);  // fixed seed: the same mutations on every run
   auto pick = [&](uint64_t n) { return n == 0 ? 0 : rng() % n; };
-  const char kInteresting[][4] = {{'\xff', '\xff', '\xff', '\xff'}, {'\xff', '\xff', '\xff', '\x7f'},
-                                  {'\x00', '\x00', '\x00', '\x00'}, {'\x00', '\x00', '\x00', '\x80'}};
+  const char kInteresting[][4] = {{'\xff', '\xff', '\xff', '\xff'},
+                                  {'\xff', '\xff', '\xff', '\x7f'},
+                                  {'\x00', '\x00', '\x00', '\x00'},
+                                  {'\x00', '\x00', '\x00', '\x80'}};
   int ok = 0;
   for (int it = 0; it < iterations; ++it) {
     std::string s = base;
@@ -402,12 +469,24 @@ void MutationLoop(const std::string& base, int iterations, uint64_t seed) {
     for (int e = 0; e < edits && !s.empty(); ++e) {
       const size_t at = pick(s.size());
       switch (pick(6)) {
-        case 0: s[at] = static_cast<char>(s[at] ^ (1 << pick(8))); break;
-        case 1: s[at] = static_cast<char>(pick(256)); break;
-        case 2: s.insert(at, 1, static_cast<char>(pick(256))); break;
-        case 3: s.erase(at, 1 + pick(8)); break;
-        case 4: s.replace(at, 4, kInteresting[pick(4)], 4); break;
-        case 5: s.resize(at); break;
+        case 0:
+          s[at] = static_cast<char>(s[at] ^ (1 << pick(8)));
+          break;
+        case 1:
+          s[at] = static_cast<char>(pick(256));
+          break;
+        case 2:
+          s.insert(at, 1, static_cast<char>(pick(256)));
+          break;
+        case 3:
+          s.erase(at, 1 + pick(8));
+          break;
+        case 4:
+          s.replace(at, 4, kInteresting[pick(4)], 4);
+          break;
+        case 5:
+          s.resize(at);
+          break;
       }
     }
     Result<Document> doc = Unpickle(s);

@@ -4,12 +4,11 @@
 #include <cmath>
 #include <filesystem>
 #include <memory>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
 #include <set>
 #include <string_view>
 #include <utility>
-
-#include <opencv2/core.hpp>
-#include <opencv2/imgcodecs.hpp>
 
 #include "formats/pickle/unpickler.h"
 #include "pipeline/files.h"
@@ -28,7 +27,8 @@ constexpr double kDepthScale = 16777215.0;  // 2^24 - 1
 
 // ---- layout ----
 
-// Numbers in "variation12" / "episode3" / "7.png"; nullopt when `name` is not prefix + digits + suffix.
+// Numbers in "variation12" / "episode3" / "7.png"; nullopt when `name` is not prefix + digits +
+// suffix.
 std::optional<int64_t> NumberIn(std::string_view name, std::string_view prefix,
                                 std::string_view suffix = "") {
   if (name.size() <= prefix.size() + suffix.size() || name.substr(0, prefix.size()) != prefix ||
@@ -49,8 +49,8 @@ struct EpisodeRef {
   std::string task;
   int64_t variation = 0;
   int64_t episode = 0;
-  fs::path dir;       // the episode folder
-  fs::path var_dir;   // its variation folder (empty for a lone episode folder)
+  fs::path dir;      // the episode folder
+  fs::path var_dir;  // its variation folder (empty for a lone episode folder)
   std::string id() const {
     return task + "/variation" + std::to_string(variation) + "/episode" + std::to_string(episode);
   }
@@ -126,8 +126,9 @@ Result<std::vector<EpisodeRef>> ListEpisodes(const std::string& input) {
     }
   }
   if (out.empty()) {
-    return NotFound(input + ": no RLBench episodes (expected low_dim_obs.pkl, episodes/episode<N>/ "
-                            "or variation<N>/episodes/episode<N>/)");
+    return NotFound(input +
+                    ": no RLBench episodes (expected low_dim_obs.pkl, episodes/episode<N>/ "
+                    "or variation<N>/episodes/episode<N>/)");
   }
   return out;
 }
@@ -218,7 +219,8 @@ Status PngSize(const std::string& png, int32_t* width, int32_t* height) {
   if (!ReadBe32(png, 16, width) || !ReadBe32(png, 20, height) || *width == 0 || *height == 0) {
     return DataLoss("bad PNG header");
   }
-  if (png.compare(png.size() - 12, 12, kIend, 12) != 0) return DataLoss("PNG is truncated (no IEND)");
+  if (png.compare(png.size() - 12, 12, kIend, 12) != 0)
+    return DataLoss("PNG is truncated (no IEND)");
   return Status::Ok();
 }
 
@@ -234,7 +236,8 @@ class RlbenchReader : public EpisodeReader {
     std::set<std::string> files;
     for (const EpisodeRef& ref : refs) {
       std::error_code ec;
-      for (fs::recursive_directory_iterator it(ref.dir, ec), end; !ec && it != end; it.increment(ec)) {
+      for (fs::recursive_directory_iterator it(ref.dir, ec), end; !ec && it != end;
+           it.increment(ec)) {
         if (it->is_regular_file(ec)) files.insert(it->path().string());
       }
       if (ec) return IoError("cannot list " + ref.dir.string() + ": " + ec.message());
@@ -324,7 +327,8 @@ class RlbenchReader : public EpisodeReader {
       if (dir.empty() || !IsFile(path)) continue;
       Result<pickle::Document> doc = LoadPickle(path);
       if (!doc.ok()) {
-        return doc.status().WithContext(dir == ref.dir ? "variation_descriptions.pkl" : path.string());
+        return doc.status().WithContext(dir == ref.dir ? "variation_descriptions.pkl"
+                                                       : path.string());
       }
       const Value& root = doc->root();
       if (root.kind == Kind::kList && !root.items.empty() &&
@@ -347,15 +351,17 @@ class RlbenchReader : public EpisodeReader {
     ep->gripper_open.resize(n);
     for (int64_t i = 0; i < n; ++i) {
       Status st = [&]() -> Status {
-        LASTCOT_ASSIGN_OR_RETURN(std::vector<double> p, Numbers(obs[i]->Find("gripper_pose"), "gripper_pose", 7));
+        LASTCOT_ASSIGN_OR_RETURN(std::vector<double> p,
+                                 Numbers(obs[i]->Find("gripper_pose"), "gripper_pose", 7));
         std::copy(p.begin(), p.end(), pose[i].begin());
         if (p[3] == 0 && p[4] == 0 && p[5] == 0 && p[6] == 0) {
           return InvalidData("gripper_pose: the quaternion is zero");
         }
-        LASTCOT_ASSIGN_OR_RETURN(ep->gripper_open[i], Number(obs[i]->Find("gripper_open"), "gripper_open"));
+        LASTCOT_ASSIGN_OR_RETURN(ep->gripper_open[i],
+                                 Number(obs[i]->Find("gripper_open"), "gripper_open"));
         const size_t joints = i == 0 ? 0 : joints_vel[0].size();
-        LASTCOT_ASSIGN_OR_RETURN(joints_vel[i],
-                                 Numbers(obs[i]->Find("joint_velocities"), "joint_velocities", joints));
+        LASTCOT_ASSIGN_OR_RETURN(
+            joints_vel[i], Numbers(obs[i]->Find("joint_velocities"), "joint_velocities", joints));
         if (options_.state == "joint_positions") {
           LASTCOT_ASSIGN_OR_RETURN(joints_pos[i], Numbers(obs[i]->Find("joint_positions"),
                                                           "joint_positions", joints_vel[0].size()));
@@ -401,7 +407,8 @@ class RlbenchReader : public EpisodeReader {
 
     // LaST0's step action: translation delta to the next step, the next absolute orientation and
     // gripper; the last step stays where it is.
-    ep->action = NamedMatrix({"dx", "dy", "dz", "euler_x", "euler_y", "euler_z", "gripper_open"}, n);
+    ep->action =
+        NamedMatrix({"dx", "dy", "dz", "euler_x", "euler_y", "euler_z", "gripper_open"}, n);
     for (int64_t i = 0; i < n; ++i) {
       const int64_t next = std::min(i + 1, n - 1);
       double* r = ep->action.row(i);
@@ -417,8 +424,8 @@ class RlbenchReader : public EpisodeReader {
     return Status::Ok();
   }
 
-  Status ReadCamera(const fs::path& dir, const std::string& cam, const std::vector<const Value*>& obs,
-                    CameraStream* s) const {
+  Status ReadCamera(const fs::path& dir, const std::string& cam,
+                    const std::vector<const Value*>& obs, CameraStream* s) const {
     const int64_t n = static_cast<int64_t>(obs.size());
     s->name = cam;
     s->source_key = cam + "_rgb";
@@ -428,16 +435,19 @@ class RlbenchReader : public EpisodeReader {
       Status st = [&]() -> Status {
         // Camera parameters of this step (misc of the observation).
         const Value* misc = obs[i]->Find("misc");
-        if (misc == nullptr || misc->kind != Kind::kDict) return NotFound("low_dim_obs.pkl: no misc dict");
+        if (misc == nullptr || misc->kind != Kind::kDict)
+          return NotFound("low_dim_obs.pkl: no misc dict");
         auto key = [&](const char* what) { return cam + "_camera_" + what; };
         auto misc_error = [&](Status st2) { return st2.WithContext("low_dim_obs.pkl: misc"); };
         Result<double> near = Number(misc->Find(key("near")), "'" + key("near") + "'");
         if (!near.ok()) return misc_error(near.status());
         Result<double> far = Number(misc->Find(key("far")), "'" + key("far") + "'");
         if (!far.ok()) return misc_error(far.status());
-        Result<std::vector<double>> k = Numbers(misc->Find(key("intrinsics")), "'" + key("intrinsics") + "'", 9);
+        Result<std::vector<double>> k =
+            Numbers(misc->Find(key("intrinsics")), "'" + key("intrinsics") + "'", 9);
         if (!k.ok()) return misc_error(k.status());
-        Result<std::vector<double>> x = Numbers(misc->Find(key("extrinsics")), "'" + key("extrinsics") + "'", 16);
+        Result<std::vector<double>> x =
+            Numbers(misc->Find(key("extrinsics")), "'" + key("extrinsics") + "'", 16);
         if (!x.ok()) return misc_error(x.status());
         s->near_m.push_back(*near);
         s->far_m.push_back(*far);
@@ -459,7 +469,8 @@ class RlbenchReader : public EpisodeReader {
           LASTCOT_ASSIGN_OR_RETURN(std::string bytes, ReadPng(dir, depth_name));
           Result<cv::Mat> img = DecodePackedDepth(bytes);
           if (!img.ok()) return img.status().WithContext(depth_name);
-          LASTCOT_RETURN_IF_ERROR(SameSize(depth_name, img->cols, img->rows, &s->depth_width, &s->depth_height));
+          LASTCOT_RETURN_IF_ERROR(
+              SameSize(depth_name, img->cols, img->rows, &s->depth_width, &s->depth_height));
           s->depth_m.push_back(DepthMetres(*img, *near, *far));
         }
         return Status::Ok();
@@ -478,13 +489,15 @@ class RlbenchReader : public EpisodeReader {
     return bytes;
   }
 
-  static Status SameSize(const std::string& name, int32_t w, int32_t h, int32_t* width, int32_t* height) {
+  static Status SameSize(const std::string& name, int32_t w, int32_t h, int32_t* width,
+                         int32_t* height) {
     if (*width == 0) {
       *width = w;
       *height = h;
     } else if (w != *width || h != *height) {
       return InvalidData(name + ": " + std::to_string(w) + "x" + std::to_string(h) +
-                         ", earlier steps are " + std::to_string(*width) + "x" + std::to_string(*height));
+                         ", earlier steps are " + std::to_string(*width) + "x" +
+                         std::to_string(*height));
     }
     return Status::Ok();
   }
@@ -494,16 +507,17 @@ class RlbenchReader : public EpisodeReader {
     LASTCOT_RETURN_IF_ERROR(PngSize(bytes, &w, &h));
     cv::Mat img;
     try {
-      img = cv::imdecode(cv::Mat(1, static_cast<int>(bytes.size()), CV_8UC1,
-                                 const_cast<char*>(bytes.data())),
-                         cv::IMREAD_UNCHANGED);
+      img = cv::imdecode(
+          cv::Mat(1, static_cast<int>(bytes.size()), CV_8UC1, const_cast<char*>(bytes.data())),
+          cv::IMREAD_UNCHANGED);
     } catch (const cv::Exception& e) {
       return DataLoss(std::string("PNG decode failed: ") + e.what());
     }
     if (img.empty()) return DataLoss("PNG decode failed");
     if (img.depth() != CV_8U || (img.channels() != 3 && img.channels() != 4)) {
-      return InvalidData("expected an 8-bit RGB packed-depth PNG, got " + std::to_string(img.channels()) +
-                         " channel(s) of " + (img.depth() == CV_16U ? "16" : "non-8") + "-bit");
+      return InvalidData("expected an 8-bit RGB packed-depth PNG, got " +
+                         std::to_string(img.channels()) + " channel(s) of " +
+                         (img.depth() == CV_16U ? "16" : "non-8") + "-bit");
     }
     return img;
   }
@@ -580,7 +594,8 @@ double WrapToTwoPi(double angle) {
 Result<RlbenchOptions> RlbenchOptions::FromJson(const nlohmann::json& j) {
   const std::string where = "rlbench options";
   LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(
-      j, {"dataset", "cameras", "depth", "state", "control_rate_hz", "instruction", "format", "path"},
+      j,
+      {"dataset", "cameras", "depth", "state", "control_rate_hz", "instruction", "format", "path"},
       where));
   RlbenchOptions o;
   auto optional_string = [&](const char* key, std::optional<std::string>* out) -> Status {
@@ -601,7 +616,8 @@ Result<RlbenchOptions> RlbenchOptions::FromJson(const nlohmann::json& j) {
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "state", &o.state, where));
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "control_rate_hz", &o.control_rate_hz, where));
 
-  if (o.dataset && o.dataset->empty()) return InvalidArgument(where + ": dataset: must not be empty");
+  if (o.dataset && o.dataset->empty())
+    return InvalidArgument(where + ": dataset: must not be empty");
   if (o.state != "last0" && o.state != "gripper_pose" && o.state != "joint_positions") {
     return InvalidArgument(where + ": state: '" + o.state +
                            "' is not one of last0, gripper_pose, joint_positions");
@@ -642,8 +658,7 @@ ReaderRegistration RlbenchReaderRegistration() {
       "rlbench",
       "RLBench demos: <task>/variation<V>/episodes/episode<E>/ with low_dim_obs.pkl and per-camera "
       "PNGs",
-      Sniff,
-      [](const nlohmann::json& options) -> Result<std::unique_ptr<EpisodeReader>> {
+      Sniff, [](const nlohmann::json& options) -> Result<std::unique_ptr<EpisodeReader>> {
         LASTCOT_ASSIGN_OR_RETURN(RlbenchOptions o, RlbenchOptions::FromJson(options));
         return std::unique_ptr<EpisodeReader>(new RlbenchReader(std::move(o)));
       }};

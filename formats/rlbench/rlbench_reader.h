@@ -17,8 +17,8 @@
 //   state:           "last0" (default): x, y, z, euler_x, euler_y, euler_z, gripper_open, as
 //                        LaST0 trains on: gripper_pose xyz, then the gripper quaternion (RLBench /
 //                        PyRep order x, y, z, w) as scipy's Rotation.from_quat(q).as_euler('xyz')
-//                        (extrinsic x-y-z; at gimbal lock the z angle is 0, as in scipy), each angle
-//                        wrapped to [0, 2 pi).
+//                        (extrinsic x-y-z; at gimbal lock the z angle is 0, as in scipy), each
+//                        angle wrapped to [0, 2 pi).
 //                    "gripper_pose": x, y, z, qx, qy, qz, qw, gripper_open.
 //                    "joint_positions": joint_0..joint_<n-1> (7 on Panda), gripper_open.
 //   control_rate_hz: 0 (default, unknown): timestamps_s = step index. Otherwise step / rate.
@@ -52,11 +52,10 @@
 #pragma once
 
 #include <array>
+#include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 #include "pipeline/reader.h"
 #include "pipeline/status.h"
@@ -67,8 +66,8 @@ struct RlbenchOptions {
   std::optional<std::string> dataset;               // nullopt = task folder name
   std::optional<std::vector<std::string>> cameras;  // nullopt = every standard camera present
   bool depth = true;
-  std::string state = "last0";  // "last0" | "gripper_pose" | "joint_positions"
-  double control_rate_hz = 0.0;  // >= 0; 0 = unknown
+  std::string state = "last0";             // "last0" | "gripper_pose" | "joint_positions"
+  double control_rate_hz = 0.0;            // >= 0; 0 = unknown
   std::optional<std::string> instruction;  // nullopt = task name with '_' -> ' '
 
   // Parses and validates; errors name the option ("rlbench options: state: ...").

@@ -1,5 +1,6 @@
 #include "formats/rlbench/rlbench_reader.h"
 
+#include <gtest/gtest.h>
 #include <unistd.h>
 
 #include <cmath>
@@ -7,10 +8,8 @@
 #include <filesystem>
 #include <fstream>
 #include <future>
-#include <string>
-
-#include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
+#include <string>
 
 namespace lastcot {
 namespace {
@@ -93,10 +92,11 @@ class RealEpisodeTest : public ::testing::Test {
       skip_ = "/usr/bin/python3 with numpy (python3-numpy) is not installed";
       return;
     }
-    const fs::path out = fs::temp_directory_path() / ("lastcot_rlbench_ref_" + std::to_string(getpid()) + ".json");
+    const fs::path out =
+        fs::temp_directory_path() / ("lastcot_rlbench_ref_" + std::to_string(getpid()) + ".json");
     const std::string cmd = "/usr/bin/python3 " LASTCOT_SOURCE_DIR
-                            "/formats/rlbench/testdata/rlbench_reference.py " + kEpisode.string() + " " +
-                            out.string();
+                            "/formats/rlbench/testdata/rlbench_reference.py " +
+                            kEpisode.string() + " " + out.string();
     if (std::system(cmd.c_str()) == 0) ref_ = json::parse(ReadFile(out));
     fs::remove(out);
   }
@@ -104,7 +104,8 @@ class RealEpisodeTest : public ::testing::Test {
     if (!skip_.empty()) GTEST_SKIP() << skip_;
     ASSERT_FALSE(ref_.is_null()) << "rlbench_reference.py failed";
   }
-  static void ExpectMatrix(const NamedMatrix& m, const json& want, const std::vector<int>& angle_cols = {}) {
+  static void ExpectMatrix(const NamedMatrix& m, const json& want,
+                           const std::vector<int>& angle_cols = {}) {
     ASSERT_EQ(m.rows, static_cast<int64_t>(want.size()));
     for (int64_t r = 0; r < m.rows; ++r) {
       ASSERT_EQ(m.cols(), static_cast<int64_t>(want[r].size()));
@@ -137,8 +138,8 @@ TEST_F(RealEpisodeTest, MatchesPythonReference) {
   EXPECT_EQ(ep->provenance.reader, "rlbench");
   EXPECT_EQ(fs::path(ep->provenance.source_file), kEpisode.lexically_normal());
 
-  EXPECT_EQ(ep->state.names, (std::vector<std::string>{"x", "y", "z", "euler_x", "euler_y", "euler_z",
-                                                       "gripper_open"}));
+  EXPECT_EQ(ep->state.names, (std::vector<std::string>{"x", "y", "z", "euler_x", "euler_y",
+                                                       "euler_z", "gripper_open"}));
   ExpectMatrix(ep->state, ref_["state_last0"], {3, 4, 5});
   for (int64_t i = 0; i < n; ++i) {
     for (int c = 3; c < 6; ++c) {
@@ -155,7 +156,8 @@ TEST_F(RealEpisodeTest, MatchesPythonReference) {
   for (double g : ep->gripper_open) EXPECT_EQ(g, 1.0);
 
   ASSERT_EQ(ep->cameras.size(), 5u);
-  const std::vector<std::string> names = {"front", "left_shoulder", "right_shoulder", "overhead", "wrist"};
+  const std::vector<std::string> names = {"front", "left_shoulder", "right_shoulder", "overhead",
+                                          "wrist"};
   for (size_t k = 0; k < 5; ++k) {
     const CameraStream& cam = ep->cameras[k];
     SCOPED_TRACE(cam.name);
@@ -169,7 +171,8 @@ TEST_F(RealEpisodeTest, MatchesPythonReference) {
     for (int64_t i = 0; i < n; ++i) {
       ASSERT_EQ(cam.near_m[i], rc["near"][i].get<double>());
       ASSERT_EQ(cam.far_m[i], rc["far"][i].get<double>());
-      for (int j = 0; j < 9; ++j) ASSERT_EQ(cam.intrinsics[i][j], rc["intrinsics"][i][j].get<double>());
+      for (int j = 0; j < 9; ++j)
+        ASSERT_EQ(cam.intrinsics[i][j], rc["intrinsics"][i][j].get<double>());
       for (int j = 0; j < 16; ++j) {
         ASSERT_EQ(cam.world_from_camera[i][j], rc["extrinsics"][i][j].get<double>());
       }
@@ -183,8 +186,9 @@ TEST_F(RealEpisodeTest, MatchesPythonReference) {
   // Depth at sampled pixels equals the pure-Python PNG decode + RLBench's formula.
   int checked = 0;
   for (const json& s : ref_["depth_samples"]) {
-    const CameraStream& cam = *std::find_if(ep->cameras.begin(), ep->cameras.end(),
-                                            [&](const CameraStream& c) { return c.name == s["camera"]; });
+    const CameraStream& cam =
+        *std::find_if(ep->cameras.begin(), ep->cameras.end(),
+                      [&](const CameraStream& c) { return c.name == s["camera"]; });
     for (const json& p : s["pixels"]) {
       const float got = cam.depth_m[s["step"].get<int>()][p[0].get<int>() * 128 + p[1].get<int>()];
       EXPECT_NEAR(got, p[2].get<double>(), 2e-6) << cam.name << " step " << s["step"];
@@ -195,9 +199,13 @@ TEST_F(RealEpisodeTest, MatchesPythonReference) {
 }
 
 TEST_F(RealEpisodeTest, OtherStateLayoutsAndOptions) {
-  auto reader = MakeReader({{"state", "gripper_pose"}, {"cameras", {"wrist"}}, {"depth", false},
-                            {"control_rate_hz", 20.0}, {"dataset", "rlbench"},
-                            {"instruction", "touch the red ball"}, {"format", "rlbench"},
+  auto reader = MakeReader({{"state", "gripper_pose"},
+                            {"cameras", {"wrist"}},
+                            {"depth", false},
+                            {"control_rate_hz", 20.0},
+                            {"dataset", "rlbench"},
+                            {"instruction", "touch the red ball"},
+                            {"format", "rlbench"},
                             {"path", "/ignored"}});
   Result<Episode> ep = DecodeOnly(*reader, kEpisode.string());  // an episode folder as input
   ASSERT_TRUE(ep.ok()) << ep.status().ToString();
@@ -247,7 +255,8 @@ TEST(RlbenchOptions, DefaultsAndValidation) {
   EXPECT_EQ(d->ToJson(), json::parse(R"({"dataset": null, "cameras": null, "depth": true,
       "state": "last0", "control_rate_hz": 0.0, "instruction": null})"));
   EXPECT_TRUE(RlbenchOptions::FromJson(nullptr).ok());
-  Result<RlbenchOptions> back = RlbenchOptions::FromJson(d->ToJson());  // effective options round-trip
+  Result<RlbenchOptions> back =
+      RlbenchOptions::FromJson(d->ToJson());  // effective options round-trip
   ASSERT_TRUE(back.ok());
   EXPECT_EQ(back->ToJson(), d->ToJson());
 
@@ -257,7 +266,8 @@ TEST(RlbenchOptions, DefaultsAndValidation) {
   };
   EXPECT_NE(error({{"camras", {"front"}}}).find("unknown option(s) camras"), std::string::npos);
   EXPECT_NE(error({{"state", "euler"}}).find("state: 'euler' is not one of"), std::string::npos);
-  EXPECT_NE(error({{"cameras", {"side"}}}).find("'side' is not an RLBench camera"), std::string::npos);
+  EXPECT_NE(error({{"cameras", {"side"}}}).find("'side' is not an RLBench camera"),
+            std::string::npos);
   EXPECT_NE(error({{"cameras", {"front", "front"}}}).find("listed twice"), std::string::npos);
   EXPECT_NE(error({{"control_rate_hz", -1}}).find("control_rate_hz"), std::string::npos);
   EXPECT_NE(error({{"depth", "yes"}}).find("depth"), std::string::npos);
@@ -265,7 +275,8 @@ TEST(RlbenchOptions, DefaultsAndValidation) {
 }
 
 TEST(RlbenchLayout, SniffAndMultiVariationOrder) {
-  if (!fs::exists(kEpisode / "low_dim_obs.pkl")) GTEST_SKIP() << "shared RLBench sample not present";
+  if (!fs::exists(kEpisode / "low_dim_obs.pkl"))
+    GTEST_SKIP() << "shared RLBench sample not present";
   const ReaderRegistration reg = RlbenchReaderRegistration();
   EXPECT_TRUE(reg.sniff(kVariation.string()));
   EXPECT_TRUE(reg.sniff(kVariation.parent_path().string()));
@@ -290,9 +301,9 @@ TEST(RlbenchLayout, SniffAndMultiVariationOrder) {
   std::vector<RawItem> items = Items(*reader, task.string() + "/");
   std::vector<std::string> ids;
   for (const RawItem& item : items) ids.push_back(item.episode_hint);
-  EXPECT_EQ(ids, (std::vector<std::string>{"reach_target/variation0/episode0", "reach_target/variation0/episode2",
-                                           "reach_target/variation0/episode10",
-                                           "reach_target/variation1/episode0"}));
+  EXPECT_EQ(ids, (std::vector<std::string>{
+                     "reach_target/variation0/episode0", "reach_target/variation0/episode2",
+                     "reach_target/variation0/episode10", "reach_target/variation1/episode0"}));
   for (size_t i = 0; i < items.size(); ++i) EXPECT_EQ(items[i].ordinal, static_cast<int64_t>(i));
 
   // Decode concurrently, as ingest does; every episode equals the serial result.
@@ -313,8 +324,9 @@ TEST(RlbenchLayout, SniffAndMultiVariationOrder) {
   Result<std::vector<std::string>> files = reader->InputFiles(task.string());
   ASSERT_TRUE(files.ok()) << files.status().ToString();
   EXPECT_TRUE(std::is_sorted(files->begin(), files->end()));
-  EXPECT_EQ(std::count_if(files->begin(), files->end(),
-                          [](const std::string& f) { return fs::path(f).filename() == "low_dim_obs.pkl"; }),
+  EXPECT_EQ(std::count_if(
+                files->begin(), files->end(),
+                [](const std::string& f) { return fs::path(f).filename() == "low_dim_obs.pkl"; }),
             4);
 
   EXPECT_FALSE(reader->Open((task / "not_a_variation").string()).ok());
@@ -326,7 +338,8 @@ TEST(RlbenchLayout, SniffAndMultiVariationOrder) {
 class BrokenEpisodeTest : public ::testing::Test {
  protected:
   void SetUp() override {
-    if (!fs::exists(kEpisode / "low_dim_obs.pkl")) GTEST_SKIP() << "shared RLBench sample not present";
+    if (!fs::exists(kEpisode / "low_dim_obs.pkl"))
+      GTEST_SKIP() << "shared RLBench sample not present";
     dir_ = CopyEpisode(tmp_);
   }
   Status Decode(const json& options = json::object()) {
@@ -342,7 +355,8 @@ TEST_F(BrokenEpisodeTest, MissingDepthPng) {
   fs::remove(dir_ / "front_depth/12.png");
   Status st = Decode();
   EXPECT_EQ(st.code(), StatusCode::kNotFound);
-  EXPECT_EQ(st.message(), "episode reach_target/variation0/episode0: step 12: front_depth/12.png: missing");
+  EXPECT_EQ(st.message(),
+            "episode reach_target/variation0/episode0: step 12: front_depth/12.png: missing");
   EXPECT_TRUE(Decode({{"depth", false}}).ok());  // depth not read: not needed
 }
 
@@ -354,8 +368,9 @@ TEST_F(BrokenEpisodeTest, ForbiddenGlobalInPickle) {
   WriteFile(dir_ / "low_dim_obs.pkl", pkl);
   Status st = Decode();
   EXPECT_EQ(st.code(), StatusCode::kInvalidData);
-  EXPECT_EQ(st.message(), "episode reach_target/variation0/episode0: low_dim_obs.pkl: pickle byte 2: "
-                          "forbidden pickle global 'posix.system'");
+  EXPECT_EQ(st.message(),
+            "episode reach_target/variation0/episode0: low_dim_obs.pkl: pickle byte 2: "
+            "forbidden pickle global 'posix.system'");
 }
 
 TEST_F(BrokenEpisodeTest, CorruptedAndTruncatedPngs) {
@@ -364,22 +379,28 @@ TEST_F(BrokenEpisodeTest, CorruptedAndTruncatedPngs) {
   WriteFile(dir_ / "front_depth/5.png", png);
   Status st = Decode();
   EXPECT_EQ(st.code(), StatusCode::kDataLoss);
-  EXPECT_EQ(st.message(), "episode reach_target/variation0/episode0: step 5: front_depth/5.png: PNG decode failed");
+  EXPECT_EQ(
+      st.message(),
+      "episode reach_target/variation0/episode0: step 5: front_depth/5.png: PNG decode failed");
 
-  fs::copy_file(kEpisode / "front_depth/5.png", dir_ / "front_depth/5.png", fs::copy_options::overwrite_existing);
+  fs::copy_file(kEpisode / "front_depth/5.png", dir_ / "front_depth/5.png",
+                fs::copy_options::overwrite_existing);
   png = ReadFile(dir_ / "wrist_rgb/7.png");
   WriteFile(dir_ / "wrist_rgb/7.png", png.substr(0, png.size() / 2));
   st = Decode();
-  EXPECT_EQ(st.message(), "episode reach_target/variation0/episode0: step 7: wrist_rgb/7.png: PNG is "
-                          "truncated (no IEND)");
+  EXPECT_EQ(st.message(),
+            "episode reach_target/variation0/episode0: step 7: wrist_rgb/7.png: PNG is "
+            "truncated (no IEND)");
   WriteFile(dir_ / "wrist_rgb/7.png", "GIF89a");
-  EXPECT_EQ(Decode().message(), "episode reach_target/variation0/episode0: step 7: wrist_rgb/7.png: not a PNG file");
+  EXPECT_EQ(Decode().message(),
+            "episode reach_target/variation0/episode0: step 7: wrist_rgb/7.png: not a PNG file");
 }
 
 TEST_F(BrokenEpisodeTest, PngCountDiffersFromObservations) {
   fs::copy_file(dir_ / "overhead_rgb/0.png", dir_ / "overhead_rgb/70.png");
-  EXPECT_EQ(Decode().message(), "episode reach_target/variation0/episode0: overhead_rgb: 71 PNGs for 70 "
-                                "observations in low_dim_obs.pkl");
+  EXPECT_EQ(Decode().message(),
+            "episode reach_target/variation0/episode0: overhead_rgb: 71 PNGs for 70 "
+            "observations in low_dim_obs.pkl");
 }
 
 TEST_F(BrokenEpisodeTest, MissingMiscKey) {
@@ -390,8 +411,9 @@ TEST_F(BrokenEpisodeTest, MissingMiscKey) {
     pkl.replace(at, 24, "left_shoulder_camera_fur");
   }
   WriteFile(dir_ / "low_dim_obs.pkl", pkl);
-  EXPECT_EQ(Decode().message(), "episode reach_target/variation0/episode0: step 0: low_dim_obs.pkl: misc: "
-                                "'left_shoulder_camera_far': missing");
+  EXPECT_EQ(Decode().message(),
+            "episode reach_target/variation0/episode0: step 0: low_dim_obs.pkl: misc: "
+            "'left_shoulder_camera_far': missing");
   EXPECT_TRUE(Decode({{"cameras", {"front"}}}).ok());
 }
 

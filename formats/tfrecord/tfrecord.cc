@@ -165,15 +165,23 @@ Result<bool> TfRecordReader::Next(std::string* payload) {
   return true;
 }
 
-Status TfRecordWriter::Write(std::string_view payload) {
+std::string FrameTfRecord(std::string_view payload) {
   unsigned char header[kHeaderBytes];
   StoreLe64(payload.size(), header);
   StoreLe32(MaskCrc(Crc32c(std::string_view(reinterpret_cast<char*>(header), 8))), header + 8);
   unsigned char footer[kFooterBytes];
   StoreLe32(MaskCrc(Crc32c(payload)), footer);
-  if (std::fwrite(header, 1, kHeaderBytes, file_) != kHeaderBytes ||
-      std::fwrite(payload.data(), 1, payload.size(), file_) != payload.size() ||
-      std::fwrite(footer, 1, kFooterBytes, file_) != kFooterBytes) {
+  std::string out;
+  out.reserve(kHeaderBytes + payload.size() + kFooterBytes);
+  out.append(reinterpret_cast<const char*>(header), kHeaderBytes);
+  out.append(payload);
+  out.append(reinterpret_cast<const char*>(footer), kFooterBytes);
+  return out;
+}
+
+Status TfRecordWriter::Write(std::string_view payload) {
+  const std::string framed = FrameTfRecord(payload);
+  if (std::fwrite(framed.data(), 1, framed.size(), file_) != framed.size()) {
     return IoError(std::string("TFRecord write failed: ") + std::strerror(errno));
   }
   return Status::Ok();

@@ -55,6 +55,9 @@ class TfRecordReader {
   bool can_continue_ = true;
 };
 
+// The framed bytes of one record (header, payload, footer).
+std::string FrameTfRecord(std::string_view payload);
+
 // Writes TFRecord framing to an already open file (the caller owns temp-name/rename).
 class TfRecordWriter {
  public:
