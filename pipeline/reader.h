@@ -47,6 +47,9 @@ class ItemCursor {
   // Next item, or nullopt at the end. An error here is fatal for the whole input (e.g. the
   // input folder is unreadable); per-episode problems go into RawItem::read_status instead.
   virtual Result<std::optional<RawItem>> Next() = 0;
+  // How many items Next() will yield, when the format says so cheaply (TFDS shard lengths, a
+  // folder listing); 0 when unknown. Only used for progress and ETA.
+  virtual int64_t expected_items() const { return 0; }
 };
 
 class EpisodeReader {

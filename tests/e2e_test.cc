@@ -10,6 +10,8 @@
 #include <map>
 #include <sstream>
 
+#include "example.pb.h"
+#include "formats/tfrecord/tfrecord.h"
 #include "pipeline/files.h"
 #include "pipeline/json_util.h"
 
@@ -233,6 +235,49 @@ TEST_F(E2e, TruncatedTfRecordKeepsTheEpisodesBeforeIt) {
   const std::string err = ingest["failed_preview"][0]["error"].get<std::string>();
   EXPECT_NE(err.find("truncated"), std::string::npos) << err;
   EXPECT_NE(err.find(shard), std::string::npos) << err;
+  ExpectNoTemporaries(ws);
+}
+
+TEST_F(E2e, MissingFeatureKeyAndWrongFeatureLengthFailThoseEpisodesOnly) {
+  // Rewrite the real shard with record 5 missing steps/action and record 7's state one value
+  // short (both re-framed with valid CRCs, so only the Example content is wrong).
+  const std::string src = CopyBridge();
+  const std::string shard = BridgeShard(src);
+  std::vector<std::string> records;
+  {
+    auto reader = TfRecordReader::Open(shard).value();
+    std::string payload;
+    while (reader->Next(&payload).value()) records.push_back(payload);
+  }
+  ASSERT_EQ(records.size(), 25u);
+  tensorflow::Example ex5, ex7;
+  ASSERT_TRUE(ex5.ParseFromString(records[5]));
+  ASSERT_EQ(ex5.features().feature().count("steps/action"), 1u);
+  ex5.mutable_features()->mutable_feature()->erase("steps/action");
+  records[5] = ex5.SerializeAsString();
+  ASSERT_TRUE(ex7.ParseFromString(records[7]));
+  auto* state = (*ex7.mutable_features()->mutable_feature())["steps/observation/state"]
+                    .mutable_float_list()->mutable_value();
+  state->RemoveLast();
+  records[7] = ex7.SerializeAsString();
+  {
+    std::string all;
+    for (const auto& r : records) all += FrameTfRecord(r);
+    std::ofstream(shard, std::ios::binary | std::ios::trunc) << all;
+  }
+  const std::string ws = (tmp_ / "ws").string();
+  EXPECT_EQ(RunBridge(ws, "", src), 1) << Log();
+  Json ingest = Manifest(ws, "ingest");
+  EXPECT_EQ(ingest["counts"]["episodes"], 23);
+  ASSERT_EQ(ingest["counts"]["failed"], 2);
+  const std::string e5 = ingest["failed_preview"][0]["error"].get<std::string>();
+  const std::string e7 = ingest["failed_preview"][1]["error"].get<std::string>();
+  for (const std::string& e : {e5, e7}) EXPECT_NE(e.find(shard), std::string::npos) << e;
+  EXPECT_NE(e5.find("steps/action"), std::string::npos) << e5;
+  EXPECT_NE(e5.find("/5"), std::string::npos) << "names the episode: " << e5;
+  EXPECT_NE(e7.find("steps/observation/state"), std::string::npos) << e7;
+  EXPECT_NE(e7.find("/7"), std::string::npos) << "names the episode: " << e7;
+  EXPECT_EQ(Manifest(ws, "assemble")["counts"]["samples"], 230);
   ExpectNoTemporaries(ws);
 }
 

@@ -276,6 +276,7 @@ class RlbenchReader : public EpisodeReader {
       item.episode_hint = ref.id();
       return std::optional<RawItem>(std::move(item));
     }
+    int64_t expected_items() const override { return static_cast<int64_t>(refs_.size()); }
 
    private:
     std::vector<EpisodeRef> refs_;

@@ -1,6 +1,7 @@
 #include "formats/rlds/rlds_reader.h"
 
 #include <algorithm>
+#include <cstdlib>
 #include <cmath>
 #include <filesystem>
 #include <memory>
@@ -610,10 +611,43 @@ Result<Episode> DecodeExample(const Layout& layout, const RldsOptions& o, const 
 // ---------------------------------------------------------------------------------------------
 // Reader and cursor
 
+// Records in `shards` according to dataset_info.json's per-split shardLengths; 0 when any shard
+// is not listed there (the count is only used for progress).
+int64_t ExpectedRecords(const std::string& dir, const std::vector<std::string>& shards) {
+  Result<Json> info = LoadJsonFile((fs::path(dir) / "dataset_info.json").string());
+  if (!info.ok() || !info->is_object() || !info->contains("splits")) return 0;
+  int64_t total = 0;
+  for (const std::string& shard : shards) {
+    // <name>-<split>.tfrecord-NNNNN-of-MMMMM
+    const std::string base = fs::path(shard).filename().string();
+    const size_t tf = base.find(".tfrecord-");
+    const size_t dash = base.rfind('-', tf);
+    if (tf == std::string::npos || dash == std::string::npos) return 0;
+    const std::string split = base.substr(dash + 1, tf - dash - 1);
+    const int64_t index = std::atoll(base.c_str() + tf + 10);
+    int64_t found = -1;
+    for (const Json& s : (*info)["splits"]) {
+      if (s.value("name", "") != split || !s.contains("shardLengths")) continue;
+      const Json& lengths = s["shardLengths"];
+      if (index < static_cast<int64_t>(lengths.size())) {
+        const Json& v = lengths[index];
+        found = v.is_string() ? std::atoll(v.get<std::string>().c_str()) : v.get<int64_t>();
+      }
+    }
+    if (found < 0) return 0;
+    total += found;
+  }
+  return total;
+}
+
 class RldsCursor : public ItemCursor {
  public:
   RldsCursor(std::shared_ptr<const Layout> layout, std::vector<std::string> shards)
-      : layout_(std::move(layout)), shards_(std::move(shards)) {}
+      : layout_(std::move(layout)), shards_(std::move(shards)) {
+    expected_ = ExpectedRecords(layout_->dir, shards_);
+  }
+
+  int64_t expected_items() const override { return expected_; }
 
   Result<std::optional<RawItem>> Next() override {
     while (true) {
@@ -648,6 +682,7 @@ class RldsCursor : public ItemCursor {
   size_t next_shard_ = 0;
   std::unique_ptr<TfRecordReader> reader_;
   int64_t ordinal_ = 0;
+  int64_t expected_ = 0;
 };
 
 class RldsReader : public EpisodeReader {

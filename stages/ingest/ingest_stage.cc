@@ -132,7 +132,7 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
   LASTCOT_ASSIGN_OR_RETURN(auto index_file, AtomicFile::Create(dir + "/episodes.jsonl"));
   LASTCOT_ASSIGN_OR_RETURN(auto failed_file, AtomicFile::Create(dir + "/failed.jsonl"));
 
-  Progress progress(stage, "episodes", 0);
+  Progress progress(stage, "episodes", cursor->expected_items());
   int64_t ok_count = 0, failed_count = 0, steps = 0;
   Json schema;
   Json failed_preview = Json::array();
