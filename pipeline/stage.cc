@@ -101,6 +101,30 @@ Status WriteStageManifest(const std::string& workspace, const std::string& stage
   return WriteFileAtomic(StageDir(workspace, stage) + "/manifest.json", DumpJson(manifest));
 }
 
+Result<StageStart> BeginStage(const CommonOptions& common, const std::string& stage,
+                              const Json& options, const std::vector<std::string>& upstream,
+                              const Json& extra_inputs,
+                              const std::function<bool()>& also_up_to_date) {
+  StageStart start;
+  start.dir = StageDir(common.workspace, stage);
+  LASTCOT_ASSIGN_OR_RETURN(start.fingerprint, StageFingerprint(common.workspace, stage, options,
+                                                               upstream, extra_inputs));
+  int64_t recorded_failed = 0;
+  if (!common.force && StageUpToDate(common.workspace, stage, start.fingerprint, &recorded_failed) &&
+      (!also_up_to_date || also_up_to_date())) {
+    LogInfo(stage + ": up to date, nothing to do");
+    start.skipped = StageOutcome{true, 0, recorded_failed};
+    return start;
+  }
+  LASTCOT_RETURN_IF_ERROR(MakeDirs(start.dir));
+  LASTCOT_RETURN_IF_ERROR(RemoveStaleTemporaries(start.dir));
+  return start;
+}
+
+Json OutputEntry(const std::string& file, const FileInfo& info) {
+  return {{"file", file}, {"bytes", info.num_bytes}, {"sha256", info.sha256}};
+}
+
 int ExitCodeFor(const Result<StageOutcome>& r) {
   if (!r.ok()) {
     LogError(r.status().ToString());

@@ -16,9 +16,12 @@
 // when their contents are, so a re-run that changes nothing upstream skips everything downstream.
 #pragma once
 
+#include <functional>
+#include <optional>
 #include <string>
 #include <vector>
 
+#include "pipeline/files.h"
 #include "pipeline/json_util.h"
 #include "pipeline/status.h"
 
@@ -69,6 +72,24 @@ bool StageUpToDate(const std::string& workspace, const std::string& stage,
 Result<Json> LoadStageManifest(const std::string& workspace, const std::string& stage);
 // Writes the manifest atomically. It must contain "outputs": [{"file", "bytes", "sha256"}].
 Status WriteStageManifest(const std::string& workspace, const std::string& stage, Json manifest);
+
+// The start every stage shares: computes the fingerprint and, unless --force, returns a skipped
+// outcome when the stage is up to date (and `also_up_to_date`, when given, agrees); otherwise
+// creates the stage directory and removes temporaries a killed run left there.
+//   LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, "keyframes", options, {"ingest"}));
+//   if (start.skipped) return *start.skipped;
+struct StageStart {
+  std::string fingerprint;
+  std::string dir;
+  std::optional<StageOutcome> skipped;
+};
+Result<StageStart> BeginStage(const CommonOptions& common, const std::string& stage,
+                              const Json& options, const std::vector<std::string>& upstream,
+                              const Json& extra_inputs = Json(),
+                              const std::function<bool()>& also_up_to_date = nullptr);
+
+// {"file": name, "bytes": ..., "sha256": ...}: an entry of a manifest's "outputs".
+Json OutputEntry(const std::string& file, const FileInfo& info);
 
 int ExitCodeFor(const Result<StageOutcome>& r);
 

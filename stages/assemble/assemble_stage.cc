@@ -13,6 +13,7 @@
 #include "pipeline/log.h"
 #include "pipeline/ordered_pipeline.h"
 #include "pipeline/record_store.h"
+#include "pipeline/statistics.h"
 
 namespace lastcot {
 
@@ -95,6 +96,7 @@ struct Built {
   std::string id;
   Status status;
   std::vector<std::pair<std::string, Files>> samples;  // key -> files
+  std::vector<double> action_rows;  // every row of every action chunk, for sample statistics
   uint64_t bytes = 0;
 };
 
@@ -253,6 +255,7 @@ Built BuildEpisode(const Item& it, const AssembleOptions& opt, int horizon,
     if (st.ok()) st = add("future_valid.npy", EncodeNpyBool(valid, {horizon}));
     if (st.ok()) st = add("z_state.npy", EncodeNpyI32(z, {horizon, d}));
     if (!st.ok()) return fail(st);
+    b.action_rows.insert(b.action_rows.end(), action.begin(), action.end());
     for (const auto& [name, bytes] : files) b.bytes += 512 + ((bytes.size() + 511) / 512) * 512;
     b.samples.emplace_back(key, std::move(files));
   }
@@ -268,16 +271,9 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
   const std::string dataset_name = recipe.value("name", std::string("dataset"));
   const Json options = {{"assemble", opts.ToJson()}, {"name", dataset_name}};
   LASTCOT_ASSIGN_OR_RETURN(
-      std::string fingerprint,
-      StageFingerprint(common.workspace, stage, options, {"ingest", "keyframes", "tokenize"}));
-  int64_t recorded_failed = 0;
-  if (!common.force && StageUpToDate(common.workspace, stage, fingerprint, &recorded_failed)) {
-    LogInfo("assemble: up to date, nothing to do");
-    return StageOutcome{true, 0, recorded_failed};
-  }
-  const std::string dir = StageDir(common.workspace, stage);
-  LASTCOT_RETURN_IF_ERROR(MakeDirs(dir));
-  LASTCOT_RETURN_IF_ERROR(RemoveStaleTemporaries(dir));
+      StageStart start, BeginStage(common, stage, options, {"ingest", "keyframes", "tokenize"}));
+  if (start.skipped) return *start.skipped;
+  const std::string& dir = start.dir;
 
   LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes, IngestedEpisodes::Open(common.workspace, false));
   LASTCOT_ASSIGN_OR_RETURN(Json kf_manifest, LoadStageManifest(common.workspace, "keyframes"));
@@ -305,7 +301,7 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
     LASTCOT_ASSIGN_OR_RETURN(ShardInfo info, shard->Finish());
     const std::string file = shard_names.back();
     shards.push_back({{"file", file}, {"samples", shard_samples}, {"bytes", info.num_bytes}, {"sha256", info.sha256}});
-    outputs.push_back({{"file", file}, {"bytes", info.num_bytes}, {"sha256", info.sha256}});
+    outputs.push_back({{"file", file}, {"bytes", info.num_bytes}, {"sha256", info.sha256}});  // ShardInfo
     samples_writer.reset();
     shard.reset();
     shard_samples = 0;
@@ -313,6 +309,17 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
     return Status::Ok();
   };
   LASTCOT_ASSIGN_OR_RETURN(auto index_file, AtomicFile::Create(dir + "/episodes.jsonl"));
+
+  // Statistics of the actions exactly as the samples hold them: for keyframe_delta actions they
+  // differ from the per-step statistics of tokenize (deltas between keyframes are larger than
+  // deltas between steps), and a trainer normalising action.npy should use these.
+  const auto& schema_names = episodes.manifest()["schema"];
+  const std::vector<std::string> action_names =
+      opts.action_mode == "source" ? schema_names["action_names"].get<std::vector<std::string>>()
+                                   : schema_names["state_names"].get<std::vector<std::string>>();
+  const int action_dims = static_cast<int>(action_names.size());
+  StatsAccumulator sample_actions(std::max(action_dims, 1), action_names, dir);
+  int64_t action_rows = 0;
 
   Progress progress(stage, "episodes", episodes.num_episodes());
   int64_t ok = 0, failed = 0, total_samples = 0, ordinal = 0;
@@ -370,6 +377,10 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
         for (const auto& [key, files] : b.samples) {
           LASTCOT_RETURN_IF_ERROR(samples_writer->AddSample(key, files));
         }
+        for (size_t r = 0; action_dims > 0 && r < b.action_rows.size(); r += action_dims) {
+          LASTCOT_RETURN_IF_ERROR(sample_actions.Add(b.action_rows.data() + r));
+          ++action_rows;
+        }
         shard_samples += b.samples.size();
         shard_bytes += b.bytes;
         total_samples += b.samples.size();
@@ -380,13 +391,25 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
   LASTCOT_RETURN_IF_ERROR(close_shard());
   LASTCOT_RETURN_IF_ERROR(RemoveFilesNotIn(dir, prefix, shard_names));
   LASTCOT_ASSIGN_OR_RETURN(FileInfo index_info, index_file->Commit());
-  outputs.push_back({{"file", "episodes.jsonl"}, {"bytes", index_info.num_bytes}, {"sha256", index_info.sha256}});
+  outputs.push_back(OutputEntry("episodes.jsonl", index_info));
 
   LASTCOT_ASSIGN_OR_RETURN(Json statistics,
                            LoadJsonFile(StageDir(common.workspace, "tokenize") + "/dataset_statistics.json"));
+  if (action_rows > 0) {
+    LASTCOT_ASSIGN_OR_RETURN(std::vector<DimStats> sa, sample_actions.Finish());
+    std::vector<bool> mask;
+    for (const std::string& n : action_names) mask.push_back(n.find("gripper") == std::string::npos);
+    if (statistics.contains(dataset_name) &&
+        statistics[dataset_name].contains("action") && opts.action_mode == "source") {
+      mask = statistics[dataset_name]["action"]["mask"].get<std::vector<bool>>();
+    }
+    statistics[dataset_name]["sample_action"] = MakeStatsBlockJson(sa, mask);
+    statistics[dataset_name]["sample_action"]["num_rows"] = action_rows;
+    statistics[dataset_name]["sample_action"]["mode"] = opts.action_mode;
+  }
   FileInfo stats_info;
   LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(dir + "/dataset_statistics.json", DumpJson(statistics), &stats_info));
-  outputs.push_back({{"file", "dataset_statistics.json"}, {"bytes", stats_info.num_bytes}, {"sha256", stats_info.sha256}});
+  outputs.push_back(OutputEntry("dataset_statistics.json", stats_info));
 
   const Json& schema_in = episodes.manifest()["schema"];
   const int64_t d = schema_in["state_names"].size();
@@ -418,7 +441,7 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
   schema["meta"] = "meta.json";
 
   Json manifest;
-  manifest["fingerprint"] = fingerprint;
+  manifest["fingerprint"] = start.fingerprint;
   manifest["options"] = options;
   manifest["recipe"] = recipe;
   manifest["format"] = "webdataset";

@@ -106,22 +106,15 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
   const Json options = {{"format", format},
                         {"reader", reader->EffectiveOptions()},
                         {"ingest", opts.ToJson()}};
-  LASTCOT_ASSIGN_OR_RETURN(std::string fingerprint,
-                           StageFingerprint(common.workspace, stage, options, {}, input_files));
   const std::string dir = StageDir(common.workspace, stage);
   const std::string stamp_path = dir + "/.stamp.json";
   const std::string stamp_text = DumpJson({{"input", input}, {"files", stamp}});
-  int64_t recorded_failed = 0;
-  if (!common.force && StageUpToDate(common.workspace, stage, fingerprint, &recorded_failed)) {
-    Result<std::string> old = ReadFileToString(stamp_path);
-    if (old.ok() && *old == stamp_text) {
-      LogInfo("ingest: up to date, nothing to do");
-      return StageOutcome{true, 0, recorded_failed};
-    }
-  }
-
-  LASTCOT_RETURN_IF_ERROR(MakeDirs(dir));
-  LASTCOT_RETURN_IF_ERROR(RemoveStaleTemporaries(dir));
+  LASTCOT_ASSIGN_OR_RETURN(
+      StageStart start, BeginStage(common, stage, options, {}, input_files, [&] {
+        Result<std::string> old = ReadFileToString(stamp_path);
+        return old.ok() && *old == stamp_text;
+      }));
+  if (start.skipped) return *start.skipped;
   LogInfo("ingest: " + format + " from " + input + " with " +
           std::to_string(common.ResolvedThreads()) + " threads");
   LASTCOT_ASSIGN_OR_RETURN(auto cursor, reader->Open(input));
@@ -215,17 +208,17 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
     Json a = Json::array();
     for (const ShardFile& s : shards) {
       a.push_back({{"file", s.file}, {"records", s.num_records}, {"sha256", s.info.sha256}});
-      outputs.push_back({{"file", s.file}, {"bytes", s.info.num_bytes}, {"sha256", s.info.sha256}});
+      outputs.push_back(OutputEntry(s.file, s.info));
     }
     return a;
   };
   Json manifest;
-  manifest["fingerprint"] = fingerprint;
+  manifest["fingerprint"] = start.fingerprint;
   manifest["options"] = options;
   manifest["inputs"] = {{"files", input_files}};
   manifest["shards"] = {{"episodes", shard_list(full_shards)}, {"lowdim", shard_list(lowdim_shards)}};
-  outputs.push_back({{"file", "episodes.jsonl"}, {"bytes", index_info.num_bytes}, {"sha256", index_info.sha256}});
-  outputs.push_back({{"file", "failed.jsonl"}, {"bytes", failed_info.num_bytes}, {"sha256", failed_info.sha256}});
+  outputs.push_back(OutputEntry("episodes.jsonl", index_info));
+  outputs.push_back(OutputEntry("failed.jsonl", failed_info));
   manifest["outputs"] = outputs;
   manifest["counts"] = {{"episodes", ok_count}, {"failed", failed_count}, {"steps", steps}};
   manifest["schema"] = schema;

@@ -14,16 +14,9 @@ Result<StageOutcome> RunKeyframes(const CommonOptions& common, const Json& recip
   LASTCOT_ASSIGN_OR_RETURN(keyframes::Options opts,
                            keyframes::Options::FromJson(recipe.value(stage, Json::object())));
   const Json options = opts.ToJson();
-  LASTCOT_ASSIGN_OR_RETURN(std::string fingerprint,
-                           StageFingerprint(common.workspace, stage, options, {"ingest"}));
-  int64_t recorded_failed = 0;
-  if (!common.force && StageUpToDate(common.workspace, stage, fingerprint, &recorded_failed)) {
-    LogInfo("keyframes: up to date, nothing to do");
-    return StageOutcome{true, 0, recorded_failed};
-  }
-  const std::string dir = StageDir(common.workspace, stage);
-  LASTCOT_RETURN_IF_ERROR(MakeDirs(dir));
-  LASTCOT_RETURN_IF_ERROR(RemoveStaleTemporaries(dir));
+  LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, {"ingest"}));
+  if (start.skipped) return *start.skipped;
+  const std::string& dir = start.dir;
   LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes, IngestedEpisodes::Open(common.workspace, true));
   LASTCOT_ASSIGN_OR_RETURN(auto out, AtomicFile::Create(dir + "/keyframes.jsonl"));
 
@@ -70,10 +63,9 @@ Result<StageOutcome> RunKeyframes(const CommonOptions& common, const Json& recip
   LASTCOT_RETURN_IF_ERROR(run);
   LASTCOT_ASSIGN_OR_RETURN(FileInfo info, out->Commit());
   Json manifest;
-  manifest["fingerprint"] = fingerprint;
+  manifest["fingerprint"] = start.fingerprint;
   manifest["options"] = options;
-  manifest["outputs"] = Json::array(
-      {{{"file", "keyframes.jsonl"}, {"bytes", info.num_bytes}, {"sha256", info.sha256}}});
+  manifest["outputs"] = Json::array({OutputEntry("keyframes.jsonl", info)});
   manifest["counts"] = {{"episodes", ok},
                         {"failed", failed},
                         {"samples", samples},

@@ -20,7 +20,7 @@
 #include <vector>
 
 #include "pipeline/status.h"
-#include "stages/tokenize/statistics.h"
+#include "pipeline/statistics.h"
 
 namespace lastcot::tokenize {
 

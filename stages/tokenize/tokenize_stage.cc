@@ -10,16 +10,16 @@
 #include "pipeline/ordered_pipeline.h"
 #include "pipeline/record_store.h"
 #include "stages/tokenize/normalize.h"
-#include "stages/tokenize/statistics.h"
+#include "pipeline/statistics.h"
 #include "stages/tokenize/tokenizer.h"
 
 namespace lastcot {
 
 using tokenize::ActionTokenizer;
-using tokenize::DimStats;
+using lastcot::DimStats;
 using tokenize::NormalizeOptions;
 using tokenize::Normalizer;
-using tokenize::StatsAccumulator;
+using lastcot::StatsAccumulator;
 using tokenize::TokenizerOptions;
 
 namespace {
@@ -75,16 +75,9 @@ Result<StageOutcome> RunTokenize(const CommonOptions& common, const Json& recipe
                            TokenizeOptions::FromJson(recipe.value(stage, Json::object())));
   const std::string dataset_name = recipe.value("name", std::string("dataset"));
   const Json options = {{"tokenize", opts.ToJson()}, {"name", dataset_name}};
-  LASTCOT_ASSIGN_OR_RETURN(std::string fingerprint,
-                           StageFingerprint(common.workspace, stage, options, {"ingest"}));
-  int64_t recorded_failed = 0;
-  if (!common.force && StageUpToDate(common.workspace, stage, fingerprint, &recorded_failed)) {
-    LogInfo("tokenize: up to date, nothing to do");
-    return StageOutcome{true, 0, recorded_failed};
-  }
-  const std::string dir = StageDir(common.workspace, stage);
-  LASTCOT_RETURN_IF_ERROR(MakeDirs(dir));
-  LASTCOT_RETURN_IF_ERROR(RemoveStaleTemporaries(dir));
+  LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, {"ingest"}));
+  if (start.skipped) return *start.skipped;
+  const std::string& dir = start.dir;
 
   LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes first, IngestedEpisodes::Open(common.workspace, true));
   const Json& schema = first.manifest()["schema"];
@@ -196,7 +189,7 @@ Result<StageOutcome> RunTokenize(const CommonOptions& common, const Json& recipe
   LASTCOT_RETURN_IF_ERROR(run);
   LASTCOT_ASSIGN_OR_RETURN(std::vector<ShardFile> shards, writer.Finish());
 
-  Json stats_json = tokenize::MakeDatasetStatisticsJson(
+  Json stats_json = MakeDatasetStatisticsJson(
       dataset_name, action_stats, action_mask, state_stats, state_mask, transitions, trajectories);
   stats_json[dataset_name]["normalization"] = {
       {"state", tokenize::ModeName(state_norm.mode())},
@@ -221,13 +214,13 @@ Result<StageOutcome> RunTokenize(const CommonOptions& common, const Json& recipe
   Json shard_list = Json::array();
   for (const ShardFile& s : shards) {
     shard_list.push_back({{"file", s.file}, {"records", s.num_records}, {"sha256", s.info.sha256}});
-    outputs.push_back({{"file", s.file}, {"bytes", s.info.num_bytes}, {"sha256", s.info.sha256}});
+    outputs.push_back(OutputEntry(s.file, s.info));
   }
   outputs.push_back({{"file", "dataset_statistics.json"},
                      {"bytes", stats_info.num_bytes},
                      {"sha256", stats_info.sha256}});
   Json manifest;
-  manifest["fingerprint"] = fingerprint;
+  manifest["fingerprint"] = start.fingerprint;
   manifest["options"] = options["tokenize"];
   manifest["options"]["state"]["mask"] = state_mask;
   manifest["options"]["action"]["mask"] = action_mask;

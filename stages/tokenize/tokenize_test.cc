@@ -16,7 +16,7 @@
 #include <vector>
 
 #include "stages/tokenize/normalize.h"
-#include "stages/tokenize/statistics.h"
+#include "pipeline/statistics.h"
 #include "stages/tokenize/tokenizer.h"
 
 namespace lastcot::tokenize {

@@ -155,6 +155,7 @@ def main():
         shards = [s["file"] for s in manifest["shards"]]
         assert sum(s["samples"] for s in manifest["shards"]) == manifest["counts"]["samples"]
         seen = 0
+        sample_actions = []
         for shard_name in shards:
             with tarfile.open(os.path.join(ds, shard_name)) as tar:
                 samples = {}
@@ -183,6 +184,7 @@ def main():
                 np.testing.assert_array_equal(arr["future_state"], src["state"][filled].astype(np.float32))
                 rows = [min(t + c, n - 1) for c in range(chunk)]
                 np.testing.assert_array_equal(arr["action"], src["action"][rows].astype(np.float32))
+                sample_actions.append(arr["action"].astype(np.float64))
                 # z^s: OpenVLA tokens of the BOUNDS_Q99-normalised future states.
                 norm = bounds_q99(src["state"][filled], q01, q99, mask)
                 tokens = vocab - np.digitize(np.clip(norm, -1, 1), bins)
@@ -198,6 +200,15 @@ def main():
                     assert a["sample_index"] == (meta["sample_index"] // int(r)) * int(r)
                 seen += 1
         assert seen == manifest["counts"]["samples"] == len(all_state), (seen, len(all_state))
+        # Statistics of the action chunks exactly as the samples hold them.
+        sa = np.concatenate(sample_actions)
+        block = stats["sample_action"]
+        assert block["num_rows"] == len(sa)
+        np.testing.assert_allclose(block["mean"], sa.mean(0), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(block["q01"], np.quantile(sa, 0.01, axis=0), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(block["q99"], np.quantile(sa, 0.99, axis=0), rtol=0, atol=1e-12)
+        on_disk = json.load(open(os.path.join(ds, "dataset_statistics.json")))
+        assert on_disk == manifest["statistics"]
     print("python consumer: %d samples checked against the source" % seen)
     print("1 passed, 0 failed")
 

@@ -36,7 +36,7 @@
 
 #include "pipeline/status.h"
 
-namespace lastcot::tokenize {
+namespace lastcot {
 
 struct DimStats {
   std::string name;
@@ -137,4 +137,4 @@ nlohmann::json MakeDatasetStatisticsJson(const std::string& dataset_name,
 nlohmann::json MakeStatsBlockJson(const std::vector<DimStats>& stats,
                                   const std::vector<bool>& mask);
 
-}  // namespace lastcot::tokenize
+}  // namespace lastcot

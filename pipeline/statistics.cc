@@ -1,4 +1,4 @@
-#include "stages/tokenize/statistics.h"
+#include "pipeline/statistics.h"
 
 #include <unistd.h>
 
@@ -10,7 +10,7 @@
 #include <limits>
 #include <utility>
 
-namespace lastcot::tokenize {
+namespace lastcot {
 
 namespace {
 
@@ -502,4 +502,4 @@ nlohmann::json MakeDatasetStatisticsJson(const std::string& dataset_name,
   return j;
 }
 
-}  // namespace lastcot::tokenize
+}  // namespace lastcot

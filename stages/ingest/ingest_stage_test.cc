@@ -1,0 +1,112 @@
+#include "stages/ingest/ingest_stage.h"
+
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <filesystem>
+#include <fstream>
+
+#include "pipeline/episode_io.h"
+#include "pipeline/files.h"
+#include "pipeline/record_store.h"
+
+namespace lastcot {
+namespace {
+namespace fs = std::filesystem;
+
+const std::string kBridge = std::string(LASTCOT_SOURCE_DIR) + "/tests/data/bridge_debug/1.0.0";
+
+class IngestStageTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    ws_ = (fs::temp_directory_path() / ("lastcot_ingest_" + std::to_string(::getpid()))).string();
+    fs::remove_all(ws_);
+    common_.workspace = ws_;
+    common_.threads = 2;
+    common_.quiet = true;
+    recipe_ = LoadYamlFile(std::string(LASTCOT_SOURCE_DIR) + "/configs/bridge.yaml").value();
+  }
+  void TearDown() override { fs::remove_all(ws_); }
+  std::string ws_;
+  CommonOptions common_;
+  Json recipe_;
+};
+
+TEST(IngestOptionsTest, DefaultsAreValid) { EXPECT_TRUE(IngestOptions().Validate().ok()); }
+
+TEST(IngestOptionsTest, RejectsUnknownKeysAndBadValues) {
+  auto r = IngestOptions::FromJson({{"episodes_per_shrd", 3}});
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("episodes_per_shrd"), std::string::npos);
+  r = IngestOptions::FromJson({{"episodes_per_shard", 0}});
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("episodes_per_shard"), std::string::npos);
+}
+
+TEST_F(IngestStageTest, ShardsFullAndLowdimEpisodesInOrder) {
+  recipe_["ingest"]["episodes_per_shard"] = 10;
+  Result<StageOutcome> r = RunIngest(common_, recipe_, kBridge);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ(r->processed, 25);
+  EXPECT_EQ(r->failed, 0);
+  Json m = LoadJsonFile(ws_ + "/ingest/manifest.json").value();
+  ASSERT_EQ(m["shards"]["episodes"].size(), 3u);  // 10 + 10 + 5, no empty shard
+  EXPECT_EQ(m["shards"]["episodes"][2]["records"], 5);
+  EXPECT_EQ(m["schema"]["state_names"].size(), 7u);
+
+  std::vector<std::string> full_files, lowdim_files;
+  for (const Json& s : m["shards"]["episodes"]) full_files.push_back(s["file"]);
+  for (const Json& s : m["shards"]["lowdim"]) lowdim_files.push_back(s["file"]);
+  ShardedRecordReader full(ws_ + "/ingest", full_files), lowdim(ws_ + "/ingest", lowdim_files);
+  std::ifstream index(ws_ + "/ingest/episodes.jsonl");
+  std::string a, b, line;
+  int n = 0;
+  while (full.Next(&a).value()) {
+    ASSERT_TRUE(lowdim.Next(&b).value());
+    Episode fe = ParseEpisode(a, "full").value();
+    Episode le = ParseEpisode(b, "lowdim").value();
+    ASSERT_TRUE(std::getline(index, line));
+    Json entry = Json::parse(line);
+    EXPECT_EQ(entry["id"], fe.id);
+    EXPECT_EQ(entry["shard"], n / 10);
+    EXPECT_EQ(entry["index"], n % 10);
+    EXPECT_EQ(entry["sha256"], Sha256Hex(a));
+    EXPECT_EQ(fe.id, le.id);
+    EXPECT_EQ(fe.id, "bridge_dataset/train/00000/" + std::to_string(n));
+    EXPECT_EQ(fe.state.values, le.state.values);
+    ASSERT_EQ(fe.cameras.size(), 2u);
+    EXPECT_EQ(fe.cameras[0].rgb.size(), 10u);
+    EXPECT_TRUE(le.cameras[0].rgb.empty()) << "the light copy has no image bytes";
+    EXPECT_EQ(fe.provenance.source_file, "bridge_dataset-train.tfrecord-00000-of-00001");
+    ++n;
+  }
+  EXPECT_EQ(n, 25);
+}
+
+TEST_F(IngestStageTest, FewerShardsOnRerunRemovesStaleOnes) {
+  recipe_["ingest"]["episodes_per_shard"] = 5;
+  ASSERT_TRUE(RunIngest(common_, recipe_, kBridge).ok());
+  EXPECT_TRUE(fs::exists(ws_ + "/ingest/episodes-00004.tfrecord"));
+  recipe_["ingest"]["episodes_per_shard"] = 20;
+  ASSERT_TRUE(RunIngest(common_, recipe_, kBridge).ok());
+  EXPECT_TRUE(fs::exists(ws_ + "/ingest/episodes-00001.tfrecord"));
+  EXPECT_FALSE(fs::exists(ws_ + "/ingest/episodes-00002.tfrecord"));
+  EXPECT_FALSE(fs::exists(ws_ + "/ingest/lowdim-00004.tfrecord"));
+}
+
+TEST_F(IngestStageTest, UnknownFormatListsTheKnownOnes) {
+  recipe_["input"]["format"] = "lerobot";
+  Result<StageOutcome> r = RunIngest(common_, recipe_, kBridge);
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("rlds"), std::string::npos) << r.status().message();
+  EXPECT_NE(r.status().message().find("rlbench"), std::string::npos) << r.status().message();
+}
+
+TEST_F(IngestStageTest, MissingInputIsNotFound) {
+  Result<StageOutcome> r = RunIngest(common_, recipe_, ws_ + "/nope");
+  ASSERT_FALSE(r.ok());
+  EXPECT_EQ(r.status().code(), StatusCode::kNotFound);
+}
+
+}  // namespace
+}  // namespace lastcot
