@@ -63,6 +63,8 @@ Status Episode::Validate() const {
       LASTCOT_RETURN_IF_ERROR(CheckPerStep(cam.world_from_camera, n, c + " world_from_camera"));
       LASTCOT_RETURN_IF_ERROR(CheckPerStep(cam.near_m, n, c + " near_m"));
       LASTCOT_RETURN_IF_ERROR(CheckPerStep(cam.far_m, n, c + " far_m"));
+      LASTCOT_RETURN_IF_ERROR(CheckPerStep(cam.color_intrinsics, n, c + " color_intrinsics"));
+      LASTCOT_RETURN_IF_ERROR(CheckPerStep(cam.color_from_depth, n, c + " color_from_depth"));
       const size_t pixels = static_cast<size_t>(cam.depth_width) * cam.depth_height;
       for (size_t i = 0; i < cam.depth_m.size(); ++i) {
         if (cam.depth_m[i].size() != pixels) {

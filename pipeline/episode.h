@@ -67,6 +67,13 @@ struct CameraStream {
   // Per step near/far clip planes in metres where the source has them (RLBench); else empty.
   std::vector<double> near_m;
   std::vector<double> far_m;
+
+  // When colour comes from another sensor than depth (RealSense, Kinect without registration):
+  // per step, K of the colour image (row-major 3x3) and `color_from_depth`, the rigid transform
+  // from the depth camera frame to the colour camera frame. Empty: colour is registered to depth
+  // (pixel (u, v) of the colour image sees what depth pixel (u, v) sees).
+  std::vector<Mat3> color_intrinsics;
+  std::vector<Mat4> color_from_depth;
 };
 
 struct Provenance {

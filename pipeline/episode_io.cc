@@ -22,6 +22,15 @@ Result<NamedMatrix> MatrixFromProto(const pb::Matrix& p, const char* what) {
   return m;
 }
 
+template <size_t N>
+std::vector<std::array<double, N>> Unflatten(const google::protobuf::RepeatedField<double>& v) {
+  std::vector<std::array<double, N>> out(v.size() / N);
+  for (size_t i = 0; i < out.size(); ++i) {
+    for (size_t j = 0; j < N; ++j) out[i][j] = v.Get(static_cast<int>(i * N + j));
+  }
+  return out;
+}
+
 }  // namespace
 
 pb::Episode EpisodeToProto(const Episode& ep, bool lowdim) {
@@ -58,6 +67,8 @@ pb::Episode EpisodeToProto(const Episode& ep, bool lowdim) {
     }
     pc->mutable_near_m()->Assign(c.near_m.begin(), c.near_m.end());
     pc->mutable_far_m()->Assign(c.far_m.begin(), c.far_m.end());
+    for (const Mat3& k : c.color_intrinsics) pc->mutable_color_intrinsics()->Add(k.begin(), k.end());
+    for (const Mat4& t : c.color_from_depth) pc->mutable_color_from_depth()->Add(t.begin(), t.end());
   }
   if (ep.success.has_value()) p.set_success(*ep.success);
   p.set_reader(ep.provenance.reader);
@@ -94,19 +105,14 @@ Result<Episode> EpisodeFromProto(const pb::Episode& p) {
       std::memcpy(d.data(), b.data(), d.size() * 4);
       c.depth_m.push_back(std::move(d));
     }
-    if (pc.intrinsics_size() % 9 || pc.world_from_camera_size() % 16) {
+    if (pc.intrinsics_size() % 9 || pc.world_from_camera_size() % 16 ||
+        pc.color_intrinsics_size() % 9 || pc.color_from_depth_size() % 16) {
       return DataLoss("camera " + c.name + ": stored camera parameters have a bad size");
     }
-    for (int i = 0; i < pc.intrinsics_size(); i += 9) {
-      Mat3 k;
-      for (int j = 0; j < 9; ++j) k[j] = pc.intrinsics(i + j);
-      c.intrinsics.push_back(k);
-    }
-    for (int i = 0; i < pc.world_from_camera_size(); i += 16) {
-      Mat4 t;
-      for (int j = 0; j < 16; ++j) t[j] = pc.world_from_camera(i + j);
-      c.world_from_camera.push_back(t);
-    }
+    c.intrinsics = Unflatten<9>(pc.intrinsics());
+    c.world_from_camera = Unflatten<16>(pc.world_from_camera());
+    c.color_intrinsics = Unflatten<9>(pc.color_intrinsics());
+    c.color_from_depth = Unflatten<16>(pc.color_from_depth());
     c.near_m.assign(pc.near_m().begin(), pc.near_m().end());
     c.far_m.assign(pc.far_m().begin(), pc.far_m().end());
     ep.cameras.push_back(std::move(c));

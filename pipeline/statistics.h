@@ -65,8 +65,9 @@ struct StatsLimits {
   int32_t histogram_bins = 1 << 16;  // >= 2
   // Memory for one narrowing pass (histograms at 24 bytes/bin and gathered candidates at 8 bytes
   // each); quantile targets that do not fit are handled in further passes. At least one target is
-  // always processed per pass.
-  int64_t pass_memory_bytes = int64_t{64} << 20;
+  // always processed per pass. With the defaults an accumulator holds at most ~8 MiB of values
+  // plus this, whatever the number of rows.
+  int64_t pass_memory_bytes = int64_t{16} << 20;
 };
 
 class StatsAccumulator {

@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
 # Benchmark of the spine (ingest and assemble) on the Bridge sample replicated to N episodes.
-#   tools/bench/bench_spine.sh [BUILD_DIR] [N]      (defaults: build, 10000)
+#   tools/bench/bench_spine.sh [BUILD_DIR] [N] [M]   (defaults: build, 10000, 4 x N)
 # Prints, for 1 and 2 threads, steps/s and MB/s of ingest (input bytes) and of assemble (shard
-# bytes written), and each stage's peak RSS; then ingest's peak RSS at N/4 episodes to show that
-# memory does not grow with the episode count. Scratch data goes to ${BENCH_DIR:-/tmp/lastcot-bench}.
+# bytes written), and each stage's peak RSS; then the same at N/4 and M episodes (2 threads) to
+# show that peak memory does not grow with the episode count. Scratch data goes to ${BENCH_DIR:-/tmp/lastcot-bench}.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 BUILD=${1:-build}
 N=${2:-10000}
+M=${3:-$((N * 4))}
 WORK=${BENCH_DIR:-/tmp/lastcot-bench}
 BIN=$BUILD/tools
 mkdir -p "$WORK"
@@ -48,7 +49,7 @@ steps, ib, ob, isec, asec = int(steps), int(ib), int(ob), float(isec), float(ase
 print(f"| {n} | {t} | ingest | {steps / isec:,.0f} | {ib / isec / 1e6:,.1f} | {imem} |")
 print(f"| {n} | {t} | assemble | {steps / asec:,.0f} | {ob / asec / 1e6:,.1f} | {amem} |")
 PY
-  rm -rf "$ws"
+  rm -rf "$ws" "$data"
 }
 
 echo "| episodes | threads | stage | steps/s | MB/s | peak RSS MiB |"
@@ -56,3 +57,4 @@ echo "|---|---|---|---|---|---|"
 run_one "$N" 1
 run_one "$N" 2
 run_one $((N / 4)) 2
+run_one "$M" 2
