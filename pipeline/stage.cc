@@ -2,6 +2,9 @@
 
 #include <CLI/CLI.hpp>
 
+#include <cerrno>
+#include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <thread>
 
@@ -98,7 +101,16 @@ bool StageUpToDate(const std::string& workspace, const std::string& stage,
 Status WriteStageManifest(const std::string& workspace, const std::string& stage, Json manifest) {
   manifest["stage"] = stage;
   manifest["tool_version"] = LASTCOT_VERSION;
-  return WriteFileAtomic(StageDir(workspace, stage) + "/manifest.json", DumpJson(manifest));
+  const std::string path = StageDir(workspace, stage) + "/manifest.json";
+  const std::string old = path + ".old";
+  const std::string text = DumpJson(manifest);
+  Result<std::string> previous = ReadFileToString(old);
+  if (previous.ok() && *previous == text && std::rename(old.c_str(), path.c_str()) == 0) {
+    return Status::Ok();  // unchanged: the old file (and its mtime) stays
+  }
+  LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(path, text));
+  std::remove(old.c_str());
+  return Status::Ok();
 }
 
 Result<StageStart> BeginStage(const CommonOptions& common, const std::string& stage,
@@ -118,6 +130,13 @@ Result<StageStart> BeginStage(const CommonOptions& common, const std::string& st
   }
   LASTCOT_RETURN_IF_ERROR(MakeDirs(start.dir));
   LASTCOT_RETURN_IF_ERROR(RemoveStaleTemporaries(start.dir));
+  // The old manifest is moved aside first: if this run dies half-way, the shards it already
+  // renamed must not pass for the old run's outputs, so the stage reads as not run until it
+  // completes. WriteStageManifest puts an identical old manifest back (keeping its mtime).
+  const std::string manifest = start.dir + "/manifest.json";
+  if (fs::exists(manifest) && std::rename(manifest.c_str(), (manifest + ".old").c_str()) != 0) {
+    return IoError("cannot move " + manifest + " aside: " + std::strerror(errno));
+  }
   return start;
 }
 

@@ -75,7 +75,8 @@ Status WriteStageManifest(const std::string& workspace, const std::string& stage
 
 // The start every stage shares: computes the fingerprint and, unless --force, returns a skipped
 // outcome when the stage is up to date (and `also_up_to_date`, when given, agrees); otherwise
-// creates the stage directory and removes temporaries a killed run left there.
+// creates the stage directory, removes temporaries a killed run left there, and removes the
+// stage's old manifest (a stage is complete exactly when its manifest exists).
 //   LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, "keyframes", options, {"ingest"}));
 //   if (start.skipped) return *start.skipped;
 struct StageStart {
