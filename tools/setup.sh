@@ -10,8 +10,9 @@ PACKAGES=(
   cmake g++ make pkg-config
   libprotobuf-dev protobuf-compiler libarchive-dev libspdlog-dev libfmt-dev libcli11-dev
   libyaml-cpp-dev nlohmann-json3-dev libssl-dev libtbb-dev libopencv-dev
-  libgtest-dev libgmock-dev libbenchmark-dev
-  python3 python3-numpy
+  libgtest-dev libgmock-dev libbenchmark-dev libtinyxml2-dev
+  libpcl-dev liboctomap-dev libassimp-dev librosbag-dev libsensor-msgs-dev
+  python3 python3-numpy python3-open3d
 )
 missing=()
 for p in "${PACKAGES[@]}"; do

@@ -3,8 +3,12 @@
 #include <string>
 #include <vector>
 
+#include "formats/rgbd/open3d_reader.h"
+#include "formats/rgbd/pcl_grabber_reader.h"
+#include "formats/rgbd/tum_reader.h"
 #include "formats/rlbench/rlbench_reader.h"
 #include "formats/rlds/rlds_reader.h"
+#include "formats/rosbag/rosbag_reader.h"
 #include "pipeline/reader.h"
 
 namespace lastcot {
@@ -13,6 +17,10 @@ const std::vector<ReaderRegistration>& RegisteredReaders() {
   static const std::vector<ReaderRegistration> kReaders = {
       RldsReaderRegistration(),
       RlbenchReaderRegistration(),
+      TumReaderRegistration(),
+      Open3dReaderRegistration(),
+      PclGrabberReaderRegistration(),
+      RosbagReaderRegistration(),
   };
   return kReaders;
 }

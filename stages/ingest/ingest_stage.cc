@@ -226,7 +226,7 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
   manifest["conventions"] = {{"camera_pose", "world_from_camera, 4x4 row-major"},
                              {"intrinsics", "3x3 row-major K as stored by the source"},
                              {"depth", "metres, float32, 0 = no measurement"},
-                             {"rgb", "source encoded bytes, not re-encoded"}};
+                             {"rgb", "the source's encoded bytes, never re-encoded; sources with raw or TIFF pixels (ROS bags, PCL grabber) store lossless PNG"}};
   LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage, manifest));
   LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(stamp_path, stamp_text));
   progress.Finish(std::to_string(ok_count) + " episodes, " + std::to_string(steps) + " steps, " +
