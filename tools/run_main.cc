@@ -12,6 +12,9 @@
 #include "stages/ingest/ingest_stage.h"
 #include "stages/keyframes/keyframes_stage.h"
 #include "stages/tokenize/tokenize_stage.h"
+#if defined(LASTCOT_HAVE_POINTCLOUD)
+#include "stages/pointcloud/pointcloud_stage.h"
+#endif
 
 int main(int argc, char** argv) {
   using namespace lastcot;
@@ -38,19 +41,29 @@ int main(int argc, char** argv) {
     LogError(s.ToString());
     return kExitFatal;
   }
-  const std::vector<std::string> all = {"ingest", "keyframes", "tokenize", "assemble"};
+  std::vector<std::string> all = {"ingest", "keyframes", "tokenize", "assemble"};
   std::vector<std::string> stages = all;
+#if defined(LASTCOT_HAVE_POINTCLOUD)
+  // Runs by default only for recipes that configure it (it needs depth).
+  all.insert(all.begin() + 2, "pointcloud");
+  if (recipe->contains("pointcloud")) stages = all;
+#endif
   if (recipe->contains("stages")) stages = recipe->at("stages").get<std::vector<std::string>>();
   int64_t failed = 0;
   int ran = 0, skipped = 0;
   for (const std::string& s : stages) {
     if (std::find(all.begin(), all.end(), s) == all.end()) {
-      LogError("recipe lists unknown stage '" + s + "' (known: ingest, keyframes, tokenize, assemble)");
+      std::string known;
+      for (const std::string& k : all) known += (known.empty() ? "" : ", ") + k;
+      LogError("recipe lists unknown stage '" + s + "' (known: " + known + ")");
       return kExitFatal;
     }
     Result<StageOutcome> r = s == "ingest"      ? RunIngest(common, *recipe, input)
                              : s == "keyframes" ? RunKeyframes(common, *recipe)
                              : s == "tokenize"  ? RunTokenize(common, *recipe)
+#if defined(LASTCOT_HAVE_POINTCLOUD)
+                             : s == "pointcloud" ? RunPointcloud(common, *recipe)
+#endif
                                                 : RunAssemble(common, *recipe);
     if (!r.ok()) {
       LogError("stage " + s + ": " + r.status().ToString());

@@ -3,6 +3,7 @@
 //   lastcot-keyframes --workspace DIR [--recipe R] [--set keyframes.policy=stride]
 //   lastcot-tokenize  --workspace DIR
 //   lastcot-assemble  --workspace DIR
+//   lastcot-pointcloud --workspace DIR [--set pointcloud.num_points=2048]
 // Exit status: 0 ok, 1 finished but some episodes failed (see the stage manifest), 2 fatal.
 #include <CLI/CLI.hpp>
 
@@ -25,6 +26,10 @@
 #include "stages/assemble/assemble_stage.h"
 #define STAGE_NAME "assemble"
 #define STAGE_HELP "write the sharded, interleaved CoT dataset (WebDataset tar shards)"
+#elif defined(LASTCOT_STAGE_pointcloud)
+#include "stages/pointcloud/pointcloud_stage.h"
+#define STAGE_NAME "pointcloud"
+#define STAGE_HELP "point clouds of the selected frames from depth: clean, colour, FPS to N points"
 #endif
 
 int main(int argc, char** argv) {
@@ -57,5 +62,7 @@ int main(int argc, char** argv) {
   return lastcot::ExitCodeFor(lastcot::RunTokenize(common, *recipe));
 #elif defined(LASTCOT_STAGE_assemble)
   return lastcot::ExitCodeFor(lastcot::RunAssemble(common, *recipe));
+#elif defined(LASTCOT_STAGE_pointcloud)
+  return lastcot::ExitCodeFor(lastcot::RunPointcloud(common, *recipe));
 #endif
 }

@@ -1,0 +1,409 @@
+#include "stages/pointcloud/pointcloud_stage.h"
+
+#include <atomic>
+#include <bit>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <set>
+#include <unistd.h>
+
+#include "pipeline/episode_io.h"
+#include "pipeline/files.h"
+#include "pipeline/ingested.h"
+#include "pipeline/log.h"
+#include "pipeline/ordered_pipeline.h"
+#include "pipeline/record_store.h"
+#include "stages/pointcloud/cloud.pb.h"
+#include "stages/pointcloud/inspect.h"
+#include "stages/pointcloud/options.h"
+#include "stages/pointcloud/pointcloud.h"
+
+namespace lastcot {
+namespace {
+
+namespace fs = std::filesystem;
+using pointcloud::FrameCloud;
+using pointcloud::FrameCounts;
+using pointcloud::Options;
+
+// Byte fields are written as the in-memory float/uint8 arrays: documented as little-endian.
+static_assert(std::endian::native == std::endian::little, "cloud.proto byte fields are little-endian");
+
+template <typename T>
+std::string Bytes(const std::vector<T>& v) {
+  return std::string(reinterpret_cast<const char*>(v.data()), v.size() * sizeof(T));
+}
+
+void CountsToProto(const FrameCounts& c, pb::pointcloud::CleaningCounts* p) {
+  p->set_pixels(c.pixels);
+  p->set_nonfinite(c.nonfinite);
+  p->set_no_depth(c.no_depth);
+  p->set_near_far(c.near_far);
+  p->set_crop(c.crop);
+  p->set_fusion(c.fusion);
+  p->set_outliers(c.outliers);
+  p->set_voxel(c.voxel);
+  p->set_cleaned(c.cleaned);
+  p->set_color_outside(c.color_outside);
+  p->set_color_missing(c.color_missing);
+  p->set_fusion_carved(c.fusion_carved);
+}
+
+Json CountsToJson(const FrameCounts& c) {
+  return {{"pixels", c.pixels},     {"nonfinite", c.nonfinite},
+          {"no_depth", c.no_depth}, {"near_far", c.near_far},
+          {"crop", c.crop},         {"fusion", c.fusion},
+          {"fusion_carved", c.fusion_carved},
+          {"outliers", c.outliers}, {"voxel", c.voxel},
+          {"cleaned", c.cleaned},   {"color_outside", c.color_outside},
+          {"color_missing", c.color_missing}};
+}
+
+// The frames to build for one episode: slow steps and every future index >= 0 of its samples.
+Result<std::vector<int64_t>> KeyframeSteps(const Json& line, int64_t num_steps) {
+  std::set<int64_t> steps;
+  auto add = [&](const Json& v) -> Status {
+    if (!v.is_number_integer()) return InvalidData("keyframes.jsonl: step index is not an integer");
+    const int64_t s = v.get<int64_t>();
+    if (s < 0) return Status::Ok();  // zero padding: no frame
+    if (s >= num_steps) {
+      return InvalidData("keyframes.jsonl references step " + std::to_string(s) + " but the "
+                         "episode has " + std::to_string(num_steps) + " steps (re-run keyframes)");
+    }
+    steps.insert(s);
+    return Status::Ok();
+  };
+  if (!line.contains("samples") || !line["samples"].is_array()) {
+    return InvalidData("keyframes.jsonl: the episode's line has no samples");
+  }
+  for (const Json& sample : line["samples"]) {
+    LASTCOT_RETURN_IF_ERROR(add(sample.value("slow_step", Json())));
+    for (const Json& f : sample.value("future", Json::array())) LASTCOT_RETURN_IF_ERROR(add(f));
+  }
+  return std::vector<int64_t>(steps.begin(), steps.end());
+}
+
+struct Item {
+  std::string record, where;
+  int64_t ordinal = 0;
+  Json keyframes;  // the episode's keyframes.jsonl line (frames: keyframes)
+};
+
+struct InspectFile {
+  std::string rel;  // relative to the stage dir
+  std::string bytes;
+};
+
+struct Out {
+  Status fatal;          // stops the stage (inconsistent workspace)
+  std::string id, error;  // error: the episode failed
+  std::string bytes;     // serialised EpisodeClouds
+  int64_t frames = 0, valid = 0, padded = 0, nonfinite_frames = 0;
+  FrameCounts counts;
+  std::map<std::string, int64_t> invalid_by_reason;
+  std::vector<std::string> warnings;  // "episode E step S: ..."
+  std::vector<InspectFile> inspect;
+};
+
+// Removes files under `root` that are not in `keep` (relative paths), then empty folders: what an
+// earlier run with other inspection options left.
+Status PruneInspect(const std::string& stage_dir, const std::set<std::string>& keep) {
+  const fs::path root = fs::path(stage_dir) / "inspect";
+  std::error_code ec;
+  if (!fs::exists(root, ec)) return Status::Ok();
+  std::vector<fs::path> files, dirs;
+  for (fs::recursive_directory_iterator it(root, ec), end; !ec && it != end; it.increment(ec)) {
+    if (it->is_directory(ec)) {
+      dirs.push_back(it->path());
+    } else if (!keep.count(fs::relative(it->path(), stage_dir).string())) {
+      files.push_back(it->path());
+    }
+  }
+  if (ec) return IoError("cannot list " + root.string() + ": " + ec.message());
+  for (const fs::path& f : files) fs::remove(f, ec);
+  std::sort(dirs.rbegin(), dirs.rend());  // children before parents
+  for (const fs::path& d : dirs) {
+    if (fs::is_empty(d, ec)) fs::remove(d, ec);
+  }
+  if (fs::is_empty(root, ec)) fs::remove(root, ec);
+  return Status::Ok();
+}
+
+Out ProcessEpisode(Item&& it, const Options& opts, const std::string& stage_dir) {
+  Out o;
+  Result<Episode> ep = ParseEpisode(it.record, it.where);
+  if (!ep.ok()) {
+    o.error = ep.status().message();
+    return o;
+  }
+  o.id = ep->id;
+  pb::pointcloud::EpisodeClouds rec;
+  rec.set_id(ep->id);
+  rec.set_num_points(opts.num_points);
+  for (const std::string& c : opts.cameras) rec.add_cameras(c);
+  auto fail = [&](const Status& s) {
+    o.error = s.WithContext("episode " + ep->id).message();
+    rec.clear_frames();
+    rec.set_error(o.error);
+    o.bytes = rec.SerializeAsString();
+    o.inspect.clear();
+    o.warnings.clear();
+    o.frames = o.valid = o.padded = o.nonfinite_frames = 0;
+    o.counts = FrameCounts();
+    o.invalid_by_reason.clear();
+    return std::move(o);
+  };
+
+  std::vector<int64_t> steps;
+  if (opts.frames == pointcloud::FrameSelection::kKeyframes) {
+    const Json& line = it.keyframes;
+    if (line.value("id", std::string()) != ep->id) {
+      o.fatal = InvalidData("keyframes.jsonl line " + std::to_string(it.ordinal + 1) +
+                            " is for episode '" + line.value("id", std::string()) +
+                            "' but ingest record " + std::to_string(it.ordinal) + " is '" + ep->id +
+                            "' (re-run lastcot-keyframes)");
+      return o;
+    }
+    if (line.contains("error")) {
+      return fail(InvalidData("the keyframes stage failed on this episode: " +
+                              line["error"].get<std::string>()));
+    }
+    Result<std::vector<int64_t>> s = KeyframeSteps(line, ep->num_steps());
+    if (!s.ok()) return fail(s.status());
+    steps = std::move(s).value();
+  } else {
+    for (int64_t t = 0; t < ep->num_steps(); ++t) steps.push_back(t);
+  }
+
+  Result<std::vector<int>> cams = pointcloud::ResolveCameras(*ep, opts);
+  if (!cams.ok()) return fail(cams.status());
+  const std::string inspect_dir = "inspect/" + pointcloud::SafeFileName(it.ordinal, ep->id);
+  int inspected = 0;
+  for (int64_t step : steps) {
+    Result<FrameCloud> f = pointcloud::BuildFrame(*ep, *cams, step, opts);
+    if (!f.ok()) return fail(f.status());
+    pb::pointcloud::Frame* pf = rec.add_frames();
+    pf->set_step(step);
+    pf->set_valid(f->valid);
+    pf->set_reason(f->reason);
+    CountsToProto(f->counts, pf->mutable_counts());
+    for (const std::string& w : f->warnings) {
+      pf->add_warnings(w);
+      o.warnings.push_back("episode " + ep->id + " step " + std::to_string(step) + ": " + w);
+    }
+    ++o.frames;
+    o.counts += f->counts;
+    if (f->counts.nonfinite > 0) ++o.nonfinite_frames;
+    if (!f->valid) {
+      ++o.invalid_by_reason[f->reason];
+      continue;
+    }
+    ++o.valid;
+    const pointcloud::SampledCloud& s = f->sample;
+    if (s.num_valid < s.num_points) ++o.padded;
+    pf->set_num_points(s.num_points);
+    pf->set_num_valid(s.num_valid);
+    pf->set_fps_start(s.fps_start);
+    pf->set_xyz(Bytes(s.xyz));
+    pf->set_rgb(Bytes(s.rgb));
+    pf->set_mask(Bytes(s.mask));
+    if (opts.normalize) {
+      pf->set_xyz_normalized(Bytes(s.xyz_normalized));
+      for (double c : s.center) pf->add_center(c);
+      pf->set_scale(s.scale);
+    }
+    if (opts.inspect.enabled() &&
+        (opts.inspect.max_frames == 0 || inspected < opts.inspect.max_frames)) {
+      ++inspected;
+      char name[32];
+      std::snprintf(name, sizeof(name), "/%06lld", static_cast<long long>(step));
+      const std::string base = inspect_dir + name;
+      if (opts.inspect.cloud != pointcloud::CloudFormat::kNone) {
+        const std::string ext =
+            opts.inspect.cloud == pointcloud::CloudFormat::kPly ? ".ply" : ".pcd";
+        // pcl::io writes only to files: a scratch file per thread and episode, removed at once.
+        static std::atomic<int64_t> scratch_counter{0};
+        const std::string scratch = stage_dir + "/scratch.tmp." + std::to_string(::getpid()) +
+                                    "." + std::to_string(scratch_counter++) + ext;
+        Result<std::string> bytes =
+            pointcloud::EncodeCloudFile(f->cleaned, opts.inspect.cloud, scratch);
+        if (!bytes.ok()) return fail(bytes.status().WithContext("step " + std::to_string(step)));
+        o.inspect.push_back({base + ext, std::move(bytes).value()});
+      }
+      if (opts.inspect.preview) {
+        Result<std::string> png = pointcloud::RenderPreviewPng(s, opts.crop);
+        if (!png.ok()) return fail(png.status().WithContext("step " + std::to_string(step)));
+        o.inspect.push_back({base + ".png", std::move(png).value()});
+      }
+    }
+  }
+  o.bytes = rec.SerializeAsString();
+  return o;
+}
+
+}  // namespace
+
+Result<StageOutcome> RunPointcloud(const CommonOptions& common, const Json& recipe) {
+  const std::string stage = "pointcloud";
+  LASTCOT_ASSIGN_OR_RETURN(Options opts, Options::FromJson(recipe.value(stage, Json())));
+  const Json options = opts.ToJson();
+  const bool use_keyframes = opts.frames == pointcloud::FrameSelection::kKeyframes;
+  // frames: all does not depend on the keyframes stage, so a keyframe change leaves it up to date.
+  const std::vector<std::string> upstream =
+      use_keyframes ? std::vector<std::string>{"ingest", "keyframes"}
+                    : std::vector<std::string>{"ingest"};
+  LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, upstream));
+  if (start.skipped) return *start.skipped;
+  const std::string& dir = start.dir;
+
+  LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes,
+                           IngestedEpisodes::Open(common.workspace, /*lowdim=*/false));
+  std::ifstream keyframes_in;
+  const std::string keyframes_path = StageDir(common.workspace, "keyframes") + "/keyframes.jsonl";
+  if (use_keyframes) {
+    keyframes_in.open(keyframes_path);
+    if (!keyframes_in) {
+      return NotFound("pointcloud: cannot read " + keyframes_path +
+                      " (run lastcot-keyframes first, or set pointcloud.frames: all)");
+    }
+  }
+  const Json& ingest_shards = episodes.manifest()["shards"]["episodes"];
+  ShardedRecordWriter writer(
+      dir, "clouds",
+      {ingest_shards.empty() ? 256 : ingest_shards[0]["records"].get<int64_t>(), int64_t{1} << 30});
+  LASTCOT_ASSIGN_OR_RETURN(auto failed_file, AtomicFile::Create(dir + "/failed.jsonl"));
+
+  Progress progress(stage, "episodes", episodes.num_episodes());
+  int64_t ok = 0, failed = 0, frames = 0, valid = 0, padded = 0, ordinal = 0, logged = 0;
+  int64_t nonfinite_frames = 0;
+  int64_t warning_count = 0;
+  FrameCounts totals;
+  std::map<std::string, int64_t> invalid_by_reason;
+  Json failed_preview = Json::array(), warnings_preview = Json::array();
+  Json inspect_outputs = Json::array();
+  std::set<std::string> inspect_files;
+  constexpr int64_t kMaxLogged = 20;
+  const int threads = common.ResolvedThreads();
+  Status run = RunOrdered<Item, Out>(
+      threads, 2 * threads,
+      [&](Item* it) -> Result<bool> {
+        LASTCOT_ASSIGN_OR_RETURN(bool more, episodes.NextRecord(&it->record));
+        if (!more) return false;
+        it->where = episodes.where();
+        it->ordinal = ordinal++;
+        if (use_keyframes) {
+          std::string line;
+          if (!std::getline(keyframes_in, line)) {
+            return InvalidData(keyframes_path + " has fewer lines than the ingest output has "
+                               "episodes (re-run lastcot-keyframes)");
+          }
+          try {
+            it->keyframes = Json::parse(line);
+          } catch (const std::exception& e) {
+            return InvalidData(keyframes_path + " line " + std::to_string(it->ordinal + 1) +
+                               ": " + e.what());
+          }
+        }
+        return true;
+      },
+      [&](Item&& it) -> Out { return ProcessEpisode(std::move(it), opts, dir); },
+      [&](Out&& o) -> Status {
+        progress.Add();
+        LASTCOT_RETURN_IF_ERROR(o.fatal);
+        if (!o.error.empty()) {
+          ++failed;
+          LogWarn("pointcloud: episode failed, skipped: " + o.error);
+          const Json line = {{"id", o.id}, {"error", o.error}};
+          if (failed_preview.size() < 100) failed_preview.push_back(line);
+          LASTCOT_RETURN_IF_ERROR(failed_file->Write(line.dump() + "\n"));
+          if (o.bytes.empty()) {  // not even parsed: still one record per ingested episode
+            pb::pointcloud::EpisodeClouds rec;
+            rec.set_id(o.id);
+            rec.set_error(o.error);
+            o.bytes = rec.SerializeAsString();
+          }
+        } else {
+          ++ok;
+        }
+        frames += o.frames;
+        valid += o.valid;
+        padded += o.padded;
+        nonfinite_frames += o.nonfinite_frames;
+        totals += o.counts;
+        for (const auto& [reason, n] : o.invalid_by_reason) invalid_by_reason[reason] += n;
+        for (const std::string& w : o.warnings) {
+          ++warning_count;
+          if (logged < kMaxLogged) LogWarn("pointcloud: " + w);
+          if (++logged == kMaxLogged + 1) {
+            LogWarn("pointcloud: further per-frame warnings are counted in the manifest only");
+          }
+          if (warnings_preview.size() < 100) warnings_preview.push_back(w);
+        }
+        for (const InspectFile& f : o.inspect) {
+          const std::string path = dir + "/" + f.rel;
+          LASTCOT_RETURN_IF_ERROR(MakeDirs(fs::path(path).parent_path().string()));
+          FileInfo info;
+          LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(path, f.bytes, &info));
+          inspect_outputs.push_back(OutputEntry(f.rel, info));
+          inspect_files.insert(f.rel);
+        }
+        return writer.Add(o.bytes);
+      });
+  LASTCOT_RETURN_IF_ERROR(run);
+  LASTCOT_ASSIGN_OR_RETURN(std::vector<ShardFile> shards, writer.Finish());
+  LASTCOT_ASSIGN_OR_RETURN(FileInfo failed_info, failed_file->Commit());
+  std::vector<std::string> shard_names;
+  for (const ShardFile& s : shards) shard_names.push_back(s.file);
+  LASTCOT_RETURN_IF_ERROR(RemoveFilesNotIn(dir, "clouds-", shard_names));
+  LASTCOT_RETURN_IF_ERROR(PruneInspect(dir, inspect_files));
+
+  Json outputs = Json::array(), shard_list = Json::array();
+  for (const ShardFile& s : shards) {
+    shard_list.push_back({{"file", s.file}, {"records", s.num_records}, {"sha256", s.info.sha256}});
+    outputs.push_back(OutputEntry(s.file, s.info));
+  }
+  outputs.push_back(OutputEntry("failed.jsonl", failed_info));
+  for (const Json& e : inspect_outputs) outputs.push_back(e);
+
+  Json manifest;
+  manifest["fingerprint"] = start.fingerprint;
+  manifest["options"] = options;
+  manifest["outputs"] = outputs;
+  manifest["shards"] = shard_list;
+  manifest["format"] = {
+      {"record", "lastcot.pb.pointcloud.EpisodeClouds (stages/pointcloud/cloud.proto)"},
+      {"per_frame", "xyz float32 N x 3 world metres; rgb uint8 N x 3; mask uint8 N (1 real); "
+                    "little-endian, row-major"},
+      {"frame", "world_from_camera of the canonical episode (robot base)"},
+      {"pixel_convention", "pixel (u, v) = (column, row), no +0.5: world = R K^-1 [u d, v d, d] + C "
+                           "(RLBench / PyRep pointcloud_from_depth_and_camera_params)"},
+      {"sampling", "farthest point sampling from index 0 of the cleaned cloud, float64 squared "
+                   "distances, ties to the lowest index; clouds of at most N points are kept in "
+                   "cleaned order and padded"},
+      {"num_points", opts.num_points},
+      {"padding", pointcloud::PaddingName(opts.padding)}};
+  Json reasons = Json::object();
+  for (const auto& [reason, n] : invalid_by_reason) reasons[reason] = n;
+  manifest["counts"] = {{"episodes", ok},
+                        {"failed", failed},
+                        {"frames", frames},
+                        {"frames_valid", valid},
+                        {"frames_invalid", frames - valid},
+                        {"frames_padded", padded},
+                        {"frames_with_nonfinite_depth", nonfinite_frames},
+                        {"invalid_by_reason", reasons},
+                        {"points", CountsToJson(totals)},
+                        {"warnings", warning_count},
+                        {"inspect_files", inspect_outputs.size()}};
+  manifest["warnings_preview"] = warnings_preview;
+  manifest["failed_preview"] = failed_preview;
+  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage, manifest));
+  progress.Finish(std::to_string(ok) + " episodes, " + std::to_string(frames) + " frames (" +
+                  std::to_string(frames - valid) + " invalid, " + std::to_string(padded) +
+                  " padded), " + std::to_string(failed) + " failed");
+  return StageOutcome{false, ok, failed};
+}
+
+}  // namespace lastcot
