@@ -21,3 +21,11 @@ assemble:
   cameras: [front]
   action: {mode: keyframe_delta, chunk: 1, delta_dims: [0, 1, 2]}
   ratios: [1, 2, 4]
+pointcloud:
+  # LaST0's clouds (LIFT3D's RLBench env): front camera, crop x, y in (-1.5, 1.5), z in
+  # (0.76, 3.0) with strict bounds, FPS to 1,024 points, zero padding when fewer remain.
+  cameras: [front]
+  frames: keyframes
+  crop: {min: [-1.5, -1.5, 0.76], max: [1.5, 1.5, 3.0], bounds: open}
+  num_points: 1024
+  padding: zeros

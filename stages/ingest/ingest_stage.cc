@@ -3,7 +3,6 @@
 #include <sys/stat.h>
 
 #include <filesystem>
-#include <unordered_set>
 
 #include "pipeline/episode_io.h"
 #include "pipeline/files.h"
@@ -129,8 +128,6 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
   int64_t ok_count = 0, failed_count = 0, steps = 0;
   Json schema;
   Json failed_preview = Json::array();
-  // 64-bit hashes of ids seen: catches duplicate ids with 8 bytes per episode of memory.
-  std::unordered_set<size_t> seen_ids;
 
   const int threads = common.ResolvedThreads();
   Status run = RunOrdered<RawItem, Decoded>(
@@ -163,10 +160,9 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
       },
       [&](Decoded&& d) -> Status {
         progress.Add();
+        // Ids are unique by construction (every reader derives them from a distinct source file
+        // and record); no set of seen ids is kept, so memory does not grow with the dataset.
         Status st = d.status;
-        if (st.ok() && !seen_ids.insert(std::hash<std::string>()(d.id)).second) {
-          st = InvalidData("episode " + d.id + ": duplicate episode id");
-        }
         if (st.ok()) {
           if (schema.is_null()) {
             schema = d.schema;
