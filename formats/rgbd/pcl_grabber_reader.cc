@@ -10,6 +10,7 @@
 #include <utility>
 
 #include "pipeline/files.h"
+#include "pipeline/image.h"
 #include "pipeline/json_util.h"
 
 namespace lastcot {
@@ -266,15 +267,9 @@ class PclGrabberReader : public rgbd::FolderReader {
  private:
   // Lossless: decoded with OpenCV (BGR order in memory), written as PNG (RGB in the file).
   static Result<std::string> TiffToPng(const std::string& tiff, int32_t* w, int32_t* h) {
-    cv::Mat img;
-    try {
-      img = cv::imdecode(
-          cv::Mat(1, static_cast<int>(tiff.size()), CV_8UC1, const_cast<char*>(tiff.data())),
-          cv::IMREAD_UNCHANGED);
-    } catch (const cv::Exception& e) {
-      return DataLoss(std::string("TIFF decode failed: ") + e.what());
-    }
-    if (img.empty()) return DataLoss("TIFF decode failed");
+    Result<cv::Mat> decoded = DecodeImage(tiff, cv::IMREAD_UNCHANGED);
+    if (!decoded.ok()) return decoded.status().WithContext("TIFF");
+    const cv::Mat& img = *decoded;
     if ((img.depth() != CV_8U && img.depth() != CV_16U) ||
         (img.channels() != 1 && img.channels() != 3 && img.channels() != 4)) {
       return InvalidData("colour TIFF with " + std::to_string(img.channels()) +

@@ -9,6 +9,7 @@
 #include <utility>
 
 #include "pipeline/files.h"
+#include "pipeline/image.h"
 #include "pipeline/json_util.h"
 
 namespace lastcot::rgbd {
@@ -357,15 +358,7 @@ Result<EncodedImageInfo> InspectEncodedImage(const std::string& bytes) {
 
 Result<cv::Mat> DecodeDepth16(const std::string& bytes) {
   if (bytes.empty()) return DataLoss("empty file");
-  cv::Mat img;
-  try {
-    img = cv::imdecode(
-        cv::Mat(1, static_cast<int>(bytes.size()), CV_8UC1, const_cast<char*>(bytes.data())),
-        cv::IMREAD_UNCHANGED);
-  } catch (const cv::Exception& e) {
-    return DataLoss(std::string("image decode failed: ") + e.what());
-  }
-  if (img.empty()) return DataLoss("image decode failed (not a readable PNG/TIFF)");
+  LASTCOT_ASSIGN_OR_RETURN(cv::Mat img, DecodeImage(bytes, cv::IMREAD_UNCHANGED));
   if (img.depth() != CV_16U || img.channels() != 1) {
     return InvalidData("expected a 16-bit single-channel depth image, got " +
                        std::to_string(img.channels()) + " channel(s) of " +

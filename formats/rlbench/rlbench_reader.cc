@@ -12,6 +12,7 @@
 
 #include "formats/pickle/unpickler.h"
 #include "pipeline/files.h"
+#include "pipeline/image.h"
 #include "pipeline/json_util.h"
 
 namespace lastcot {
@@ -506,15 +507,7 @@ class RlbenchReader : public EpisodeReader {
   static Result<cv::Mat> DecodePackedDepth(const std::string& bytes) {
     int32_t w = 0, h = 0;
     LASTCOT_RETURN_IF_ERROR(PngSize(bytes, &w, &h));
-    cv::Mat img;
-    try {
-      img = cv::imdecode(
-          cv::Mat(1, static_cast<int>(bytes.size()), CV_8UC1, const_cast<char*>(bytes.data())),
-          cv::IMREAD_UNCHANGED);
-    } catch (const cv::Exception& e) {
-      return DataLoss(std::string("PNG decode failed: ") + e.what());
-    }
-    if (img.empty()) return DataLoss("PNG decode failed");
+    LASTCOT_ASSIGN_OR_RETURN(cv::Mat img, DecodeImage(bytes, cv::IMREAD_UNCHANGED));
     if (img.depth() != CV_8U || (img.channels() != 3 && img.channels() != 4)) {
       return InvalidData("expected an 8-bit RGB packed-depth PNG, got " +
                          std::to_string(img.channels()) + " channel(s) of " +

@@ -381,7 +381,8 @@ TEST_F(BrokenEpisodeTest, CorruptedAndTruncatedPngs) {
   EXPECT_EQ(st.code(), StatusCode::kDataLoss);
   EXPECT_EQ(
       st.message(),
-      "episode reach_target/variation0/episode0: step 5: front_depth/5.png: PNG decode failed");
+      "episode reach_target/variation0/episode0: step 5: front_depth/5.png: image decode failed "
+      "(not a readable PNG/JPEG/TIFF)");
 
   fs::copy_file(kEpisode / "front_depth/5.png", dir_ / "front_depth/5.png",
                 fs::copy_options::overwrite_existing);

@@ -6,6 +6,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "pipeline/image.h"
 #include "stages/pointcloud/backproject.h"
 #include "stages/pointcloud/fps.h"
 #include "stages/pointcloud/fusion.h"
@@ -17,16 +18,8 @@ std::string Size(int w, int h) { return std::to_string(w) + "x" + std::to_string
 
 // Decodes the stored colour bytes to an 8-bit BGR image (OpenCV's order; callers swap to RGB).
 Result<cv::Mat> DecodeColor(const std::string& bytes) {
-  if (bytes.empty()) return DataLoss("colour image is empty");
-  cv::Mat img;
-  try {
-    img = cv::imdecode(
-        cv::Mat(1, static_cast<int>(bytes.size()), CV_8UC1, const_cast<char*>(bytes.data())),
-        cv::IMREAD_COLOR);
-  } catch (const cv::Exception& e) {
-    return DataLoss(std::string("colour image decode failed: ") + e.what());
-  }
-  if (img.empty()) return DataLoss("colour image decode failed");
+  Result<cv::Mat> img = DecodeImage(bytes, cv::IMREAD_COLOR);
+  if (!img.ok()) return img.status().WithContext("colour image");
   return img;
 }
 

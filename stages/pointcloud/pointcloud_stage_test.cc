@@ -115,6 +115,11 @@ class PointcloudStage : public ::testing::Test {
   std::string ws_, log_;
 };
 
+// configs/rlbench.yaml crops as LaST0 does; these tests check PerAct's default scene bounds.
+const std::string kPerActCrop =
+    "--set 'pointcloud.crop={min: [-0.3, -0.5, 0.6], max: [0.7, 0.5, 1.6]}' "
+    "--set pointcloud.padding=repeat";
+
 template <typename T>
 std::vector<T> Unpack(const std::string& bytes) {
   std::vector<T> v(bytes.size() / sizeof(T));
@@ -124,8 +129,8 @@ std::vector<T> Unpack(const std::string& bytes) {
 
 TEST_F(PointcloudStage, RlbenchFrontCameraCloudsMatchTheSource) {
   Upstream();
-  ASSERT_EQ(Pointcloud("--set pointcloud.inspect.cloud=ply --set pointcloud.inspect.preview=true "
-                       "--set pointcloud.inspect.max_frames=2"),
+  ASSERT_EQ(Pointcloud(kPerActCrop + " --set pointcloud.inspect.cloud=ply "
+                       "--set pointcloud.inspect.preview=true --set pointcloud.inspect.max_frames=2"),
             0)
       << Log();
   const Json m = Manifest("pointcloud");
@@ -223,12 +228,12 @@ TEST_F(PointcloudStage, RlbenchFrontCameraCloudsMatchTheSource) {
 
   // Nothing changed: up to date, manifest untouched.
   const std::string before = ReadFileToString(ws_ + "/pointcloud/manifest.json").value();
-  ASSERT_EQ(Pointcloud("--set pointcloud.inspect.cloud=ply --set pointcloud.inspect.preview=true "
-                       "--set pointcloud.inspect.max_frames=2"),
+  ASSERT_EQ(Pointcloud(kPerActCrop + " --set pointcloud.inspect.cloud=ply "
+                       "--set pointcloud.inspect.preview=true --set pointcloud.inspect.max_frames=2"),
             0);
   EXPECT_EQ(ReadFileToString(ws_ + "/pointcloud/manifest.json").value(), before);
   // Inspection off: the old inspection files are removed.
-  ASSERT_EQ(Pointcloud(), 0) << Log();
+  ASSERT_EQ(Pointcloud(kPerActCrop), 0) << Log();
   EXPECT_FALSE(fs::exists(ws_ + "/pointcloud/inspect"));
 }
 
