@@ -22,11 +22,6 @@ fs::path Normalised(const std::string& input) {
   return p;
 }
 
-std::string Num(double v) {
-  std::string s = std::to_string(v);
-  return s;
-}
-
 }  // namespace
 
 // ---- options ----
@@ -284,78 +279,6 @@ Result<int64_t> ParseInt(const std::string& s, const std::string& what) {
 
 // ---- images ----
 
-namespace {
-
-uint32_t Be16(const std::string& s, size_t at) {
-  return (static_cast<uint8_t>(s[at]) << 8) | static_cast<uint8_t>(s[at + 1]);
-}
-uint32_t Be32(const std::string& s, size_t at) {
-  return (Be16(s, at) << 16) | Be16(s, at + 2);
-}
-
-Result<EncodedImageInfo> InspectPng(const std::string& png) {
-  static const char kIend[] = "\0\0\0\0IEND\xae\x42\x60\x82";
-  if (png.size() < 33 + 12 || png.compare(12, 4, "IHDR") != 0) {
-    return DataLoss("PNG is truncated or has no IHDR");
-  }
-  const uint32_t w = Be32(png, 16), h = Be32(png, 20);
-  if (w == 0 || h == 0 || w > 0x7fffffff || h > 0x7fffffff) return DataLoss("bad PNG header");
-  if (png.compare(png.size() - 12, 12, kIend, 12) != 0) {
-    return DataLoss("PNG is truncated (no IEND)");
-  }
-  return EncodedImageInfo{"png", static_cast<int32_t>(w), static_cast<int32_t>(h)};
-}
-
-Result<EncodedImageInfo> InspectJpeg(const std::string& jpg) {
-  // The trailer: EOI, allowing NUL padding some writers add.
-  size_t end = jpg.size();
-  while (end > 2 && jpg[end - 1] == '\0') --end;
-  if (end < 4 || static_cast<uint8_t>(jpg[end - 2]) != 0xFF ||
-      static_cast<uint8_t>(jpg[end - 1]) != 0xD9) {
-    return DataLoss("JPEG is truncated (no EOI marker)");
-  }
-  size_t at = 2;
-  while (at + 4 <= jpg.size()) {
-    if (static_cast<uint8_t>(jpg[at]) != 0xFF) return DataLoss("JPEG: bad marker structure");
-    uint8_t marker = static_cast<uint8_t>(jpg[at + 1]);
-    if (marker == 0xFF) {  // fill byte
-      ++at;
-      continue;
-    }
-    if (marker == 0xD8 || marker == 0x01 || (marker >= 0xD0 && marker <= 0xD7)) {
-      at += 2;
-      continue;
-    }
-    if (marker == 0xD9 || marker == 0xDA) break;  // EOI / start of scan before any frame header
-    const uint32_t len = Be16(jpg, at + 2);
-    if (len < 2 || at + 2 + len > jpg.size()) return DataLoss("JPEG: truncated segment");
-    const bool sof = (marker >= 0xC0 && marker <= 0xCF) && marker != 0xC4 && marker != 0xC8 &&
-                     marker != 0xCC;
-    if (sof) {
-      if (len < 7) return DataLoss("JPEG: short frame header");
-      const uint32_t h = Be16(jpg, at + 5), w = Be16(jpg, at + 7);
-      if (w == 0 || h == 0) return DataLoss("JPEG: zero image size in the frame header");
-      return EncodedImageInfo{"jpeg", static_cast<int32_t>(w), static_cast<int32_t>(h)};
-    }
-    at += 2 + len;
-  }
-  return DataLoss("JPEG: no frame header (SOF) before the image data");
-}
-
-}  // namespace
-
-Result<EncodedImageInfo> InspectEncodedImage(const std::string& bytes) {
-  if (bytes.size() >= 8 && bytes.compare(0, 8, "\x89PNG\r\n\x1a\n", 8) == 0) {
-    return InspectPng(bytes);
-  }
-  if (bytes.size() >= 3 && static_cast<uint8_t>(bytes[0]) == 0xFF &&
-      static_cast<uint8_t>(bytes[1]) == 0xD8 && static_cast<uint8_t>(bytes[2]) == 0xFF) {
-    return InspectJpeg(bytes);
-  }
-  if (bytes.empty()) return DataLoss("empty file");
-  return InvalidData("not a PNG or JPEG file (colour is kept as the source's PNG/JPEG bytes)");
-}
-
 Result<cv::Mat> DecodeDepth16(const std::string& bytes) {
   if (bytes.empty()) return DataLoss("empty file");
   LASTCOT_ASSIGN_OR_RETURN(cv::Mat img, DecodeImage(bytes, cv::IMREAD_UNCHANGED));
@@ -390,29 +313,6 @@ std::vector<float> DepthMultiplied(const cv::Mat& raw16, double factor) {
 
 // ---- poses ----
 
-Status CheckRigid(const Mat4& t, double tol) {
-  for (double v : t) {
-    if (!std::isfinite(v)) return InvalidData("pose has a non-finite entry");
-  }
-  if (t[12] != 0 || t[13] != 0 || t[14] != 0 || t[15] != 1) {
-    return InvalidData("pose is not a rigid transform: last row is not 0 0 0 1");
-  }
-  for (int a = 0; a < 3; ++a) {
-    for (int b = 0; b < 3; ++b) {
-      double dot = 0;
-      for (int k = 0; k < 3; ++k) dot += t[k * 4 + a] * t[k * 4 + b];
-      if (std::abs(dot - (a == b ? 1.0 : 0.0)) > tol) {
-        return InvalidData("pose is not a rigid transform: rotation is not orthonormal (R^T R "
-                           "differs from I by " +
-                           Num(std::abs(dot - (a == b ? 1.0 : 0.0))) + ")");
-      }
-    }
-  }
-  const double det = t[0] * (t[5] * t[10] - t[6] * t[9]) - t[1] * (t[4] * t[10] - t[6] * t[8]) +
-                     t[2] * (t[4] * t[9] - t[5] * t[8]);
-  if (det < 0) return InvalidData("pose is not a rigid transform: rotation is a reflection");
-  return Status::Ok();
-}
 
 Result<Mat4> PoseFromQuaternion(double tx, double ty, double tz, double qx, double qy, double qz,
                                 double qw) {

@@ -44,6 +44,8 @@
 #include <vector>
 
 #include "pipeline/episode.h"
+#include "pipeline/geometry.h"
+#include "pipeline/image.h"
 #include "pipeline/reader.h"
 #include "pipeline/status.h"
 
@@ -114,14 +116,9 @@ Result<int64_t> ParseInt(const std::string& s, const std::string& what);
 
 // ---- images ----
 
-// Encoding ("png" / "jpeg") and size from the header of encoded colour bytes, without decoding;
-// also requires the format's trailer (PNG IEND, JPEG EOI), which catches truncated copies.
-struct EncodedImageInfo {
-  std::string encoding;
-  int32_t width = 0;
-  int32_t height = 0;
-};
-Result<EncodedImageInfo> InspectEncodedImage(const std::string& bytes);
+// Encoded colour images are inspected with pipeline/image.h (InspectEncodedImage).
+using ::lastcot::EncodedImageInfo;
+using ::lastcot::InspectEncodedImage;
 // Decodes a 16-bit single-channel depth image (PNG, TIFF) with OpenCV. Errors: undecodable, or not
 // 16-bit single-channel.
 Result<cv::Mat> DecodeDepth16(const std::string& bytes);
@@ -134,8 +131,8 @@ std::vector<float> DepthMultiplied(const cv::Mat& raw16, double factor);
 
 // ---- poses ----
 
-// R^T R = I within tol, det R > 0, last row exactly 0 0 0 1, all finite.
-Status CheckRigid(const Mat4& t, double tol = 1e-6);
+// Shared rigid-transform check (pipeline/geometry.h).
+using ::lastcot::CheckRigid;
 // Pose from a translation and a quaternion (x, y, z, w; normalised here, must not be zero).
 Result<Mat4> PoseFromQuaternion(double tx, double ty, double tz, double qx, double qy, double qz,
                                 double qw);

@@ -468,7 +468,7 @@ TEST(TumOptions, UnknownKeysDefaultsAndRoundTrip) {
   ASSERT_FALSE(r.ok());
   r = TumReaderRegistration().create({{"world_from_camera", {{1, 0, 0, 0}, {0, 2, 0, 0}, {0, 0, 1, 0}, {0, 0, 0, 1}}}});
   ASSERT_FALSE(r.ok());
-  EXPECT_CONTAINS(r.status().message(), "world_from_camera: pose is not a rigid transform");
+  EXPECT_CONTAINS(r.status().message(), "world_from_camera: is not a rigid transform");
 
   auto reader = MakeReader(TumReaderRegistration(), {{"format", "tum"}, {"path", "/x"}});
   const json eff = reader->EffectiveOptions();
@@ -620,7 +620,7 @@ TEST_F(Open3dSample, BadInputs) {
   bad.replace(0, bad.find('\n', bad.find('\n') + 1), "0 0 1\n2.0 0 0 0");
   WriteFile(dir / "trajectory.log", bad);
   EXPECT_CONTAINS(ErrorOf(Decode(Open3dReaderRegistration(), json::object(), dir)),
-                  "trajectory.log: line 1: frame 0: pose is not a rigid transform");
+                  "trajectory.log: line 1: frame 0: is not a rigid transform");
   WriteFile(dir / "trajectory.log", log);
   // Malformed match line.
   const std::string match = ReadFile(dir / "rgbd.match");

@@ -200,28 +200,15 @@ Result<std::vector<const Value*>> Observations(const Value& root) {
 
 // ---- PNG ----
 
-bool ReadBe32(const std::string& s, size_t at, int32_t* out) {
-  if (at + 4 > s.size()) return false;
-  uint32_t v = 0;
-  for (int i = 0; i < 4; ++i) v = (v << 8) | static_cast<uint8_t>(s[at + i]);
-  if (v > 0x7fffffff) return false;
-  *out = static_cast<int32_t>(v);
-  return true;
-}
-
-// Width and height from the IHDR chunk; also requires the IEND trailer, which catches the most
+// Width and height from the PNG header (pipeline/image.h); the IEND trailer check catches the most
 // common damage (a truncated copy) without decoding the colour image.
 Status PngSize(const std::string& png, int32_t* width, int32_t* height) {
-  static const char kSignature[] = "\x89PNG\r\n\x1a\n";
-  static const char kIend[] = "\0\0\0\0IEND\xae\x42\x60\x82";
-  if (png.size() < 33 || png.compare(0, 8, kSignature, 8) != 0 || png.compare(12, 4, "IHDR") != 0) {
+  if (png.size() < 8 || png.compare(0, 8, "\x89PNG\r\n\x1a\n", 8) != 0) {
     return DataLoss("not a PNG file");
   }
-  if (!ReadBe32(png, 16, width) || !ReadBe32(png, 20, height) || *width == 0 || *height == 0) {
-    return DataLoss("bad PNG header");
-  }
-  if (png.compare(png.size() - 12, 12, kIend, 12) != 0)
-    return DataLoss("PNG is truncated (no IEND)");
+  LASTCOT_ASSIGN_OR_RETURN(EncodedImageInfo info, InspectEncodedImage(png));
+  *width = info.width;
+  *height = info.height;
   return Status::Ok();
 }
 

@@ -21,6 +21,7 @@
 #include <set>
 #include <sstream>
 
+#include "pipeline/geometry.h"
 #include "pipeline/json_util.h"
 #include "pipeline/log.h"
 
@@ -343,28 +344,6 @@ Result<Mat4> FromQuaternion(const RigidMsg& m) {
               1};
 }
 
-Status CheckRigid(const Mat4& m) {
-  for (double v : m)
-    if (!std::isfinite(v)) return InvalidArgument("has a non-finite entry");
-  if (m[12] != 0 || m[13] != 0 || m[14] != 0 || m[15] != 1) {
-    return InvalidArgument("the last row must be 0 0 0 1");
-  }
-  double worst = 0;
-  for (int a = 0; a < 3; ++a) {
-    for (int b = 0; b < 3; ++b) {
-      double dot = 0;
-      for (int k = 0; k < 3; ++k) dot += m[k * 4 + a] * m[k * 4 + b];
-      worst = std::max(worst, std::abs(dot - (a == b ? 1.0 : 0.0)));
-    }
-  }
-  const double det = m[0] * (m[5] * m[10] - m[6] * m[9]) - m[1] * (m[4] * m[10] - m[6] * m[8]) +
-                     m[2] * (m[4] * m[9] - m[5] * m[8]);
-  if (worst > 1e-5 || det < 0) {
-    return InvalidArgument("is not a rigid transform (R^T R deviates from I by " + Num(worst) +
-                           ", det " + Num(det) + ")");
-  }
-  return Status::Ok();
-}
 
 // ---------------------------------------------------------------------------------------------
 // Bag access.
@@ -1432,7 +1411,10 @@ Status ParseMat4(const Json& j, const std::string& where, Mat4* out) {
     return fail();
   }
   std::copy(v.begin(), v.end(), out->begin());
-  return CheckRigid(*out).WithContext(where);
+  // Recipe-given transforms are typed by hand: 1e-5 tolerates printed-to-6-digits rotations.
+  Status rigid = CheckRigid(*out, 1e-5);
+  if (!rigid.ok()) return InvalidArgument(where + ": " + rigid.message());
+  return Status::Ok();
 }
 
 Json Mat4ToJson(const std::optional<Mat4>& m) {

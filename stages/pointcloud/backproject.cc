@@ -28,36 +28,6 @@ bool Invert3(const Mat3& m, Mat3* inv) {
 
 }  // namespace
 
-Status CheckRigid(const Mat4& T, double tol) {
-  for (double v : T) {
-    if (!std::isfinite(v)) return InvalidData("extrinsic has a non-finite entry");
-  }
-  if (T[12] != 0 || T[13] != 0 || T[14] != 0 || T[15] != 1) {
-    return InvalidData("extrinsic is not a rigid transform: last row is [" + std::to_string(T[12]) +
-                       " " + std::to_string(T[13]) + " " + std::to_string(T[14]) + " " +
-                       std::to_string(T[15]) + "], expected [0 0 0 1]");
-  }
-  // R^T R = I: column dot products.
-  double worst = 0;
-  for (int a = 0; a < 3; ++a) {
-    for (int b = 0; b < 3; ++b) {
-      double dot = 0;
-      for (int r = 0; r < 3; ++r) dot += T[r * 4 + a] * T[r * 4 + b];
-      worst = std::max(worst, std::abs(dot - (a == b ? 1.0 : 0.0)));
-    }
-  }
-  if (worst > tol) {
-    return InvalidData("extrinsic is not a rigid transform: rotation is not orthonormal (|R^T R - I| = " +
-                       std::to_string(worst) + ")");
-  }
-  const double det = T[0] * (T[5] * T[10] - T[6] * T[9]) - T[1] * (T[4] * T[10] - T[6] * T[8]) +
-                     T[2] * (T[4] * T[9] - T[5] * T[8]);
-  if (std::abs(det - 1.0) > tol) {
-    return InvalidData("extrinsic is not a rigid transform: det R = " + std::to_string(det) +
-                       " (a reflection or a scale)");
-  }
-  return Status::Ok();
-}
 
 // PyRep builds P = [K [R^T | -R^T C]; 0 0 0 1] and applies inverse(P) to [u d, v d, d, 1]. For a
 // rigid pose that inverse is exactly [R K^-1 | C; 0 0 0 1], so the world point is
@@ -71,7 +41,7 @@ Result<std::vector<double>> BackProjectToWorld(const float* depth_m, int w, int 
   }
   Mat3 ki;
   if (!Invert3(K, &ki)) return InvalidData("intrinsics K is not invertible");
-  LASTCOT_RETURN_IF_ERROR(CheckRigid(world_from_camera));
+  LASTCOT_RETURN_IF_ERROR(CheckRigid(world_from_camera).WithContext("extrinsic"));
   const Mat4& T = world_from_camera;
   // M = R K^-1: maps [u d, v d, d] straight to the rotated camera ray.
   double m[9];

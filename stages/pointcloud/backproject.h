@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "pipeline/episode.h"
+#include "pipeline/geometry.h"
 #include "pipeline/status.h"
 
 namespace lastcot::pointcloud {
@@ -25,7 +26,7 @@ namespace lastcot::pointcloud {
 Result<std::vector<double>> BackProjectToWorld(const float* depth_m, int w, int h, const Mat3& K,
                                                const Mat4& world_from_camera);
 
-// Checks that T is rigid: R^T R = I within `tol`, det R = +1 within `tol`, last row 0 0 0 1.
-Status CheckRigid(const Mat4& T, double tol = 1e-6);
+// The rigid-transform check lives in pipeline/geometry.h (shared with the readers).
+using ::lastcot::CheckRigid;
 
 }  // namespace lastcot::pointcloud
