@@ -293,9 +293,14 @@ class RlbenchE2e : public E2e {
     E2e::SetUp();
     if (!fs::exists(kRlbench)) GTEST_SKIP() << "RLBench sample not found at " << kRlbench;
   }
+  // The shipped recipe with the random-weight encoder fixtures instead of the real models.
   int RunRlbench(const std::string& ws, const std::string& input) {
+    const std::string models = kRepo + "/tests/data/encoders/";
     return Run(kBin + "lastcot-run " + kRepo + "/configs/rlbench.yaml --workspace " + ws +
-               " --input " + input);
+               " --input " + input + " --set encode.visual.model=" + models +
+               "tiny_random_siglip_aligner.pt --set encode.visual.dim=128"
+               " --set encode.geometric.model=" + models +
+               "tiny_random_uni3d_xyz.pt --set encode.geometric.dim=96");
   }
   // A task folder with variation0 holding copies of episode0 as episode0 and episode1.
   std::string TwoEpisodeTask() {

@@ -15,6 +15,9 @@
 #if defined(LASTCOT_HAVE_POINTCLOUD)
 #include "stages/pointcloud/pointcloud_stage.h"
 #endif
+#if defined(LASTCOT_HAVE_ENCODE)
+#include "stages/encode/encode_stage.h"
+#endif
 
 int main(int argc, char** argv) {
   using namespace lastcot;
@@ -48,6 +51,19 @@ int main(int argc, char** argv) {
   all.insert(all.begin() + 2, "pointcloud");
   if (recipe->contains("pointcloud")) stages = all;
 #endif
+#if defined(LASTCOT_HAVE_ENCODE)
+  // After pointcloud (geometric latents read its clouds), before tokenize and assemble.
+  {
+    auto pos = std::find(all.begin(), all.end(), "tokenize");
+    all.insert(pos, "encode");
+    if (recipe->contains("encode")) {
+      stages.clear();
+      for (const std::string& s : all) {
+        if (s != "pointcloud" || recipe->contains("pointcloud")) stages.push_back(s);
+      }
+    }
+  }
+#endif
   if (recipe->contains("stages")) stages = recipe->at("stages").get<std::vector<std::string>>();
   int64_t failed = 0;
   int ran = 0, skipped = 0;
@@ -63,6 +79,9 @@ int main(int argc, char** argv) {
                              : s == "tokenize"  ? RunTokenize(common, *recipe)
 #if defined(LASTCOT_HAVE_POINTCLOUD)
                              : s == "pointcloud" ? RunPointcloud(common, *recipe)
+#endif
+#if defined(LASTCOT_HAVE_ENCODE)
+                             : s == "encode"     ? RunEncode(common, *recipe)
 #endif
                                                 : RunAssemble(common, *recipe);
     if (!r.ok()) {

@@ -12,7 +12,8 @@ PACKAGES=(
   libyaml-cpp-dev nlohmann-json3-dev libssl-dev libtbb-dev libopencv-dev
   libgtest-dev libgmock-dev libbenchmark-dev libtinyxml2-dev
   libpcl-dev liboctomap-dev libassimp-dev librosbag-dev libsensor-msgs-dev
-  python3 python3-numpy python3-open3d
+  libtorch-dev libopenblas0-openmp
+  python3 python3-numpy python3-open3d python3-torch python3-pil
 )
 missing=()
 for p in "${PACKAGES[@]}"; do
@@ -24,6 +25,20 @@ if [ "${#missing[@]}" -gt 0 ]; then
   [ "$(id -u)" -ne 0 ] && SUDO="sudo"
   $SUDO apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
+fi
+
+# libtorch's CPU speed depends on the BLAS behind libblas.so.3: OpenBLAS with OpenMP (what
+# libtorch's own threads use) is 2x faster than ATLAS and does not fight torch's threads as the
+# pthread build does (README, "Encoders"). Prefer it when something else was selected by hand.
+OPENBLAS=/usr/lib/x86_64-linux-gnu/openblas-openmp/libblas.so.3
+if [ -e "$OPENBLAS" ] && command -v update-alternatives >/dev/null; then
+  current=$(readlink -f /etc/alternatives/libblas.so.3-x86_64-linux-gnu 2>/dev/null || true)
+  if [ "$current" != "$(readlink -f "$OPENBLAS")" ]; then
+    SUDO=""
+    [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+    echo "setup: selecting OpenBLAS (OpenMP) as libblas.so.3 (was ${current:-none})"
+    $SUDO update-alternatives --set libblas.so.3-x86_64-linux-gnu "$OPENBLAS" || true
+  fi
 fi
 
 BUILD_DIR=${BUILD_DIR:-build}

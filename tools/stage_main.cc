@@ -30,6 +30,10 @@
 #include "stages/pointcloud/pointcloud_stage.h"
 #define STAGE_NAME "pointcloud"
 #define STAGE_HELP "point clouds of the selected frames from depth: clean, colour, FPS to N points"
+#elif defined(LASTCOT_STAGE_encode)
+#include "stages/encode/encode_stage.h"
+#define STAGE_NAME "encode"
+#define STAGE_HELP "frozen-encoder latents (SigLIP + Janus aligner, Uni3D) of the selected frames"
 #endif
 
 int main(int argc, char** argv) {
@@ -64,5 +68,7 @@ int main(int argc, char** argv) {
   return lastcot::ExitCodeFor(lastcot::RunAssemble(common, *recipe));
 #elif defined(LASTCOT_STAGE_pointcloud)
   return lastcot::ExitCodeFor(lastcot::RunPointcloud(common, *recipe));
+#elif defined(LASTCOT_STAGE_encode)
+  return lastcot::ExitCodeFor(lastcot::RunEncode(common, *recipe));
 #endif
 }

@@ -2,6 +2,8 @@
 
 #include <algorithm>
 #include <cstdio>
+#include <cstring>
+#include <map>
 #include <fstream>
 #include <sstream>
 
@@ -10,6 +12,7 @@
 #include "pipeline/episode_io.h"
 #include "pipeline/files.h"
 #include "pipeline/ingested.h"
+#include "pipeline/latents.pb.h"
 #include "pipeline/log.h"
 #include "pipeline/ordered_pipeline.h"
 #include "pipeline/record_store.h"
@@ -23,10 +26,12 @@ Status AssembleOptions::Validate() const {
       return InvalidArgument("assemble.modalities: unknown modality '" + m +
                              "' (known: visual, geometric, state)");
     }
-    if (m != "state") {
-      return InvalidArgument("assemble.modalities: '" + m +
-                             "' latents need the encode stage, which this version does not have");
+    if (std::count(modalities.begin(), modalities.end(), m) > 1) {
+      return InvalidArgument("assemble.modalities lists '" + m + "' twice");
     }
+  }
+  if (latent_dtype != "float16" && latent_dtype != "float32") {
+    return InvalidArgument("assemble.latent_dtype must be float16 or float32");
   }
   if (std::find(modalities.begin(), modalities.end(), "state") == modalities.end()) {
     return InvalidArgument("assemble.modalities must include 'state'");
@@ -53,6 +58,8 @@ Status AssembleOptions::Validate() const {
 Json AssembleOptions::ToJson() const {
   return {{"split", split},
           {"modalities", modalities},
+          {"latent_dtype", latent_dtype},
+          {"visual_camera", visual_camera},
           {"cameras", cameras},
           {"action", {{"mode", action_mode}, {"chunk", chunk}, {"delta_dims", delta_dims}}},
           {"ratios", ratios},
@@ -63,8 +70,11 @@ Json AssembleOptions::ToJson() const {
 Result<AssembleOptions> AssembleOptions::FromJson(const Json& j) {
   AssembleOptions o;
   const std::string w = "assemble";
-  LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(j, {"split", "modalities", "cameras", "action", "ratios",
-                                             "shard_max_samples", "shard_max_bytes"}, w));
+  LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(j, {"split", "modalities", "latent_dtype", "visual_camera",
+                                             "cameras", "action", "ratios", "shard_max_samples",
+                                             "shard_max_bytes"}, w));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(j, "latent_dtype", &o.latent_dtype, w));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(j, "visual_camera", &o.visual_camera, w));
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "split", &o.split, w));
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "modalities", &o.modalities, w));
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "cameras", &o.cameras, w));
@@ -90,7 +100,37 @@ struct Item {
   int64_t ordinal = 0;
   std::string episode_record, where, tokens_record;
   Json keyframes;
+  Json latents;  // the episode's line of DIR/encode/latents.jsonl (latent modalities only)
 };
+
+// A latent modality the samples carry, as the encode stage describes it.
+struct LatentSpec {
+  std::string modality;  // "visual" | "geometric"
+  std::string camera;    // the cache's camera name ("cloud" for geometric)
+  int64_t dim = 0, chunks = 1, num_tokens = 0;
+  bool pooled = true, tokens = false;
+  Json identity;         // encoder identity, copied into every sample's meta
+  std::string key;
+};
+
+// The frames of one episode's cache file for one modality, checked against latents.jsonl.
+Result<pb::encode::EpisodeLatents> LoadLatents(const std::string& encode_dir, const Json& line,
+                                               const LatentSpec& spec) {
+  if (!line.contains(spec.modality)) {
+    return Internal("latents.jsonl has no " + spec.modality + " entry; re-run lastcot-encode");
+  }
+  const Json& e = line[spec.modality];
+  const std::string path = encode_dir + "/" + e.at("file").get<std::string>();
+  LASTCOT_ASSIGN_OR_RETURN(std::string bytes, ReadFileToString(path));
+  if (Sha256Hex(bytes) != e.at("sha256").get<std::string>()) {
+    return DataLoss(path + " changed since the encode stage wrote it; re-run lastcot-encode --force");
+  }
+  pb::encode::EpisodeLatents rec;
+  if (!rec.ParseFromString(bytes) || rec.encoder_key() != spec.key) {
+    return DataLoss(path + " is not a latent cache of encoder " + spec.key);
+  }
+  return rec;
+}
 
 struct Built {
   std::string id;
@@ -113,7 +153,8 @@ std::string ImageExtension(const std::string& encoding) {
 
 // Builds every sample of one episode. Pure function of its inputs (runs on worker threads).
 Built BuildEpisode(const Item& it, const AssembleOptions& opt, int horizon,
-                   const std::vector<int32_t>& zero_tokens) {
+                   const std::vector<int32_t>& zero_tokens, const std::vector<LatentSpec>& latents,
+                   const std::string& encode_dir) {
   Built b;
   Result<Episode> parsed = ParseEpisode(it.episode_record, it.where);
   if (!parsed.ok()) {
@@ -165,6 +206,31 @@ Built BuildEpisode(const Item& it, const AssembleOptions& opt, int horizon,
   for (const std::string& want : opt.cameras) {
     if (std::none_of(cams.begin(), cams.end(), [&](auto* c) { return c->name == want; })) {
       return fail(NotFound("assemble.cameras names '" + want + "', which this episode has no colour stream for"));
+    }
+  }
+
+  // Latent caches of this episode: (modality, step) -> frame.
+  std::vector<pb::encode::EpisodeLatents> caches;
+  std::vector<std::map<int64_t, const pb::encode::FrameLatent*>> by_step(latents.size());
+  if (!latents.empty()) {
+    if (it.latents.value("id", "") != ep.id) {
+      return fail(Internal("encode latents.jsonl is out of step with the ingest output (found '" +
+                           it.latents.value("id", "") + "'); re-run lastcot-encode"));
+    }
+    if (it.latents.contains("error")) {
+      return fail(InvalidData("skipped: encode stage failed: " +
+                              it.latents["error"].get<std::string>()));
+    }
+    caches.reserve(latents.size());
+    for (const LatentSpec& spec : latents) {
+      Result<pb::encode::EpisodeLatents> c = LoadLatents(encode_dir, it.latents, spec);
+      if (!c.ok()) return fail(c.status());
+      caches.push_back(std::move(c).value());
+    }
+    for (size_t m = 0; m < latents.size(); ++m) {
+      for (const pb::encode::FrameLatent& f : caches[m].frames()) {
+        if (f.camera() == latents[m].camera) by_step[m][f.step()] = &f;
+      }
     }
   }
 
@@ -227,6 +293,15 @@ Built BuildEpisode(const Item& it, const AssembleOptions& opt, int horizon,
     meta["future_steps"] = future;
     meta["future_valid"] = valid;
     meta["modality_order"] = opt.modalities;
+    if (!latents.empty()) {
+      Json enc = Json::object();
+      for (const LatentSpec& spec : latents) {
+        enc[spec.modality] = spec.identity;
+        enc[spec.modality]["key"] = spec.key;
+        enc[spec.modality]["camera"] = spec.camera;
+      }
+      meta["encoders"] = enc;
+    }
     Json anchors = Json::object();
     for (int r : opt.ratios) {
       const int64_t a = (si / r) * r;
@@ -254,6 +329,53 @@ Built BuildEpisode(const Item& it, const AssembleOptions& opt, int horizon,
     if (st.ok()) st = add("future_state.npy", EncodeNpyF32(future_state, {horizon, d}));
     if (st.ok()) st = add("future_valid.npy", EncodeNpyBool(valid, {horizon}));
     if (st.ok()) st = add("z_state.npy", EncodeNpyI32(z, {horizon, d}));
+    for (size_t m = 0; st.ok() && m < latents.size(); ++m) {
+      const LatentSpec& spec = latents[m];
+      const int64_t per = spec.chunks * spec.dim;
+      std::vector<float> pooled(spec.pooled ? horizon * per : 0, 0.0f);
+      std::string tok(spec.tokens ? horizon * spec.num_tokens * spec.dim * 2 : 0, '\0');
+      for (int k = 0; k < horizon && st.ok(); ++k) {
+        if (future[k] < 0) continue;  // zero padding: zeros, future_valid false
+        auto found = by_step[m].find(future[k]);
+        if (found == by_step[m].end()) {
+          st = NotFound(where + ": no " + spec.modality + " latent for step " +
+                        std::to_string(future[k]) + " camera " + spec.camera +
+                        " (re-run lastcot-encode)");
+          break;
+        }
+        const pb::encode::FrameLatent& f = *found->second;
+        if (spec.pooled) {
+          if (f.latent().size() != static_cast<size_t>(per) * 4) {
+            st = DataLoss(where + ": " + spec.modality + " latent of step " +
+                          std::to_string(future[k]) + " has the wrong size");
+            break;
+          }
+          std::memcpy(pooled.data() + k * per, f.latent().data(), per * 4);
+        }
+        if (spec.tokens) {
+          if (f.num_tokens() != spec.num_tokens ||
+              f.tokens().size() != static_cast<size_t>(spec.num_tokens * spec.dim * 2)) {
+            st = DataLoss(where + ": " + spec.modality + " tokens of step " +
+                          std::to_string(future[k]) + " have the wrong size");
+            break;
+          }
+          std::memcpy(tok.data() + k * spec.num_tokens * spec.dim * 2, f.tokens().data(),
+                      f.tokens().size());
+        }
+      }
+      if (!st.ok()) break;
+      if (spec.pooled) {
+        std::vector<int64_t> shape = {horizon, spec.dim};
+        if (spec.chunks > 1) shape = {horizon, spec.chunks, spec.dim};
+        const std::string name = "z_" + spec.modality + ".npy";
+        st = add(name, opt.latent_dtype == "float16" ? EncodeNpyF16(pooled, shape)
+                                                     : EncodeNpyF32(pooled, shape));
+      }
+      if (st.ok() && spec.tokens) {
+        st = add("z_" + spec.modality + "_tokens.npy",
+                 EncodeNpy("<f2", {horizon, spec.num_tokens, spec.dim}, tok.data(), tok.size()));
+      }
+    }
     if (!st.ok()) return fail(st);
     b.action_rows.insert(b.action_rows.end(), action.begin(), action.end());
     for (const auto& [name, bytes] : files) b.bytes += 512 + ((bytes.size() + 511) / 512) * 512;
@@ -270,8 +392,11 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
                            AssembleOptions::FromJson(recipe.value(stage, Json::object())));
   const std::string dataset_name = recipe.value("name", std::string("dataset"));
   const Json options = {{"assemble", opts.ToJson()}, {"name", dataset_name}};
-  LASTCOT_ASSIGN_OR_RETURN(
-      StageStart start, BeginStage(common, stage, options, {"ingest", "keyframes", "tokenize"}));
+  const bool with_latents = std::any_of(opts.modalities.begin(), opts.modalities.end(),
+                                        [](const std::string& m) { return m != "state"; });
+  std::vector<std::string> upstream = {"ingest", "keyframes", "tokenize"};
+  if (with_latents) upstream.push_back("encode");
+  LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, upstream));
   if (start.skipped) return *start.skipped;
   const std::string& dir = start.dir;
 
@@ -286,6 +411,60 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
   std::vector<std::string> token_files;
   for (const Json& s : tok_manifest.at("shards")) token_files.push_back(s.at("file").get<std::string>());
   ShardedRecordReader tokens_in(StageDir(common.workspace, "tokenize"), token_files);
+
+  // Latent modalities: what the encode stage computed, in modality order.
+  std::vector<LatentSpec> latents;
+  std::ifstream latents_in;
+  const std::string encode_dir = StageDir(common.workspace, "encode");
+  if (with_latents) {
+    Result<Json> enc_manifest = LoadStageManifest(common.workspace, "encode");
+    if (!enc_manifest.ok()) {
+      return NotFound("assemble.modalities asks for latents but the encode stage has not run: " +
+                      enc_manifest.status().message());
+    }
+    for (const std::string& m : opts.modalities) {
+      if (m == "state") continue;
+      const Json& encoders = (*enc_manifest)["encoders"];
+      if (!encoders.contains(m)) {
+        return InvalidArgument("assemble.modalities has '" + m + "' but the encode stage has no " +
+                               m + " encoder (set encode." + m + ".model)");
+      }
+      const Json& e = encoders[m];
+      const Json& eo = (*enc_manifest)["options"][m];
+      LatentSpec spec;
+      spec.modality = m;
+      spec.identity = e["identity"];
+      spec.key = e["key"].get<std::string>();
+      spec.dim = eo["dim"].get<int64_t>();
+      spec.chunks = eo["tokens_per_modality"].get<int64_t>();
+      spec.num_tokens = eo["num_tokens"].get<int64_t>();
+      spec.pooled = eo["pooling"].get<std::string>() == "mean";
+      spec.tokens = eo["store_tokens"].get<bool>();
+      if (spec.tokens && spec.num_tokens <= 0) {
+        return InvalidArgument("encode." + m + ".num_tokens must be set to store tokens in samples");
+      }
+      if (m == "geometric") {
+        spec.camera = "cloud";
+      } else {
+        const std::vector<std::string> cams = eo["cameras"].get<std::vector<std::string>>();
+        spec.camera = opts.visual_camera;
+        if (spec.camera.empty()) {
+          if (cams.size() != 1) {
+            return InvalidArgument("assemble.visual_camera: set it to the camera whose visual "
+                                   "latents the samples carry (encode.visual.cameras lists " +
+                                   std::to_string(cams.size()) + ")");
+          }
+          spec.camera = cams[0];
+        } else if (!cams.empty() && std::find(cams.begin(), cams.end(), spec.camera) == cams.end()) {
+          return InvalidArgument("assemble.visual_camera '" + spec.camera +
+                                 "' is not among encode.visual.cameras");
+        }
+      }
+      latents.push_back(std::move(spec));
+    }
+    latents_in.open(encode_dir + "/latents.jsonl");
+    if (!latents_in) return NotFound(encode_dir + "/latents.jsonl missing: run lastcot-encode");
+  }
 
   const std::string prefix = dataset_name + "-" + opts.split + "-";
   LASTCOT_RETURN_IF_ERROR(ValidateSampleKey(dataset_name));
@@ -344,9 +523,23 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
         }
         LASTCOT_ASSIGN_OR_RETURN(bool tok_more, tokens_in.Next(&it->tokens_record));
         if (!tok_more) return Internal("tokenize output has fewer episodes than ingest; re-run lastcot-tokenize");
+        if (!latents.empty()) {
+          if (!std::getline(latents_in, line)) {
+            return Internal("encode latents.jsonl has fewer lines than ingest has episodes; "
+                            "re-run lastcot-encode");
+          }
+          try {
+            it->latents = Json::parse(line);
+          } catch (const std::exception& e) {
+            return DataLoss("encode latents.jsonl line " + std::to_string(it->ordinal + 1) + ": " +
+                            e.what());
+          }
+        }
         return true;
       },
-      [&](Item&& it) -> Built { return BuildEpisode(it, opts, horizon, zero_tokens); },
+      [&](Item&& it) -> Built {
+        return BuildEpisode(it, opts, horizon, zero_tokens, latents, encode_dir);
+      },
       [&](Built&& b) -> Status {
         progress.Add();
         if (!b.status.ok()) {
@@ -429,6 +622,26 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
   schema["cot_layout"] = "for k in range(horizon): for m in modality_order: z_<m>[k]";
   schema["latents"] = {{"state", {{"file", "z_state.npy"}, {"dtype", "<i4"}, {"shape", {horizon, d}},
                                   {"meaning", "OpenVLA token ids of the normalised future states"}}}};
+  for (const LatentSpec& spec : latents) {
+    Json l;
+    if (spec.pooled) {
+      Json shape = spec.chunks > 1 ? Json::array({horizon, spec.chunks, spec.dim})
+                                   : Json::array({horizon, spec.dim});
+      l = {{"file", "z_" + spec.modality + ".npy"},
+           {"dtype", opts.latent_dtype == "float16" ? "<f2" : "<f4"},
+           {"shape", shape},
+           {"padding", "zeros where future_valid is false"}};
+    }
+    if (spec.tokens) {
+      l["tokens"] = {{"file", "z_" + spec.modality + "_tokens.npy"},
+                     {"dtype", "<f2"},
+                     {"shape", {horizon, spec.num_tokens, spec.dim}}};
+    }
+    l["camera"] = spec.camera;
+    l["encoder"] = spec.identity;
+    l["encoder"]["key"] = spec.key;
+    schema["latents"][spec.modality] = l;
+  }
   schema["arrays"] = {
       {"state", {{"file", "state.npy"}, {"dtype", "<f4"}, {"shape", {d}}, {"names", schema_in["state_names"]}}},
       {"action", {{"file", "action.npy"}, {"dtype", "<f4"}, {"shape", {opts.chunk, a}},

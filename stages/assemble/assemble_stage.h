@@ -16,6 +16,11 @@
 //   K.future_state.npy float32 (H, D)   raw future states (zeros where padded with zeros)
 //   K.future_valid.npy bool (H,)        false where the future step was padded
 //   K.z_state.npy      int32 (H, D)     the state latent targets: tokens of the future states
+//   K.z_visual.npy     float16 (H, Dv)  visual latents of the future frames (encode stage;
+//                                       (H, chunks, Dv) with tokens_per_modality > 1)
+//   K.z_geometric.npy  float16 (H, Dg)  geometric latents of the future clouds
+//   K.z_<m>_tokens.npy float16 (H, T, D) every token, when encode stored them (store_tokens)
+// Latents of padded future steps (future_valid false, index -1) are zeros. float32 by option.
 // The CoT sequence is, for k in 0..H-1, for m in manifest["schema"]["modality_order"]: z_m[k].
 #pragma once
 
@@ -29,10 +34,14 @@ namespace lastcot {
 
 struct AssembleOptions {
   std::string split = "train";  // used in shard names
-  // Latent modalities in CoT order. Known: "visual", "geometric", "state"; only "state" can be
-  // produced until the encode stage exists (asking for another one is an error, not a silent
-  // omission).
+  // Latent modalities in CoT order. Known: "visual", "geometric" (from the encode stage, which
+  // must have the matching encoder) and "state" (always).
   std::vector<std::string> modalities = {"state"};
+  // dtype of z_visual / z_geometric: "float16" (LaST0's bf16 targets fit in it with room to
+  // spare; half the bytes of float32) or "float32".
+  std::string latent_dtype = "float16";
+  // The camera whose visual latents fill z_visual; empty = the one camera encode encoded.
+  std::string visual_camera;
   std::vector<std::string> cameras;  // current images to include; empty = all cameras
   // Action per sample. "source": the source's actions [t, t + chunk), end-padded with the last
   // action. "keyframe_delta": LaST0's RLBench keyframe action computed from states: the state of

@@ -55,9 +55,13 @@ std::string AssembleStageTest::ws_;
 TEST(AssembleOptionsTest, DefaultsAreValid) { EXPECT_TRUE(AssembleOptions().Validate().ok()); }
 
 TEST(AssembleOptionsTest, RejectsWhatItCannotProduce) {
-  auto r = AssembleOptions::FromJson({{"modalities", {"visual", "state"}}});
+  auto r = AssembleOptions::FromJson({{"modalities", {"visual", "state", "visual"}}});
   ASSERT_FALSE(r.ok());
-  EXPECT_NE(r.status().message().find("encode stage"), std::string::npos) << r.status().message();
+  EXPECT_NE(r.status().message().find("twice"), std::string::npos) << r.status().message();
+  r = AssembleOptions::FromJson({{"modalities", {"colour", "state"}}});
+  ASSERT_FALSE(r.ok());
+  r = AssembleOptions::FromJson({{"latent_dtype", "bfloat16"}});
+  ASSERT_FALSE(r.ok());
   r = AssembleOptions::FromJson({{"action", {{"mode", "keyframe_delta"}, {"chunk", 2}}}});
   ASSERT_FALSE(r.ok());
   EXPECT_NE(r.status().message().find("chunk"), std::string::npos);

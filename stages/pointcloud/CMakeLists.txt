@@ -17,10 +17,8 @@ if(NOT PCL_FOUND)
 endif()
 find_package(OpenCV REQUIRED COMPONENTS core imgcodecs imgproc)
 
-protobuf_generate_cpp(_cloud_pb_src _cloud_pb_hdr cloud.proto)
-
 add_library(lastcot_pointcloud backproject.cc fps.cc options.cc pointcloud.cc pcl_clean.cc
-            inspect.cc ${_cloud_pb_src})
+            inspect.cc)
 target_include_directories(lastcot_pointcloud PUBLIC ${LASTCOT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/../..)
 target_include_directories(lastcot_pointcloud SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
 target_compile_definitions(lastcot_pointcloud PRIVATE ${PCL_DEFINITIONS})

@@ -11,11 +11,12 @@
 
 #include "pipeline/episode_io.h"
 #include "pipeline/files.h"
+#include "pipeline/frames.h"
 #include "pipeline/ingested.h"
 #include "pipeline/log.h"
 #include "pipeline/ordered_pipeline.h"
 #include "pipeline/record_store.h"
-#include "stages/pointcloud/cloud.pb.h"
+#include "pipeline/cloud.pb.h"
 #include "stages/pointcloud/inspect.h"
 #include "stages/pointcloud/options.h"
 #include "stages/pointcloud/pointcloud.h"
@@ -59,30 +60,6 @@ Json CountsToJson(const FrameCounts& c) {
           {"outliers", c.outliers}, {"voxel", c.voxel},
           {"cleaned", c.cleaned},   {"color_outside", c.color_outside},
           {"color_missing", c.color_missing}};
-}
-
-// The frames to build for one episode: slow steps and every future index >= 0 of its samples.
-Result<std::vector<int64_t>> KeyframeSteps(const Json& line, int64_t num_steps) {
-  std::set<int64_t> steps;
-  auto add = [&](const Json& v) -> Status {
-    if (!v.is_number_integer()) return InvalidData("keyframes.jsonl: step index is not an integer");
-    const int64_t s = v.get<int64_t>();
-    if (s < 0) return Status::Ok();  // zero padding: no frame
-    if (s >= num_steps) {
-      return InvalidData("keyframes.jsonl references step " + std::to_string(s) + " but the "
-                         "episode has " + std::to_string(num_steps) + " steps (re-run keyframes)");
-    }
-    steps.insert(s);
-    return Status::Ok();
-  };
-  if (!line.contains("samples") || !line["samples"].is_array()) {
-    return InvalidData("keyframes.jsonl: the episode's line has no samples");
-  }
-  for (const Json& sample : line["samples"]) {
-    LASTCOT_RETURN_IF_ERROR(add(sample.value("slow_step", Json())));
-    for (const Json& f : sample.value("future", Json::array())) LASTCOT_RETURN_IF_ERROR(add(f));
-  }
-  return std::vector<int64_t>(steps.begin(), steps.end());
 }
 
 struct Item {
@@ -170,7 +147,7 @@ Out ProcessEpisode(Item&& it, const Options& opts, const std::string& stage_dir)
       return fail(InvalidData("the keyframes stage failed on this episode: " +
                               line["error"].get<std::string>()));
     }
-    Result<std::vector<int64_t>> s = KeyframeSteps(line, ep->num_steps());
+    Result<std::vector<int64_t>> s = NeededSteps(line, ep->num_steps());
     if (!s.ok()) return fail(s.status());
     steps = std::move(s).value();
   } else {
@@ -373,7 +350,7 @@ Result<StageOutcome> RunPointcloud(const CommonOptions& common, const Json& reci
   manifest["outputs"] = outputs;
   manifest["shards"] = shard_list;
   manifest["format"] = {
-      {"record", "lastcot.pb.pointcloud.EpisodeClouds (stages/pointcloud/cloud.proto)"},
+      {"record", "lastcot.pb.pointcloud.EpisodeClouds (pipeline/cloud.proto)"},
       {"per_frame", "xyz float32 N x 3 world metres; rgb uint8 N x 3; mask uint8 N (1 real); "
                     "little-endian, row-major"},
       {"frame", "world_from_camera of the canonical episode (robot base)"},

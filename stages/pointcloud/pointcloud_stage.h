@@ -7,7 +7,7 @@
 // references too; -1 zero padding has no frame). With frames: all, only ingest is read.
 //
 //   DIR/pointcloud/clouds-NNNNN.tfrecord  one pb::pointcloud::EpisodeClouds per ingested episode,
-//                                         in ingest order (cloud.proto; failed episodes carry
+//                                         in ingest order (pipeline/cloud.proto; failed episodes carry
 //                                         `error` and no frames)
 //   DIR/pointcloud/failed.jsonl           {"id", "error"} per failed episode
 //   DIR/pointcloud/inspect/<NNNNN_id>/<step:06d>.ply|.pcd|.png   (inspect options only)

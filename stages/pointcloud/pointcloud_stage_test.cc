@@ -19,7 +19,7 @@
 #include "pipeline/files.h"
 #include "pipeline/ingested.h"
 #include "pipeline/json_util.h"
-#include "stages/pointcloud/cloud.pb.h"
+#include "pipeline/cloud.pb.h"
 
 namespace lastcot {
 namespace {

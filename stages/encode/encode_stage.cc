@@ -1,0 +1,710 @@
+#include "stages/encode/encode_stage.h"
+
+#include <algorithm>
+#include <bit>
+#include <chrono>
+#include <deque>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <memory>
+#include <mutex>
+
+#include <ATen/Parallel.h>
+#include <tbb/task_group.h>
+
+#include "pipeline/cloud.pb.h"
+#include "pipeline/episode_io.h"
+#include "pipeline/files.h"
+#include "pipeline/frames.h"
+#include "pipeline/image.h"
+#include "pipeline/ingested.h"
+#include "pipeline/latents.pb.h"
+#include "pipeline/log.h"
+#include "pipeline/ordered_pipeline.h"
+#include "pipeline/record_store.h"
+#include "stages/encode/group.h"
+#include "stages/encode/options.h"
+#include "stages/encode/preprocess.h"
+#include "stages/encode/torch_module.h"
+
+namespace lastcot {
+namespace {
+
+namespace fs = std::filesystem;
+using encode::EncodeOptions;
+using encode::EncoderOptions;
+
+static_assert(std::endian::native == std::endian::little, "latents.proto bytes are little-endian");
+
+constexpr int kVisual = 0, kGeometric = 1;
+constexpr const char* kModality[2] = {"visual", "geometric"};
+
+// One configured encoder: its options, loaded module and identity.
+struct Encoder {
+  int modality = kVisual;
+  const EncoderOptions* opts = nullptr;
+  std::unique_ptr<encode::TorchModule> module;
+  std::string model_sha256;
+  Json identity;
+  std::string key;        // sha256(identity)[:16]
+  std::string cache_rel;  // "cache/<modality>-<key>", relative to the stage dir
+};
+
+Json Identity(int modality, const EncodeOptions& o, const std::string& sha) {
+  const EncoderOptions& e = modality == kVisual ? static_cast<const EncoderOptions&>(o.visual)
+                                                : static_cast<const EncoderOptions&>(o.geometric);
+  Json id = {{"modality", kModality[modality]},
+             {"model_sha256", sha},
+             {"architecture", e.architecture},
+             {"layer", e.layer},
+             {"projection", e.projection},
+             {"pooling", e.pooling},
+             {"tokens_per_modality", e.tokens_per_modality},
+             {"dim", e.dim},
+             {"num_tokens", e.num_tokens},
+             {"dtype", o.dtype}};
+  const Json all = o.ToJson();
+  if (modality == kVisual) {
+    id["preprocess"] = all["visual"]["preprocess"];
+  } else {
+    const Json& g = all["geometric"];
+    id["grouping"] = {{"num_group", g["num_group"]}, {"group_size", g["group_size"]},
+                      {"input", g["input"]},         {"normalize", g["normalize"]},
+                      {"fps_start", g["fps_start"]}, {"output", g["output"]},
+                      {"arithmetic", "float32 (dx*dx + dy*dy) + dz*dz, ties to the lowest index"}};
+  }
+  return id;
+}
+
+// A frame to compute: its input, then its result.
+struct FrameWork {
+  int64_t step = 0;
+  std::string camera, input_sha256;
+  encode::Rgb8 image;          // visual: S x S RGB after resize and pad (normalised per batch)
+  encode::Groups groups;       // geometric
+  std::string latent, tokens;  // results: float32 chunks x D; float16 T x D
+  int32_t num_tokens = 0;
+};
+
+struct ModalityWork {
+  bool active = false;
+  std::string cache_rel;  // file relative to the stage dir
+  pb::encode::EpisodeLatents cached;
+  std::vector<FrameWork> todo;
+  int64_t needed = 0, reused = 0;
+};
+
+struct Item {
+  std::string record, where, clouds;
+  int64_t ordinal = 0;
+  Json keyframes;
+};
+
+// An atomic counter that can live in a movable struct (moved only before it is shared).
+struct Counter {
+  std::atomic<int64_t> value{0};
+  Counter() = default;
+  Counter(Counter&& o) noexcept : value(o.value.load()) {}
+  Counter& operator=(int64_t v) {
+    value = v;
+    return *this;
+  }
+};
+
+struct Prepared {
+  Status fatal;
+  std::string id, error;
+  ModalityWork work[2];
+  Counter remaining;  // frames not yet computed (batches decrement it)
+};
+
+std::string HexOf(const std::string& s) { return Sha256Hex(s); }
+
+std::string CacheFile(const std::string& cache_rel, const std::string& id) {
+  const std::string h = Sha256Hex(id);
+  return cache_rel + "/" + h.substr(0, 2) + "/" + h + ".pb";
+}
+
+// Loads an existing cache file; a missing, unreadable or foreign one counts as empty (it is
+// rewritten), never as data.
+pb::encode::EpisodeLatents LoadCache(const std::string& path, const std::string& id,
+                                     const std::string& key) {
+  pb::encode::EpisodeLatents c;
+  Result<std::string> bytes = ReadFileToString(path);
+  if (!bytes.ok()) return c;
+  if (!c.ParseFromString(*bytes) || c.id() != id || c.encoder_key() != key) c.Clear();
+  return c;
+}
+
+const pb::encode::FrameLatent* FindCached(const pb::encode::EpisodeLatents& c, int64_t step,
+                                          const std::string& camera, const std::string& sha,
+                                          bool need_tokens) {
+  for (const pb::encode::FrameLatent& f : c.frames()) {
+    if (f.step() == step && f.camera() == camera) {
+      if (f.input_sha256() != sha) return nullptr;
+      if (need_tokens && f.num_tokens() == 0) return nullptr;
+      return &f;
+    }
+  }
+  return nullptr;
+}
+
+std::string Context(const Encoder& e, const std::string& id, int64_t step,
+                    const std::string& camera) {
+  return kModality[e.modality] + std::string(" model ") + e.opts->model + ", episode " + id +
+         ", step " + std::to_string(step) + ", camera " + camera;
+}
+
+Prepared Prepare(Item&& it, const EncodeOptions& opts, const std::vector<Encoder*>& enc,
+                 const std::string& dir) {
+  Prepared p;
+  Result<Episode> ep = ParseEpisode(it.record, it.where);
+  if (!ep.ok()) {
+    p.error = ep.status().message();
+    return p;
+  }
+  p.id = ep->id;
+  auto fail = [&](const Status& s) {
+    p.error = s.message();
+    for (ModalityWork& w : p.work) w = ModalityWork();
+    return std::move(p);
+  };
+  std::vector<int64_t> steps;
+  if (opts.frames == "keyframes") {
+    const Json& line = it.keyframes;
+    if (line.value("id", std::string()) != ep->id) {
+      p.fatal = InvalidData("keyframes.jsonl line " + std::to_string(it.ordinal + 1) +
+                            " is for episode '" + line.value("id", std::string()) +
+                            "' but ingest record " + std::to_string(it.ordinal) + " is '" +
+                            ep->id + "' (re-run lastcot-keyframes)");
+      return p;
+    }
+    if (line.contains("error")) {
+      return fail(InvalidData("episode " + ep->id + ": the keyframes stage failed on it: " +
+                              line["error"].get<std::string>()));
+    }
+    Result<std::vector<int64_t>> s = NeededSteps(line, ep->num_steps());
+    if (!s.ok()) return fail(s.status().WithContext("episode " + ep->id));
+    steps = std::move(s).value();
+  } else {
+    for (int64_t t = 0; t < ep->num_steps(); ++t) steps.push_back(t);
+  }
+
+  for (Encoder* e : enc) {
+    ModalityWork& w = p.work[e->modality];
+    w.active = true;
+    w.cache_rel = CacheFile(e->cache_rel, ep->id);
+    w.cached = LoadCache(dir + "/" + w.cache_rel, ep->id, e->key);
+    const bool need_tokens = e->opts->store_tokens;
+    if (e->modality == kVisual) {
+      const encode::VisualOptions& v = opts.visual;
+      std::vector<const CameraStream*> cams;
+      for (const CameraStream& c : ep->cameras) {
+        const bool wanted = v.cameras.empty()
+                                ? !c.rgb.empty()
+                                : std::find(v.cameras.begin(), v.cameras.end(), c.name) !=
+                                      v.cameras.end();
+        if (wanted) cams.push_back(&c);
+      }
+      for (const std::string& name : v.cameras) {
+        auto found = std::find_if(cams.begin(), cams.end(),
+                                  [&](const CameraStream* c) { return c->name == name; });
+        if (found == cams.end() || (*found)->rgb.empty()) {
+          return fail(NotFound("episode " + ep->id + ": encode.visual.cameras names '" + name +
+                               "', which has no colour images in this episode"));
+        }
+      }
+      if (cams.empty()) return fail(NotFound("episode " + ep->id + ": no camera with colour"));
+      for (const CameraStream* c : cams) {
+        for (int64_t step : steps) {
+          ++w.needed;
+          const std::string& bytes = c->rgb[step];
+          const std::string sha = HexOf(bytes);
+          if (FindCached(w.cached, step, c->name, sha, need_tokens)) {
+            ++w.reused;
+            continue;
+          }
+          const std::string where = Context(*e, ep->id, step, c->name);
+          Result<cv::Mat> m = DecodeImage(bytes, cv::IMREAD_COLOR | cv::IMREAD_IGNORE_ORIENTATION);
+          if (!m.ok()) return fail(m.status().WithContext(where));
+          Result<encode::Rgb8> rgb = encode::RgbFromDecoded(*m);
+          if (!rgb.ok()) return fail(rgb.status().WithContext(where));
+          FrameWork f;
+          f.step = step;
+          f.camera = c->name;
+          f.input_sha256 = sha;
+          f.image = encode::ResizeAndPad(*rgb, v.preprocess);
+          if (f.image.data.empty()) {
+            return fail(InvalidData(where + ": cannot resize a " + std::to_string(rgb->width) +
+                                    "x" + std::to_string(rgb->height) + " image"));
+          }
+          w.todo.push_back(std::move(f));
+        }
+      }
+    } else {
+      pb::pointcloud::EpisodeClouds clouds;
+      if (!clouds.ParseFromString(it.clouds)) {
+        return fail(DataLoss("episode " + ep->id + ": pointcloud record " +
+                             std::to_string(it.ordinal) + " does not parse"));
+      }
+      if (clouds.id() != ep->id) {
+        p.fatal = InvalidData("pointcloud record " + std::to_string(it.ordinal) + " is for '" +
+                              clouds.id() + "' but ingest record is '" + ep->id +
+                              "' (re-run lastcot-pointcloud)");
+        return p;
+      }
+      if (!clouds.error().empty()) {
+        return fail(InvalidData("episode " + ep->id + ": the pointcloud stage failed on it: " +
+                                clouds.error()));
+      }
+      std::map<int64_t, const pb::pointcloud::Frame*> by_step;
+      for (const pb::pointcloud::Frame& f : clouds.frames()) by_step[f.step()] = &f;
+      std::vector<int64_t> cloud_steps;
+      if (opts.frames == "all") {
+        for (const auto& [s, f] : by_step) cloud_steps.push_back(s);
+      } else {
+        cloud_steps = steps;
+      }
+      for (int64_t step : cloud_steps) {
+        ++w.needed;
+        const std::string where = Context(*e, ep->id, step, "cloud");
+        auto found = by_step.find(step);
+        if (found == by_step.end()) {
+          return fail(NotFound(where + ": the pointcloud stage has no cloud for this step "
+                               "(re-run lastcot-pointcloud with the same frames)"));
+        }
+        const pb::pointcloud::Frame& f = *found->second;
+        if (!f.valid()) return fail(InvalidData(where + ": the cloud is invalid: " + f.reason()));
+        const int64_t n = f.num_points();
+        if (f.xyz().size() != static_cast<size_t>(n) * 12 ||
+            f.rgb().size() != static_cast<size_t>(n) * 3 ||
+            f.mask().size() != static_cast<size_t>(n)) {
+          return fail(DataLoss(where + ": cloud arrays do not match num_points"));
+        }
+        const std::string sha = HexOf(f.xyz() + f.rgb() + f.mask());
+        if (FindCached(w.cached, step, "cloud", sha, need_tokens)) {
+          ++w.reused;
+          continue;
+        }
+        Result<encode::Groups> g = encode::GroupCloud(
+            reinterpret_cast<const float*>(f.xyz().data()),
+            reinterpret_cast<const uint8_t*>(f.rgb().data()),
+            reinterpret_cast<const uint8_t*>(f.mask().data()), n, opts.geometric.group);
+        if (!g.ok()) return fail(g.status().WithContext(where));
+        FrameWork fw;
+        fw.step = step;
+        fw.camera = "cloud";
+        fw.input_sha256 = sha;
+        fw.groups = std::move(g).value();
+        w.todo.push_back(std::move(fw));
+      }
+    }
+  }
+  return p;
+}
+
+struct Pending {
+  std::shared_ptr<Prepared> episode;
+  FrameWork* frame;
+};
+
+// The in-order consumer: batches frames across episodes, runs the encoders, writes episodes.
+//
+// Batches are cut from the frame queue in input order, so their composition depends only on the
+// inputs and batch_size. On CPU each batch runs with ONE libtorch intra-op thread and up to
+// `parallel` batches run at once on the thread pool: OpenBLAS's multi-threaded GEMM does not give
+// the same bits as its single-threaded one, while a batch's results do not depend on the batch
+// size (encode_test checks both), so this is what makes latents byte-identical for any --threads
+// and any batch_size. On CUDA one batch at a time uses the device.
+class Batcher {
+ public:
+  Batcher(const EncodeOptions& opts, const std::vector<Encoder*>& enc, std::string dir,
+          AtomicFile* latents, AtomicFile* failed, int parallel)
+      : opts_(opts), dir_(std::move(dir)), latents_(latents), failed_(failed),
+        parallel_(std::max(parallel, 1)) {
+    for (Encoder* e : enc) enc_[e->modality] = e;
+  }
+  // An early error return leaves batches running: they must end before their inputs go.
+  ~Batcher() { tasks_.wait(); }
+
+  Status Add(Prepared&& prepared) {
+    LASTCOT_RETURN_IF_ERROR(prepared.fatal);
+    LASTCOT_RETURN_IF_ERROR(Error());
+    auto p = std::make_shared<Prepared>(std::move(prepared));
+    p->remaining = static_cast<int64_t>(p->work[0].todo.size() + p->work[1].todo.size());
+    open_.push_back(p);
+    for (int m = 0; m < 2; ++m) {
+      for (FrameWork& f : p->work[m].todo) queue_[m].push_back({p, &f});
+      while (static_cast<int>(queue_[m].size()) >= opts_.batch_size) {
+        LASTCOT_RETURN_IF_ERROR(Launch(m));
+      }
+    }
+    return WriteDone();
+  }
+
+  Status Finish() {
+    for (int m = 0; m < 2; ++m) {
+      while (!queue_[m].empty()) LASTCOT_RETURN_IF_ERROR(Launch(m));
+    }
+    tasks_.wait();
+    in_flight_ = 0;
+    LASTCOT_RETURN_IF_ERROR(Error());
+    return WriteDone();
+  }
+
+  int64_t ok = 0, failed = 0, reused[2] = {0, 0};
+  std::atomic<int64_t> computed[2] = {0, 0}, batches[2] = {0, 0}, inference_us[2] = {0, 0};
+  Json failed_preview = Json::array();
+
+ private:
+  Status Error() {
+    std::lock_guard<std::mutex> lock(mu_);
+    return error_;
+  }
+
+  // Takes the next batch off the queue and runs it on the thread pool (waiting first when
+  // `parallel` batches are already running, which bounds memory).
+  Status Launch(int m) {
+    const int64_t b = std::min<int64_t>(opts_.batch_size, queue_[m].size());
+    auto batch = std::make_shared<std::vector<Pending>>(queue_[m].begin(), queue_[m].begin() + b);
+    queue_[m].erase(queue_[m].begin(), queue_[m].begin() + b);
+    if (in_flight_ >= parallel_) {
+      tasks_.wait();
+      in_flight_ = 0;
+    }
+    LASTCOT_RETURN_IF_ERROR(Error());
+    ++in_flight_;
+    tasks_.run([this, m, batch] {
+      // This pool thread's OpenMP/OpenBLAS thread count = libtorch's intra-op setting.
+      at::init_num_threads();
+      Status s = RunBatch(m, *batch);
+      if (!s.ok()) {
+        std::lock_guard<std::mutex> lock(mu_);
+        if (error_.ok()) error_ = std::move(s);
+      }
+    });
+    return Status::Ok();
+  }
+
+  Status RunBatch(int m, std::vector<Pending>& batch) {
+    const Encoder& e = *enc_[m];
+    const int64_t b = static_cast<int64_t>(batch.size());
+    std::vector<torch::Tensor> inputs;
+    if (m == kVisual) {
+      const encode::PreprocessOptions& p = opts_.visual.preprocess;
+      torch::Tensor x = torch::empty({b, 3, p.image_size, p.image_size}, torch::kFloat);
+      const int64_t per = 3LL * p.image_size * p.image_size;
+      for (int64_t i = 0; i < b; ++i) {
+        LASTCOT_RETURN_IF_ERROR(
+            encode::Normalize(batch[i].frame->image, p, x.data_ptr<float>() + i * per));
+        batch[i].frame->image = encode::Rgb8();
+      }
+      inputs.push_back(std::move(x));
+    } else {
+      const encode::Groups& g0 = batch[0].frame->groups;
+      torch::Tensor feat =
+          torch::empty({b, g0.num_group, g0.group_size, g0.channels}, torch::kFloat);
+      torch::Tensor ctr = torch::empty({b, g0.num_group, 3}, torch::kFloat);
+      for (int64_t i = 0; i < b; ++i) {
+        encode::Groups& g = batch[i].frame->groups;
+        std::copy(g.features.begin(), g.features.end(),
+                  feat.data_ptr<float>() + i * static_cast<int64_t>(g.features.size()));
+        std::copy(g.centers.begin(), g.centers.end(),
+                  ctr.data_ptr<float>() + i * static_cast<int64_t>(g.centers.size()));
+        g = encode::Groups();
+      }
+      inputs.push_back(std::move(feat));
+      inputs.push_back(std::move(ctr));
+    }
+    const std::string first = Context(e, batch[0].episode->id, batch[0].frame->step,
+                                      batch[0].frame->camera);
+    const auto t0 = std::chrono::steady_clock::now();
+    Result<torch::Tensor> out = e.module->Forward(inputs);
+    inference_us[m] += std::chrono::duration_cast<std::chrono::microseconds>(
+                           std::chrono::steady_clock::now() - t0).count();
+    ++batches[m];
+    if (!out.ok()) return out.status().WithContext("batch starting at " + first);
+    const torch::Tensor& y = *out;
+    const EncoderOptions& o = *e.opts;
+    if (y.dim() != 3 || y.size(0) != b || y.size(2) != o.dim ||
+        (o.num_tokens > 0 && y.size(1) != o.num_tokens) ||
+        y.size(1) % o.tokens_per_modality != 0) {
+      std::string shape;
+      for (int64_t d : y.sizes()) shape += (shape.empty() ? "" : ", ") + std::to_string(d);
+      return InvalidData(std::string(kModality[m]) + " model " + o.model + " returned shape [" +
+                         shape + "] for a batch of " + std::to_string(b) + "; the recipe expects [" +
+                         std::to_string(b) + ", " +
+                         (o.num_tokens > 0 ? std::to_string(o.num_tokens) : "T") + ", " +
+                         std::to_string(o.dim) + "] (dim / num_tokens in encode." + kModality[m] +
+                         "; " + first + ")");
+    }
+    if (!torch::isfinite(y).all().item<bool>()) {
+      return InvalidData(std::string(kModality[m]) + " model " + o.model +
+                         " returned non-finite values (batch starting at " + first + ")");
+    }
+    const int64_t t = y.size(1), d = y.size(2), chunks = o.tokens_per_modality;
+    torch::Tensor pooled = encode::PoolChunks(y, chunks);
+    torch::Tensor half;
+    if (o.store_tokens) half = y.to(torch::kHalf).contiguous();
+    for (int64_t i = 0; i < b; ++i) {
+      FrameWork& f = *batch[i].frame;
+      if (o.pooling == "mean") {
+        const char* src = reinterpret_cast<const char*>(pooled.data_ptr<float>() + i * chunks * d);
+        f.latent.assign(src, src + chunks * d * sizeof(float));
+      }
+      if (o.store_tokens) {
+        const char* src = reinterpret_cast<const char*>(half.data_ptr<at::Half>() + i * t * d);
+        f.tokens.assign(src, src + t * d * 2);
+        f.num_tokens = static_cast<int32_t>(t);
+      }
+      --batch[i].episode->remaining.value;
+      ++computed[m];
+    }
+    return Status::Ok();
+  }
+
+  Status WriteDone() {
+    LASTCOT_RETURN_IF_ERROR(Error());
+    while (!open_.empty() && open_.front()->remaining.value == 0) {
+      std::shared_ptr<Prepared> p = open_.front();
+      open_.pop_front();
+      LASTCOT_RETURN_IF_ERROR(WriteEpisode(*p));
+    }
+    return Status::Ok();
+  }
+
+  Status WriteEpisode(Prepared& p) {
+    Json line = {{"id", p.id}};
+    if (!p.error.empty()) {
+      ++failed;
+      LogWarn("encode: episode failed, skipped: " + p.error);
+      line["error"] = p.error;
+      if (failed_preview.size() < 100) failed_preview.push_back(line);
+      LASTCOT_RETURN_IF_ERROR(failed_->Write(line.dump() + "\n"));
+      return latents_->Write(line.dump() + "\n");
+    }
+    for (int m = 0; m < 2; ++m) {
+      ModalityWork& w = p.work[m];
+      if (!w.active) continue;
+      const Encoder& e = *enc_[m];
+      // Union of the cached frames and the new ones, sorted by (camera, step): the file's bytes
+      // depend only on which frames were ever computed, not on the order of runs.
+      std::map<std::pair<std::string, int64_t>, pb::encode::FrameLatent> frames;
+      for (const pb::encode::FrameLatent& f : w.cached.frames()) {
+        frames[{f.camera(), f.step()}] = f;
+      }
+      for (FrameWork& f : w.todo) {
+        pb::encode::FrameLatent pf;
+        pf.set_step(f.step);
+        pf.set_camera(f.camera);
+        pf.set_latent(std::move(f.latent));
+        pf.set_tokens(std::move(f.tokens));
+        pf.set_num_tokens(f.num_tokens);
+        pf.set_input_sha256(f.input_sha256);
+        frames[{f.camera, f.step}] = std::move(pf);
+      }
+      pb::encode::EpisodeLatents rec;
+      rec.set_id(p.id);
+      rec.set_encoder_key(e.key);
+      rec.set_dim(static_cast<int32_t>(e.opts->dim));
+      rec.set_chunks(e.opts->tokens_per_modality);
+      for (auto& [k, f] : frames) *rec.add_frames() = std::move(f);
+      std::string bytes;
+      rec.SerializeToString(&bytes);
+      const std::string path = dir_ + "/" + w.cache_rel;
+      LASTCOT_RETURN_IF_ERROR(MakeDirs(fs::path(path).parent_path().string()));
+      FileInfo info;
+      LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(path, bytes, &info));
+      reused[m] += w.reused;
+      line[kModality[m]] = {{"file", w.cache_rel},
+                            {"sha256", info.sha256},
+                            {"frames", w.needed},
+                            {"computed", static_cast<int64_t>(w.todo.size())},
+                            {"reused", w.reused}};
+    }
+    ++ok;
+    return latents_->Write(line.dump() + "\n");
+  }
+
+  const EncodeOptions& opts_;
+  const Encoder* enc_[2] = {nullptr, nullptr};
+  std::string dir_;
+  AtomicFile* latents_;
+  AtomicFile* failed_;
+  const int parallel_;
+  int in_flight_ = 0;
+  tbb::task_group tasks_;
+  std::mutex mu_;
+  Status error_;
+  std::deque<std::shared_ptr<Prepared>> open_;
+  std::deque<Pending> queue_[2];
+};
+
+}  // namespace
+
+Result<StageOutcome> RunEncode(const CommonOptions& common, const Json& recipe) {
+  const std::string stage = "encode";
+  LASTCOT_ASSIGN_OR_RETURN(EncodeOptions opts, EncodeOptions::FromJson(recipe.value(stage, Json())));
+  const Json options = opts.ToJson();
+
+  // Encoders: identity first (the fingerprint needs the model files' hashes).
+  std::vector<std::unique_ptr<Encoder>> owned;
+  std::vector<Encoder*> enc;
+  Json extra = Json::object();
+  for (int m : {kVisual, kGeometric}) {
+    const EncoderOptions& eo = m == kVisual ? static_cast<const EncoderOptions&>(opts.visual)
+                                            : static_cast<const EncoderOptions&>(opts.geometric);
+    if (!eo.enabled()) continue;
+    auto e = std::make_unique<Encoder>();
+    e->modality = m;
+    e->opts = &eo;
+    std::error_code ec;
+    if (!fs::is_regular_file(eo.model, ec)) {
+      return NotFound(std::string("encode.") + kModality[m] + ".model " + eo.model +
+                      ": no such file (export it with tools/export_encoders.py)");
+    }
+    LASTCOT_ASSIGN_OR_RETURN(e->model_sha256, Sha256OfFile(eo.model));
+    if (!eo.sha256.empty() && eo.sha256 != e->model_sha256) {
+      return InvalidData(std::string("encode.") + kModality[m] + ".model " + eo.model +
+                         " has sha256 " + e->model_sha256 + " but the recipe expects " + eo.sha256);
+    }
+    e->identity = Identity(m, opts, e->model_sha256);
+    e->key = Sha256Hex(e->identity.dump()).substr(0, 16);
+    e->cache_rel = std::string("cache/") + kModality[m] + "-" + e->key;
+    extra[kModality[m]] = {{"model_sha256", e->model_sha256}, {"key", e->key}};
+    enc.push_back(e.get());
+    owned.push_back(std::move(e));
+  }
+  const bool use_keyframes = opts.frames == "keyframes";
+  std::vector<std::string> upstream = {"ingest"};
+  if (use_keyframes) upstream.push_back("keyframes");
+  if (opts.geometric.enabled()) upstream.push_back("pointcloud");
+  LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, upstream, extra));
+  if (start.skipped) return *start.skipped;
+  const std::string& dir = start.dir;
+
+  const int threads = common.ResolvedThreads();
+  // CPU: one intra-op thread per batch, batches in parallel (see Batcher); CUDA: the host threads
+  // only prepare inputs, so libtorch may use them all.
+  const bool cuda = opts.device.rfind("cuda", 0) == 0;
+  encode::SetTorchThreads(cuda ? threads : 1);
+  for (Encoder* e : enc) {
+    LASTCOT_ASSIGN_OR_RETURN(e->module,
+                             encode::TorchModule::Load(e->opts->model, opts.device, opts.dtype));
+    LASTCOT_RETURN_IF_ERROR(MakeDirs(dir + "/" + e->cache_rel));
+    Json id = e->identity;
+    id["model_file"] = e->opts->model;
+    LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(dir + "/" + e->cache_rel + "/encoder.json", DumpJson(id)));
+  }
+
+  LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes,
+                           IngestedEpisodes::Open(common.workspace,
+                                                  /*lowdim=*/!opts.visual.enabled()));
+  std::ifstream keyframes_in;
+  const std::string keyframes_path = StageDir(common.workspace, "keyframes") + "/keyframes.jsonl";
+  if (use_keyframes) {
+    keyframes_in.open(keyframes_path);
+    if (!keyframes_in) {
+      return NotFound("encode: cannot read " + keyframes_path +
+                      " (run lastcot-keyframes first, or set encode.frames: all)");
+    }
+  }
+  std::unique_ptr<ShardedRecordReader> clouds;
+  if (opts.geometric.enabled()) {
+    LASTCOT_ASSIGN_OR_RETURN(Json pc, LoadStageManifest(common.workspace, "pointcloud"));
+    std::vector<std::string> files;
+    for (const Json& s : pc["shards"]) files.push_back(s["file"].get<std::string>());
+    clouds = std::make_unique<ShardedRecordReader>(StageDir(common.workspace, "pointcloud"), files);
+  }
+  LASTCOT_ASSIGN_OR_RETURN(auto latents_file, AtomicFile::Create(dir + "/latents.jsonl"));
+  LASTCOT_ASSIGN_OR_RETURN(auto failed_file, AtomicFile::Create(dir + "/failed.jsonl"));
+
+  Progress progress(stage, "episodes", episodes.num_episodes());
+  Batcher batcher(opts, enc, dir, latents_file.get(), failed_file.get(), cuda ? 1 : threads);
+  int64_t ordinal = 0;
+  const auto t0 = std::chrono::steady_clock::now();
+  Status run = RunOrdered<Item, Prepared>(
+      threads, 2 * threads,
+      [&](Item* it) -> Result<bool> {
+        LASTCOT_ASSIGN_OR_RETURN(bool more, episodes.NextRecord(&it->record));
+        if (!more) return false;
+        it->where = episodes.where();
+        it->ordinal = ordinal++;
+        if (use_keyframes) {
+          std::string line;
+          if (!std::getline(keyframes_in, line)) {
+            return InvalidData(keyframes_path + " has fewer lines than the ingest output has "
+                               "episodes (re-run lastcot-keyframes)");
+          }
+          try {
+            it->keyframes = Json::parse(line);
+          } catch (const std::exception& e) {
+            return InvalidData(keyframes_path + " line " + std::to_string(it->ordinal + 1) + ": " +
+                               e.what());
+          }
+        }
+        if (clouds) {
+          LASTCOT_ASSIGN_OR_RETURN(bool has, clouds->Next(&it->clouds));
+          if (!has) {
+            return InvalidData("the pointcloud stage has fewer records than ingest has episodes "
+                               "(re-run lastcot-pointcloud)");
+          }
+        }
+        return true;
+      },
+      [&](Item&& it) -> Prepared { return Prepare(std::move(it), opts, enc, dir); },
+      [&](Prepared&& p) -> Status {
+        progress.Add();
+        return batcher.Add(std::move(p));
+      });
+  LASTCOT_RETURN_IF_ERROR(run);
+  LASTCOT_RETURN_IF_ERROR(batcher.Finish());
+  const double seconds =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  LASTCOT_ASSIGN_OR_RETURN(FileInfo latents_info, latents_file->Commit());
+  LASTCOT_ASSIGN_OR_RETURN(FileInfo failed_info, failed_file->Commit());
+
+  Json encoders = Json::object();
+  std::string summary;
+  for (Encoder* e : enc) {
+    const int m = e->modality;
+    encoders[kModality[m]] = {{"identity", e->identity},
+                              {"key", e->key},
+                              {"cache", e->cache_rel},
+                              {"model_file", e->opts->model}};
+    const double inf_s = static_cast<double>(batcher.inference_us[m].load()) / 1e6;
+    LogInfo(std::string("encode: ") + kModality[m] + ": " + std::to_string(batcher.computed[m].load()) +
+            " frames computed in " + std::to_string(batcher.batches[m].load()) + " batches (" +
+            std::to_string(inf_s) + " s in the model summed over parallel batches, " +
+            std::to_string(inf_s > 0 ? batcher.computed[m].load() / inf_s : 0.0) +
+            " frames/s per batch stream), " +
+            std::to_string(batcher.reused[m]) + " reused from the cache");
+    summary += std::string(summary.empty() ? "" : ", ") + kModality[m] + " " +
+               std::to_string(batcher.computed[m].load()) + " computed / " +
+               std::to_string(batcher.reused[m]) + " cached";
+  }
+  Json manifest;
+  manifest["fingerprint"] = start.fingerprint;
+  manifest["options"] = options;
+  manifest["encoders"] = encoders;
+  manifest["outputs"] = Json::array({OutputEntry("latents.jsonl", latents_info),
+                                     OutputEntry("failed.jsonl", failed_info)});
+  manifest["format"] = {
+      {"cache", "pb::encode::EpisodeLatents per episode (pipeline/latents.proto)"},
+      {"latent", "float32 tokens_per_modality x dim: mean of contiguous token chunks (float64 sums)"},
+      {"tokens", "float16 num_tokens x dim, only with store_tokens"}};
+  Json counts = {{"episodes", batcher.ok}, {"failed", batcher.failed}};
+  for (Encoder* e : enc) {
+    counts[kModality[e->modality]] = {{"computed", batcher.computed[e->modality].load()},
+                                      {"reused", batcher.reused[e->modality]}};
+  }
+  manifest["counts"] = counts;
+  manifest["failed_preview"] = batcher.failed_preview;
+  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage, manifest));
+  progress.Finish(std::to_string(batcher.ok) + " episodes (" + summary + "), " +
+                  std::to_string(batcher.failed) + " failed, " + std::to_string(seconds) + " s");
+  return StageOutcome{false, batcher.ok, batcher.failed};
+}
+
+}  // namespace lastcot
