@@ -4,6 +4,7 @@
 #include <cstdio>
 #include <cstring>
 #include <map>
+#include <optional>
 #include <fstream>
 #include <sstream>
 
@@ -29,6 +30,9 @@ Status AssembleOptions::Validate() const {
     if (std::count(modalities.begin(), modalities.end(), m) > 1) {
       return InvalidArgument("assemble.modalities lists '" + m + "' twice");
     }
+  }
+  if (padded_latents != "zeros" && padded_latents != "encoder") {
+    return InvalidArgument("assemble.padded_latents must be zeros or encoder");
   }
   if (latent_dtype != "float16" && latent_dtype != "float32") {
     return InvalidArgument("assemble.latent_dtype must be float16 or float32");
@@ -59,6 +63,7 @@ Json AssembleOptions::ToJson() const {
   return {{"split", split},
           {"modalities", modalities},
           {"latent_dtype", latent_dtype},
+          {"padded_latents", padded_latents},
           {"visual_camera", visual_camera},
           {"cameras", cameras},
           {"action", {{"mode", action_mode}, {"chunk", chunk}, {"delta_dims", delta_dims}}},
@@ -70,10 +75,11 @@ Json AssembleOptions::ToJson() const {
 Result<AssembleOptions> AssembleOptions::FromJson(const Json& j) {
   AssembleOptions o;
   const std::string w = "assemble";
-  LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(j, {"split", "modalities", "latent_dtype", "visual_camera",
+  LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(j, {"split", "modalities", "latent_dtype", "padded_latents", "visual_camera",
                                              "cameras", "action", "ratios", "shard_max_samples",
                                              "shard_max_bytes"}, w));
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "latent_dtype", &o.latent_dtype, w));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(j, "padded_latents", &o.padded_latents, w));
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "visual_camera", &o.visual_camera, w));
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "split", &o.split, w));
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "modalities", &o.modalities, w));
@@ -111,6 +117,7 @@ struct LatentSpec {
   bool pooled = true, tokens = false;
   Json identity;         // encoder identity, copied into every sample's meta
   std::string key;
+  std::optional<pb::encode::FrameLatent> padding;  // for index -1 (padded_latents: encoder)
 };
 
 // The frames of one episode's cache file for one modality, checked against latents.jsonl.
@@ -335,15 +342,15 @@ Built BuildEpisode(const Item& it, const AssembleOptions& opt, int horizon,
       std::vector<float> pooled(spec.pooled ? horizon * per : 0, 0.0f);
       std::string tok(spec.tokens ? horizon * spec.num_tokens * spec.dim * 2 : 0, '\0');
       for (int k = 0; k < horizon && st.ok(); ++k) {
-        if (future[k] < 0) continue;  // zero padding: zeros, future_valid false
         auto found = by_step[m].find(future[k]);
-        if (found == by_step[m].end()) {
+        if (future[k] < 0 && !spec.padding) continue;  // zero padding: zeros
+        if (future[k] >= 0 && found == by_step[m].end()) {
           st = NotFound(where + ": no " + spec.modality + " latent for step " +
                         std::to_string(future[k]) + " camera " + spec.camera +
                         " (re-run lastcot-encode)");
           break;
         }
-        const pb::encode::FrameLatent& f = *found->second;
+        const pb::encode::FrameLatent& f = future[k] < 0 ? *spec.padding : *found->second;
         if (spec.pooled) {
           if (f.latent().size() != static_cast<size_t>(per) * 4) {
             st = DataLoss(where + ": " + spec.modality + " latent of step " +
@@ -459,6 +466,16 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
           return InvalidArgument("assemble.visual_camera '" + spec.camera +
                                  "' is not among encode.visual.cameras");
         }
+      }
+      if (opts.padded_latents == "encoder") {
+        const Json& pad = e["padding"];
+        const std::string path = encode_dir + "/" + pad["file"].get<std::string>();
+        LASTCOT_ASSIGN_OR_RETURN(std::string bytes, ReadFileToString(path));
+        if (Sha256Hex(bytes) != pad["sha256"].get<std::string>()) {
+          return DataLoss(path + " changed since encode wrote it; re-run lastcot-encode --force");
+        }
+        spec.padding.emplace();
+        if (!spec.padding->ParseFromString(bytes)) return DataLoss(path + " does not parse");
       }
       latents.push_back(std::move(spec));
     }
@@ -630,7 +647,9 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
       l = {{"file", "z_" + spec.modality + ".npy"},
            {"dtype", opts.latent_dtype == "float16" ? "<f2" : "<f4"},
            {"shape", shape},
-           {"padding", "zeros where future_valid is false"}};
+           {"padding", opts.padded_latents == "zeros"
+                           ? "zeros where the future step is zero-padded (index -1)"
+                           : "the encoder's latent of a black image / zero cloud at index -1"}};
     }
     if (spec.tokens) {
       l["tokens"] = {{"file", "z_" + spec.modality + "_tokens.npy"},

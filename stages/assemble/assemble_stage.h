@@ -20,7 +20,8 @@
 //                                       (H, chunks, Dv) with tokens_per_modality > 1)
 //   K.z_geometric.npy  float16 (H, Dg)  geometric latents of the future clouds
 //   K.z_<m>_tokens.npy float16 (H, T, D) every token, when encode stored them (store_tokens)
-// Latents of padded future steps (future_valid false, index -1) are zeros. float32 by option.
+// Latents of padded future steps (future_valid false, index -1) are zeros, or the encoder's
+// latent of a black image / zero cloud (padded_latents: encoder). float32 by option.
 // The CoT sequence is, for k in 0..H-1, for m in manifest["schema"]["modality_order"]: z_m[k].
 #pragma once
 
@@ -40,6 +41,10 @@ struct AssembleOptions {
   // dtype of z_visual / z_geometric: "float16" (LaST0's bf16 targets fit in it with room to
   // spare; half the bytes of float32) or "float32".
   std::string latent_dtype = "float16";
+  // Latents of zero-padded future steps (index -1, future_valid false): "zeros", or "encoder":
+  // the encoder's latent of a black image / an all-zero cloud, which is what LaST0 pads with and
+  // trains on (with keyframes.padding: zeros).
+  std::string padded_latents = "zeros";
   // The camera whose visual latents fill z_visual; empty = the one camera encode encoded.
   std::string visual_camera;
   std::vector<std::string> cameras;  // current images to include; empty = all cameras

@@ -27,13 +27,28 @@ add_library(lastcot_encode_stage encode_stage.cc)
 target_link_libraries(lastcot_encode_stage PUBLIC lastcot_pipeline PRIVATE lastcot_encode)
 set_source_files_properties(encode_stage.cc PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 
-lastcot_test(encode_test SOURCES group_test.cc torch_module_test.cc ${LASTCOT_ENCODE_PREPROCESS_TESTS}
-             LIBS lastcot_encode lastcot_webdataset)
-lastcot_test(encode_stage_test SOURCES encode_stage_test.cc
-             LIBS lastcot_encode lastcot_pipeline lastcot_rlds lastcot_webdataset)
+# Tests need the .npy decoder (webdataset) and, end to end, the other stages' executables; a
+# build of only this stage (-DLASTCOT_COMPONENTS="tfrecord;encode") skips them.
+if(TARGET lastcot_webdataset)
+  lastcot_test(encode_test SOURCES group_test.cc torch_module_test.cc
+               ${LASTCOT_ENCODE_PREPROCESS_TESTS} LIBS lastcot_encode lastcot_webdataset)
+endif()
+# (the stages after this folder are not defined yet: ask the component list)
+set(_with_ingest TRUE)
+if(LASTCOT_COMPONENTS AND NOT "ingest" IN_LIST LASTCOT_COMPONENTS)
+  set(_with_ingest FALSE)
+endif()
+if(TARGET lastcot_webdataset AND TARGET lastcot_rlds AND _with_ingest)
+  lastcot_test(encode_stage_test SOURCES encode_stage_test.cc
+               LIBS lastcot_encode lastcot_pipeline lastcot_rlds lastcot_webdataset)
+endif()
 if(TARGET encode_stage_test)
   add_dependencies(encode_stage_test lastcot-ingest lastcot-keyframes lastcot-encode lastcot-run)
-  if(TARGET lastcot-pointcloud)
-    add_dependencies(encode_stage_test lastcot-pointcloud)
-  endif()
+  # lastcot-pointcloud exists only once tools/ is configured, and only with PCL.
+  function(_lastcot_encode_test_pointcloud)
+    if(TARGET lastcot-pointcloud)
+      add_dependencies(encode_stage_test lastcot-pointcloud)
+    endif()
+  endfunction()
+  cmake_language(DEFER DIRECTORY ${CMAKE_SOURCE_DIR} CALL _lastcot_encode_test_pointcloud)
 endif()

@@ -49,6 +49,7 @@ struct Encoder {
   Json identity;
   std::string key;        // sha256(identity)[:16]
   std::string cache_rel;  // "cache/<modality>-<key>", relative to the stage dir
+  std::string padding_sha256;  // of cache_rel/padding.pb (the latent of a black image / zero cloud)
 };
 
 Json Identity(int modality, const EncodeOptions& o, const std::string& sha) {
@@ -541,6 +542,56 @@ class Batcher {
   std::deque<Pending> queue_[2];
 };
 
+// The latent of what LaST0 puts past the end of an episode: a black image (square, so Janus
+// adds no padding bars) and an all-zero cloud. assemble.padded_latents: encoder uses it for
+// zero-padded future steps, as LaST0 trains on these targets; 1 forward per run.
+Result<pb::encode::FrameLatent> PaddingLatent(const Encoder& e, const EncodeOptions& opts) {
+  std::vector<torch::Tensor> in;
+  std::vector<float> zeros;
+  encode::Groups groups;
+  if (e.modality == kVisual) {
+    const encode::PreprocessOptions& p = opts.visual.preprocess;
+    encode::Rgb8 black;
+    black.width = black.height = p.image_size;
+    black.data.assign(static_cast<size_t>(p.image_size) * p.image_size * 3, 0);
+    torch::Tensor x = torch::empty({1, 3, p.image_size, p.image_size}, torch::kFloat);
+    LASTCOT_RETURN_IF_ERROR(encode::Normalize(black, p, x.data_ptr<float>()));
+    in.push_back(x);
+  } else {
+    const encode::GroupOptions& g = opts.geometric.group;
+    const int64_t n = std::max(1024, std::max(g.num_group, g.group_size));
+    zeros.assign(n * 3, 0.0f);
+    std::vector<uint8_t> rgb(n * 3, 0);
+    encode::GroupOptions raw = g;
+    raw.normalize = false;  // an all-zero cloud cannot be scaled to the unit sphere
+    LASTCOT_ASSIGN_OR_RETURN(groups, encode::GroupCloud(zeros.data(), rgb.data(), nullptr, n, raw));
+    in.push_back(torch::from_blob(groups.features.data(),
+                                  {1, groups.num_group, groups.group_size, groups.channels},
+                                  torch::kFloat));
+    in.push_back(torch::from_blob(groups.centers.data(), {1, groups.num_group, 3}, torch::kFloat));
+  }
+  LASTCOT_ASSIGN_OR_RETURN(torch::Tensor y, e.module->Forward(in));
+  const EncoderOptions& o = *e.opts;
+  if (y.dim() != 3 || y.size(2) != o.dim || (o.num_tokens > 0 && y.size(1) != o.num_tokens) ||
+      y.size(1) % o.tokens_per_modality != 0) {
+    return InvalidData(std::string(kModality[e.modality]) + " model " + o.model +
+                       " returns a shape other than the recipe's dim / num_tokens");
+  }
+  pb::encode::FrameLatent f;
+  f.set_step(-1);
+  f.set_camera(e.modality == kVisual ? "black image" : "zero cloud");
+  torch::Tensor pooled = encode::PoolChunks(y, o.tokens_per_modality);
+  f.set_latent(std::string(reinterpret_cast<const char*>(pooled.data_ptr<float>()),
+                           pooled.numel() * sizeof(float)));
+  if (o.store_tokens) {
+    torch::Tensor half = y.to(torch::kHalf).contiguous();
+    f.set_tokens(std::string(reinterpret_cast<const char*>(half.data_ptr<at::Half>()),
+                             half.numel() * 2));
+    f.set_num_tokens(static_cast<int32_t>(y.size(1)));
+  }
+  return f;
+}
+
 }  // namespace
 
 Result<StageOutcome> RunEncode(const CommonOptions& common, const Json& recipe) {
@@ -596,6 +647,11 @@ Result<StageOutcome> RunEncode(const CommonOptions& common, const Json& recipe) 
     Json id = e->identity;
     id["model_file"] = e->opts->model;
     LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(dir + "/" + e->cache_rel + "/encoder.json", DumpJson(id)));
+    LASTCOT_ASSIGN_OR_RETURN(pb::encode::FrameLatent pad, PaddingLatent(*e, opts));
+    FileInfo info;
+    LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(dir + "/" + e->cache_rel + "/padding.pb",
+                                            pad.SerializeAsString(), &info));
+    e->padding_sha256 = info.sha256;
   }
 
   LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes,
@@ -672,6 +728,8 @@ Result<StageOutcome> RunEncode(const CommonOptions& common, const Json& recipe) 
     encoders[kModality[m]] = {{"identity", e->identity},
                               {"key", e->key},
                               {"cache", e->cache_rel},
+                              {"padding", {{"file", e->cache_rel + "/padding.pb"},
+                                           {"sha256", e->padding_sha256}}},
                               {"model_file", e->opts->model}};
     const double inf_s = static_cast<double>(batcher.inference_us[m].load()) / 1e6;
     LogInfo(std::string("encode: ") + kModality[m] + ": " + std::to_string(batcher.computed[m].load()) +

@@ -152,6 +152,35 @@ TEST_F(EncodeE2e, BridgeSamplesCarryVisualLatents) {
   }
 }
 
+TEST_F(EncodeE2e, ZeroPaddedFuturesGetZerosOrTheBlackImageLatent) {
+  UseSmallBridge();
+  const std::string ws = (tmp_ / "ws").string();
+  // Stride 8 in 10-step episodes: step 0's futures are 8, -1, -1, -1 with zero padding.
+  ASSERT_EQ(RunBridge(ws, "--set keyframes.padding=zeros --set assemble.latent_dtype=float32"), 0)
+      << Log();
+  auto z_of = [&](const std::string& key) {
+    return DecodeNpy(FirstShard(ws).at(key + ".z_visual.npy")).value().data;
+  };
+  const std::string zeros = z_of("00000000_000000");
+  const size_t row = 128 * 4;
+  EXPECT_NE(zeros.substr(0, row), std::string(row, '\0'));
+  for (int k = 1; k < 4; ++k) EXPECT_EQ(zeros.substr(k * row, row), std::string(row, '\0')) << k;
+  // LaST0 pads with a black image and trains on its latent: padded_latents: encoder.
+  ASSERT_EQ(RunBridge(ws, "--set keyframes.padding=zeros --set assemble.latent_dtype=float32"
+                          " --set assemble.padded_latents=encoder"),
+            0)
+      << Log();
+  const std::string a = z_of("00000000_000000"), b = z_of("00000001_000005");
+  const std::string black = a.substr(row, row);
+  EXPECT_NE(black, std::string(row, '\0'));
+  for (int k = 1; k < 4; ++k) EXPECT_EQ(a.substr(k * row, row), black) << k;
+  EXPECT_EQ(b.substr(3 * row, row), black) << "the same latent in every episode";
+  EXPECT_EQ(a.substr(0, row), zeros.substr(0, row)) << "real futures unchanged";
+  const Json enc = Manifest(ws, "encode");
+  EXPECT_TRUE(fs::exists(ws + "/encode/" +
+                         enc["encoders"]["visual"]["padding"]["file"].get<std::string>()));
+}
+
 TEST_F(EncodeE2e, OtherStrideReusesTheCacheOtherEncoderNeverMixes) {
   UseSmallBridge();
   const std::string ws = (tmp_ / "ws").string();

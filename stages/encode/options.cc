@@ -71,7 +71,7 @@ VisualOptions::VisualOptions() {
 }
 
 GeometricOptions::GeometricOptions() {
-  architecture = "uni3d";
+  architecture = "uni3d_pointcloud_encoder";
   projection = "trans2embed";
   dim = 1024;
   num_tokens = 512;

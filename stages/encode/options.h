@@ -26,7 +26,7 @@ namespace lastcot::encode {
 struct EncoderOptions {
   std::string model;         // TorchScript file; empty = this modality is not encoded
   std::string sha256;        // expected sha256 of the file; empty = not checked (still recorded)
-  std::string architecture;  // visual "siglip_vit+janus_aligner", geometric "uni3d"
+  std::string architecture;  // visual "siglip_vit+janus_aligner", geometric "uni3d_pointcloud_encoder"
   std::string layer = "final";
   std::string projection;    // visual "janus_aligner" | "none" | "map"; geometric "trans2embed"
   // Pooling of the module's T tokens into `tokens_per_modality` contiguous chunks, each averaged
