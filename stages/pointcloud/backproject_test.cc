@@ -65,6 +65,40 @@ TEST(BackProject, PinholeMathAndInvalidPixels) {
   }
 }
 
+TEST(BackProject, VectorisedRowsEqualThePinholeFormulaForEveryWidth) {
+  // BackProjector::Row handles a row in SIMD blocks plus a remainder: every width from 1 to 37,
+  // with invalid depths (0, negative, NaN, inf) at every position, against the per-pixel
+  // formula world = R K^-1 [u d, v d, d] + C written out here.
+  const double f = -110.85, cx = 64, cy = 64;  // RLBench-like negative focal length
+  const Mat3 K = {f, 0, cx, 0, f, cy, 0, 0, 1};
+  const double c = std::cos(0.3), s = std::sin(0.3);
+  const Mat4 T = {c, -s, 0, 0.4, s, c, 0, -0.2, 0, 0, 1, 1.3, 0, 0, 0, 1};
+  auto bp = BackProjector::Make(K, T);
+  ASSERT_TRUE(bp.ok());
+  const float bad[] = {0.0f, -1.0f, std::numeric_limits<float>::quiet_NaN(),
+                       std::numeric_limits<float>::infinity()};
+  for (int w = 1; w <= 37; ++w) {
+    std::vector<float> row(w);
+    for (int u = 0; u < w; ++u) row[u] = 0.5f + 0.037f * static_cast<float>((u * 7) % 11);
+    row[(w * 3) % w] = bad[w % 4];
+    const int v = w % 5;
+    std::vector<double> x(w), y(w), z(w);
+    bp->Row(row.data(), w, v, x.data(), y.data(), z.data());
+    for (int u = 0; u < w; ++u) {
+      const double d = row[u];
+      if (!(d > 0) || !std::isfinite(d)) {
+        EXPECT_TRUE(std::isnan(x[u]) && std::isnan(y[u]) && std::isnan(z[u])) << w << " " << u;
+        continue;
+      }
+      const double xc = (u * d - cx * d) / f, yc = (v * d - cy * d) / f, zc = d;
+      const double ex = c * xc - s * yc + 0.4, ey = s * xc + c * yc - 0.2, ez = zc + 1.3;
+      EXPECT_NEAR(x[u], ex, 1e-12) << "width " << w << " pixel " << u;
+      EXPECT_NEAR(y[u], ey, 1e-12) << "width " << w << " pixel " << u;
+      EXPECT_NEAR(z[u], ez, 1e-12) << "width " << w << " pixel " << u;
+    }
+  }
+}
+
 TEST(BackProject, Errors) {
   const std::vector<float> depth(4, 1.0f);
   const Mat3 K = {100, 0, 1, 0, 100, 1, 0, 0, 1};

@@ -14,12 +14,24 @@
 
 namespace lastcot::pointcloud {
 
-// Indices into the n points xyz[3 i .. 3 i + 2] (finite). k is clamped to n; k <= 0 or n == 0
-// gives an empty result; `start` must be in [0, n). The result is exactly the plain O(n k)
-// loop's; a kd-tree prunes the distance updates (measured: 1,024 of 307,200 depth-image points in
-// ~30-40 ms on one core, about 10x the plain loop). O(n) memory.
+// Indices into the n points xyz[3 i .. 3 i + 2] (finite; n < 2^32). k is clamped to n; k <= 0
+// or n == 0 gives an empty result; `start` must be in [0, n). The result is exactly the plain
+// O(n k) loop's, whatever the CPU; bounding boxes of small blocks of points prune the distance
+// updates and the work is vectorised (fps.cc; measured on one core: 1,024 of the ~3,000 points
+// of a cropped 128x128 depth frame in ~0.2 ms, of ~75,000 points in ~2 ms, of a full 640x480
+// image in ~13 ms). O(n) memory, kept per thread between calls (about 80 bytes per point of the
+// largest cloud the thread has sampled).
 std::vector<int64_t> FarthestPointSample(const double* xyz, int64_t n, int64_t k,
                                          int64_t start = 0);
+
+// For tests: FarthestPointSample with a given instruction set (each gives the same result).
+// An instruction set the CPU lacks gives an empty result (Supported says which).
+namespace fps_internal {
+enum class Isa { kAvx512, kAvx2, kPortable };
+bool Supported(Isa isa);
+std::vector<int64_t> FarthestPointSampleWith(Isa isa, const double* xyz, int64_t n, int64_t k,
+                                             int64_t start = 0);
+}  // namespace fps_internal
 
 // Coverage of a subset: the largest distance from any of the n points to its nearest chosen point
 // (what FPS greedily minimises; 2-approximation of the optimum). Brute force, for tests and reports.

@@ -8,6 +8,8 @@
 #include <limits>
 #include <random>
 #include <set>
+#include <string>
+#include <utility>
 
 #include "stages/pointcloud/fps.h"
 
@@ -176,6 +178,45 @@ TEST(Fps, MatchesPlainLoopOnLargeAndDegenerateClouds) {
   std::vector<double> same = ClusteredCloud(1000, 5);
   for (int i = 0; i < 500; ++i) same.insert(same.end(), {0.1, 0.2, 0.3});
   EXPECT_EQ(FarthestPointSample(same.data(), 1500, 1500), PlainFps(same, 1500));
+}
+
+// Every implementation the CPU can run (AVX-512, AVX2, portable) gives the plain loop's result,
+// on clouds of every size class the implementation treats differently: a few points (one
+// partial leaf), a few thousand (the coarse Morton grid), more than 32,768 (the fine grid), a
+// flat grid full of ties, and one cell of identical points.
+TEST(Fps, EveryInstructionSetMatchesThePlainLoop) {
+  using fps_internal::Isa;
+  std::vector<std::pair<std::string, std::vector<double>>> clouds;
+  clouds.emplace_back("one point", std::vector<double>{0.5, -0.25, 1.0});
+  clouds.emplace_back("seven points", ClusteredCloud(7, 6));
+  clouds.emplace_back("3,000 clustered", ClusteredCloud(3000, 7));
+  std::vector<double> surface;
+  for (int v = 0; v < 200; ++v) {
+    for (int u = 0; u < 200; ++u) {
+      const double z = 1.0 + 0.2 * std::sin(u * 0.05) * std::cos(v * 0.07);
+      surface.insert(surface.end(), {(u - 100) * z / 150, (v - 100) * z / 150, z});
+    }
+  }
+  clouds.emplace_back("40,000 surface", surface);
+  std::vector<double> grid;
+  for (int x = 0; x < 20; ++x) {
+    for (int y = 0; y < 20; ++y) grid.insert(grid.end(), {0.01 * x, 0.01 * y, 0.5});
+  }
+  clouds.emplace_back("20x20 grid", grid);
+  std::vector<double> same = ClusteredCloud(300, 8);
+  for (int i = 0; i < 200; ++i) same.insert(same.end(), {0.1, 0.2, 0.3});
+  clouds.emplace_back("200 identical", same);
+  for (const auto& [name, xyz] : clouds) {
+    const int64_t n = static_cast<int64_t>(xyz.size() / 3);
+    const int64_t k = std::min<int64_t>(n, n > 10000 ? 300 : 1024);
+    const std::vector<int64_t> expected = PlainFps(xyz, k);
+    for (Isa isa : {Isa::kAvx512, Isa::kAvx2, Isa::kPortable}) {
+      if (!fps_internal::Supported(isa)) continue;
+      EXPECT_EQ(fps_internal::FarthestPointSampleWith(isa, xyz.data(), n, k), expected)
+          << name << ", instruction set " << static_cast<int>(isa);
+    }
+  }
+  EXPECT_TRUE(fps_internal::Supported(Isa::kPortable));
 }
 
 // Not a benchmark: a depth-image-sized cloud (640 x 480) must stay well inside a second.

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -30,6 +31,99 @@ void PutRgb(const cv::Mat& bgr, int row, int col, uint8_t* out) {
   out[1] = p[1];
   out[2] = p[0];
 }
+
+// One copy of a function per x86 vector instruction set, the best the CPU has chosen when the
+// program loads (GCC's target_clones); a single portable copy elsewhere.
+#if defined(__x86_64__)
+#define LASTCOT_VECTOR_CLONES __attribute__((target_clones("avx512f", "avx2", "default")))
+#else
+#define LASTCOT_VECTOR_CLONES
+#endif
+
+// The pointwise tests of CameraCloud on one back-projected row, in order: depth not finite,
+// depth <= 0, depth outside [depth_min, depth_max], point outside the crop box (closed bounds
+// here; CameraCloud turns open ones into closed ones). Every pixel is counted by the first test
+// it fails; the points that pass are appended to kept_xyz (3 doubles each) and their columns to
+// kept_u. Four pixels at a time with GCC vector extensions (the clone is chosen at run time);
+// only comparisons, so the result does not depend on the clone.
+struct PixelTests {
+  double depth_min = 0, depth_max = 0;
+  bool crop = false;  // false: every point is inside
+  double lo[3] = {0, 0, 0}, hi[3] = {0, 0, 0};
+};
+struct PixelTally {
+  int64_t nonfinite = 0, no_depth = 0, near_far = 0, crop = 0;
+};
+
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wpsabi"  // the vectors never cross a call
+LASTCOT_VECTOR_CLONES int TestRow(const PixelTests& t, const float* depth, const double* x,
+                                  const double* y, const double* z, int w, double* kept_xyz,
+                                  int* kept_u, PixelTally* tally) {
+  typedef double D __attribute__((vector_size(4 * sizeof(double))));
+  typedef float F __attribute__((vector_size(4 * sizeof(float))));
+  typedef int64_t M __attribute__((vector_size(4 * sizeof(int64_t))));  // lanes: 0 or -1
+  const double inf = std::numeric_limits<double>::infinity();
+  const M all = M{} - 1;
+  const M crop_off = t.crop ? M{} : all;
+  M nonfinite = {}, no_depth = {}, near_far = {}, cropped = {};
+  int n = 0, u = 0;
+  const auto load = [](const double* p) {
+    D v;
+    std::memcpy(&v, p, sizeof v);
+    return v;
+  };
+  for (; u + 4 <= w; u += 4) {
+    F f;
+    std::memcpy(&f, depth + u, sizeof f);
+    const D d = __builtin_convertvector(f, D);
+    const D px = load(x + u), py = load(y + u), pz = load(z + u);
+    const M finite = (d > -inf) & (d < inf);  // NaN fails both
+    const M positive = finite & (d > 0);
+    const M in_range = positive & ~(d < t.depth_min) & ~(d > t.depth_max);
+    const M inside = crop_off | ((px >= t.lo[0]) & (px <= t.hi[0]) & (py >= t.lo[1]) &
+                                 (py <= t.hi[1]) & (pz >= t.lo[2]) & (pz <= t.hi[2]));
+    const M keep = in_range & inside;
+    nonfinite -= ~finite;  // a true lane is -1
+    no_depth -= finite & ~positive;
+    near_far -= positive & ~in_range;
+    cropped -= in_range & ~inside;
+    for (int l = 0; l < 4; ++l) {
+      if (keep[l]) {
+        kept_xyz[3 * n] = px[l];
+        kept_xyz[3 * n + 1] = py[l];
+        kept_xyz[3 * n + 2] = pz[l];
+        kept_u[n++] = u + l;
+      }
+    }
+  }
+  for (int l = 0; l < 4; ++l) {
+    tally->nonfinite += nonfinite[l];
+    tally->no_depth += no_depth[l];
+    tally->near_far += near_far[l];
+    tally->crop += cropped[l];
+  }
+  for (; u < w; ++u) {  // the same tests, one pixel at a time
+    const double d = depth[u];
+    if (!std::isfinite(d)) {
+      ++tally->nonfinite;
+    } else if (d <= 0) {
+      ++tally->no_depth;
+    } else if (d < t.depth_min || d > t.depth_max) {
+      ++tally->near_far;
+    } else if (t.crop && !(x[u] >= t.lo[0] && x[u] <= t.hi[0] && y[u] >= t.lo[1] &&
+                           y[u] <= t.hi[1] && z[u] >= t.lo[2] && z[u] <= t.hi[2])) {
+      ++tally->crop;
+    } else {
+      kept_xyz[3 * n] = x[u];
+      kept_xyz[3 * n + 1] = y[u];
+      kept_xyz[3 * n + 2] = z[u];
+      kept_u[n++] = u;
+    }
+  }
+  return n;
+}
+#pragma GCC diagnostic pop
 
 // The cloud of one camera at one step, after the pointwise steps (depth validity, near/far,
 // crop), with colour. Adds to *counts; appends warnings.
@@ -87,40 +181,50 @@ Result<Cloud> CameraCloud(const CameraStream& cam, int64_t step, const Options& 
   }
   CV_Assert(depth.isContinuous());
   const float* d = depth.ptr<float>(0);
-  Result<std::vector<double>> world = BackProjectToWorld(d, w, h, K, T);
-  if (!world.ok()) return world.status();
+  LASTCOT_ASSIGN_OR_RETURN(BackProjector projector, BackProjector::Make(K, T));
 
-  // Pointwise steps, in order; every pixel is counted by the first step that removes it.
+  // Pointwise steps (TestRow), one image row at a time: the row is back-projected into small
+  // buffers (which stay in cache) and the kept points are appended straight to the output,
+  // instead of going through an image-sized cloud.
   FrameCounts c;
   c.pixels = static_cast<int64_t>(w) * h;
-  std::vector<int> kept;  // pixel indices in the (resized) depth image
-  const double dmax = opts.depth_max.value_or(std::numeric_limits<double>::infinity());
-  for (int64_t i = 0; i < c.pixels; ++i) {
-    const double di = d[i];
-    if (!std::isfinite(di)) {
-      ++c.nonfinite;
-    } else if (di <= 0) {
-      ++c.no_depth;
-    } else if (di < opts.depth_min || di > dmax) {
-      ++c.near_far;
-    } else if (opts.crop && !opts.crop->Contains((*world)[3 * i], (*world)[3 * i + 1],
-                                                 (*world)[3 * i + 2])) {
-      ++c.crop;
-    } else {
-      kept.push_back(static_cast<int>(i));
+  const double inf = std::numeric_limits<double>::infinity();
+  PixelTests tests;
+  tests.depth_min = opts.depth_min;
+  tests.depth_max = opts.depth_max.value_or(inf);
+  tests.crop = opts.crop.has_value();
+  if (opts.crop) {
+    // CropBox::Contains as closed bounds: for doubles, x > lo is x >= the next double above lo
+    // (and x < hi is x <= the next one below).
+    const bool open = opts.crop->bounds != CropBounds::kClosed;
+    for (int a = 0; a < 3; ++a) {
+      tests.lo[a] = open ? std::nextafter(opts.crop->min[a], inf) : opts.crop->min[a];
+      tests.hi[a] = open ? std::nextafter(opts.crop->max[a], -inf) : opts.crop->max[a];
     }
   }
+  Cloud out;
+  std::vector<int> kept;  // pixel indices in the (resized) depth image
+  std::vector<double> row(static_cast<size_t>(w) * 3), row_kept(static_cast<size_t>(w) * 3);
+  std::vector<int> row_kept_u(static_cast<size_t>(w));
+  double *rx = row.data(), *ry = rx + w, *rz = ry + w;
+  PixelTally tally;
+  for (int v = 0; v < h; ++v) {
+    const float* drow = d + static_cast<size_t>(v) * w;
+    projector.Row(drow, w, v, rx, ry, rz);
+    const int n = TestRow(tests, drow, rx, ry, rz, w, row_kept.data(), row_kept_u.data(), &tally);
+    out.xyz.insert(out.xyz.end(), row_kept.begin(), row_kept.begin() + 3 * n);
+    for (int i = 0; i < n; ++i) kept.push_back(v * w + row_kept_u[i]);
+  }
+  c.nonfinite = tally.nonfinite;
+  c.no_depth = tally.no_depth;
+  c.near_far = tally.near_far;
+  c.crop = tally.crop;
   if (c.nonfinite > 0) {
     warnings->push_back("camera " + cam.name + ": " + std::to_string(c.nonfinite) + " of " +
                         std::to_string(c.pixels) +
                         " depth values are NaN or inf (treated as no measurement)");
   }
 
-  Cloud out;
-  out.xyz.reserve(kept.size() * 3);
-  for (int i : kept) {
-    out.xyz.insert(out.xyz.end(), world->begin() + 3 * i, world->begin() + 3 * i + 3);
-  }
   out.rgb.assign(kept.size() * 3, 0);
 
   if (cam.rgb.empty()) {
@@ -269,7 +373,11 @@ Result<FrameCloud> BuildFrame(const Episode& ep, const std::vector<int>& cameras
       v.rgb = c->rgb;
       views.push_back(std::move(v));
     }
-    merged.Append(*c);
+    if (merged.size() == 0) {
+      merged = std::move(*c);  // the usual single camera: no copy
+    } else {
+      merged.Append(*c);
+    }
   }
   FrameCounts& n = f.counts;
   // The step that removed the last point names the reason.
