@@ -644,6 +644,11 @@ Result<StageOutcome> RunEncode(const CommonOptions& common, const Json& recipe) 
     LASTCOT_ASSIGN_OR_RETURN(e->module,
                              encode::TorchModule::Load(e->opts->model, opts.device, opts.dtype));
     LASTCOT_RETURN_IF_ERROR(MakeDirs(dir + "/" + e->cache_rel));
+    // A killed run can leave "<file>.tmp.<pid>" in the cache's sub-folders (BeginStage cleans
+    // only the stage folder itself).
+    for (const auto& sub : fs::directory_iterator(dir + "/" + e->cache_rel)) {
+      if (sub.is_directory()) LASTCOT_RETURN_IF_ERROR(RemoveStaleTemporaries(sub.path().string()));
+    }
     Json id = e->identity;
     id["model_file"] = e->opts->model;
     LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(dir + "/" + e->cache_rel + "/encoder.json", DumpJson(id)));

@@ -150,6 +150,16 @@ TEST_F(EncodeE2e, BridgeSamplesCarryVisualLatents) {
     const bool same_step = fut[k] == fut[k - 1];
     EXPECT_EQ(raw.substr(k * 256, 256) == raw.substr((k - 1) * 256, 256), same_step) << k;
   }
+  // What a killed run leaves in the cache's sub-folders is removed by the next run.
+  const std::string cache = ws + "/encode/" + enc["encoders"]["visual"]["cache"].get<std::string>();
+  fs::path stale;
+  for (const auto& e : fs::directory_iterator(cache)) {
+    if (e.is_directory()) stale = e.path() / "x.pb.tmp.99999";
+  }
+  std::ofstream(stale) << "partial";
+  ASSERT_EQ(Run(kBin + "lastcot-encode --workspace " + ws + " --force"), 0) << Log();
+  EXPECT_FALSE(fs::exists(stale));
+  EXPECT_EQ(Manifest(ws, "encode")["counts"]["visual"]["reused"], 50);
 }
 
 TEST_F(EncodeE2e, ZeroPaddedFuturesGetZerosOrTheBlackImageLatent) {
