@@ -1,3 +1,3 @@
 add_library(lastcot_formats registry.cc)
-target_link_libraries(lastcot_formats PUBLIC lastcot_rlds lastcot_rlbench lastcot_rgbd lastcot_rosbag lastcot_pipeline)
+target_link_libraries(lastcot_formats PUBLIC lastcot_rlds lastcot_rlbench lastcot_rgbd lastcot_rosbag lastcot_hdf5 lastcot_pipeline)
 target_include_directories(lastcot_formats PUBLIC ${LASTCOT_SOURCE_DIR})

@@ -3,6 +3,7 @@
 #include <string>
 #include <vector>
 
+#include "formats/hdf5/robomimic_reader.h"
 #include "formats/rgbd/open3d_reader.h"
 #include "formats/rgbd/pcl_grabber_reader.h"
 #include "formats/rgbd/tum_reader.h"
@@ -21,6 +22,7 @@ const std::vector<ReaderRegistration>& RegisteredReaders() {
       Open3dReaderRegistration(),
       PclGrabberReaderRegistration(),
       RosbagReaderRegistration(),
+      RobomimicReaderRegistration(),
   };
   return kReaders;
 }

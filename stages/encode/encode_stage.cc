@@ -305,6 +305,25 @@ Prepared Prepare(Item&& it, const EncodeOptions& opts, const std::vector<Encoder
   return p;
 }
 
+// The module's output must be [batch, T, dim] with the recipe's T (num_tokens, when set) and T a
+// multiple of tokens_per_modality.
+Status CheckShape(const torch::Tensor& y, int64_t b, const EncoderOptions& o, const char* modality,
+                  const std::string& where) {
+  if (y.dim() == 3 && y.size(0) == b && y.size(2) == o.dim &&
+      (o.num_tokens <= 0 || y.size(1) == o.num_tokens) && y.size(1) % o.tokens_per_modality == 0) {
+    return Status::Ok();
+  }
+  std::string shape;
+  for (int64_t d : y.sizes()) shape += (shape.empty() ? "" : ", ") + std::to_string(d);
+  return InvalidData(std::string(modality) + " model " + o.model + " returned shape [" + shape +
+                     "] for a batch of " + std::to_string(b) + "; the recipe expects [" +
+                     std::to_string(b) + ", " +
+                     (o.num_tokens > 0 ? std::to_string(o.num_tokens) : "T") + ", " +
+                     std::to_string(o.dim) + "] with T a multiple of tokens_per_modality " +
+                     std::to_string(o.tokens_per_modality) + " (encode." + modality +
+                     ".dim / num_tokens; " + where + ")");
+}
+
 struct Pending {
   std::shared_ptr<Prepared> episode;
   FrameWork* frame;
@@ -428,18 +447,7 @@ class Batcher {
     if (!out.ok()) return out.status().WithContext("batch starting at " + first);
     const torch::Tensor& y = *out;
     const EncoderOptions& o = *e.opts;
-    if (y.dim() != 3 || y.size(0) != b || y.size(2) != o.dim ||
-        (o.num_tokens > 0 && y.size(1) != o.num_tokens) ||
-        y.size(1) % o.tokens_per_modality != 0) {
-      std::string shape;
-      for (int64_t d : y.sizes()) shape += (shape.empty() ? "" : ", ") + std::to_string(d);
-      return InvalidData(std::string(kModality[m]) + " model " + o.model + " returned shape [" +
-                         shape + "] for a batch of " + std::to_string(b) + "; the recipe expects [" +
-                         std::to_string(b) + ", " +
-                         (o.num_tokens > 0 ? std::to_string(o.num_tokens) : "T") + ", " +
-                         std::to_string(o.dim) + "] (dim / num_tokens in encode." + kModality[m] +
-                         "; " + first + ")");
-    }
+    LASTCOT_RETURN_IF_ERROR(CheckShape(y, b, o, kModality[m], first));
     if (!torch::isfinite(y).all().item<bool>()) {
       return InvalidData(std::string(kModality[m]) + " model " + o.model +
                          " returned non-finite values (batch starting at " + first + ")");
@@ -572,11 +580,9 @@ Result<pb::encode::FrameLatent> PaddingLatent(const Encoder& e, const EncodeOpti
   }
   LASTCOT_ASSIGN_OR_RETURN(torch::Tensor y, e.module->Forward(in));
   const EncoderOptions& o = *e.opts;
-  if (y.dim() != 3 || y.size(2) != o.dim || (o.num_tokens > 0 && y.size(1) != o.num_tokens) ||
-      y.size(1) % o.tokens_per_modality != 0) {
-    return InvalidData(std::string(kModality[e.modality]) + " model " + o.model +
-                       " returns a shape other than the recipe's dim / num_tokens");
-  }
+  LASTCOT_RETURN_IF_ERROR(CheckShape(y, 1, o, kModality[e.modality],
+                                     e.modality == kVisual ? "on a black image"
+                                                           : "on an all-zero cloud"));
   pb::encode::FrameLatent f;
   f.set_step(-1);
   f.set_camera(e.modality == kVisual ? "black image" : "zero cloud");

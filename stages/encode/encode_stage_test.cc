@@ -240,7 +240,9 @@ TEST_F(EncodeE2e, ModelErrorsStopTheStageNamingTheModel) {
   EXPECT_EQ(RunBridge(ws, "--set encode.visual.model=" + bogus), 2);
   EXPECT_NE(Log().find("bogus.pt is not a TorchScript file"), std::string::npos) << Log();
   EXPECT_EQ(RunBridge(ws, "--set encode.visual.dim=100"), 2);
-  EXPECT_NE(Log().find("returned shape [16, 576, 128]"), std::string::npos) << Log();
+  // The first forward (the padding latent of a black image, batch 1) already checks the shape.
+  EXPECT_NE(Log().find("returned shape [1, 576, 128]"), std::string::npos) << Log();
+  EXPECT_NE(Log().find("expects [1, 576, 100]"), std::string::npos) << Log();
   EXPECT_NE(Log().find("tiny_random_siglip_aligner.pt"), std::string::npos) << Log();
   EXPECT_EQ(RunBridge(ws, "--set encode.visual.sha256=" + std::string(64, 'a')), 2);
   EXPECT_NE(Log().find("but the recipe expects"), std::string::npos) << Log();

@@ -1,0 +1,27 @@
+# lastcot_hdf5: the robomimic / LIBERO HDF5 reader (Debian's HDF5 C++ API, all calls behind one
+# mutex: the serial Debian build of HDF5 is not thread-safe).
+enable_language(C)  # FindHDF5 test-compiles a C file for the C component
+find_package(HDF5 REQUIRED COMPONENTS C CXX)
+add_library(lastcot_hdf5 robomimic_reader.cc)
+target_link_libraries(lastcot_hdf5 PUBLIC lastcot_pipeline PRIVATE ${HDF5_LIBRARIES} ${OpenCV_LIBS})
+target_include_directories(lastcot_hdf5 PUBLIC ${LASTCOT_SOURCE_DIR} PRIVATE ${HDF5_INCLUDE_DIRS})
+target_compile_definitions(lastcot_hdf5 PRIVATE ${HDF5_DEFINITIONS})
+
+# Writes small HDF5 files in LIBERO's layout for the tests (synthetic data, never shipped).
+add_library(lastcot_hdf5_testing STATIC hdf5_test_writer.cc)
+target_link_libraries(lastcot_hdf5_testing PUBLIC ${HDF5_LIBRARIES} lastcot_pipeline)
+target_include_directories(lastcot_hdf5_testing PUBLIC ${LASTCOT_SOURCE_DIR} ${HDF5_INCLUDE_DIRS})
+
+lastcot_test(robomimic_reader_test SOURCES robomimic_reader_test.cc
+             LIBS lastcot_hdf5 lastcot_hdf5_testing ${HDF5_LIBRARIES} ${OpenCV_LIBS})
+if(TARGET robomimic_reader_test)
+  # The LIBERO recipe end to end needs the executables (defined later, in tools/).
+  function(_lastcot_hdf5_test_tools)
+    foreach(_t lastcot-run lastcot-encode lastcot-ingest)
+      if(TARGET ${_t})
+        add_dependencies(robomimic_reader_test ${_t})
+      endif()
+    endforeach()
+  endfunction()
+  cmake_language(DEFER DIRECTORY ${CMAKE_SOURCE_DIR} CALL _lastcot_hdf5_test_tools)
+endif()

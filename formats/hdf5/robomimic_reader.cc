@@ -1,0 +1,839 @@
+#include "formats/hdf5/robomimic_reader.h"
+
+#include <H5Cpp.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <memory>
+#include <mutex>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <set>
+#include <string_view>
+#include <utility>
+
+#include "pipeline/json_util.h"
+
+namespace lastcot {
+namespace {
+
+namespace fs = std::filesystem;
+
+// ---- HDF5 access: every call below runs with this mutex held ----
+
+std::mutex& Hdf5Mutex() {
+  static std::mutex m;
+  return m;
+}
+
+// Turns off HDF5's printing of error stacks to stderr (errors come back as exceptions/Status).
+// Call with the mutex held.
+void QuietHdf5() {
+  static bool done = false;
+  if (!done) {
+    H5::Exception::dontPrint();
+    done = true;
+  }
+}
+
+// The exception's message plus the innermost description on HDF5's error stack (the reason, e.g.
+// "truncated file: eof = ..."), when the stack still holds it.
+std::string H5Message(const H5::Exception& e) {
+  std::string m = e.getDetailMsg();
+  if (m.empty()) m = std::string("HDF5 error in ") + e.getFuncName();
+  std::string inner;
+  H5Ewalk2(
+      H5E_DEFAULT, H5E_WALK_UPWARD,
+      [](unsigned n, const H5E_error2_t* err, void* out) -> herr_t {
+        auto* s = static_cast<std::string*>(out);
+        if (n == 0 && err->desc != nullptr) *s = err->desc;
+        return 0;
+      },
+      &inner);
+  H5Eclear2(H5E_DEFAULT);
+  if (!inner.empty() && inner != m) m += " (" + inner + ")";
+  return m;
+}
+
+std::optional<int64_t> DemoNumber(std::string_view name) {
+  constexpr std::string_view kPrefix = "demo_";
+  if (name.size() <= kPrefix.size() || name.substr(0, kPrefix.size()) != kPrefix) return {};
+  std::string_view digits = name.substr(kPrefix.size());
+  if (digits.size() > 15) return {};
+  int64_t v = 0;
+  for (char c : digits) {
+    if (c < '0' || c > '9') return {};
+    v = v * 10 + (c - '0');
+  }
+  return v;
+}
+
+bool HasHdf5Extension(const fs::path& p) {
+  const std::string ext = p.extension().string();
+  return ext == ".hdf5" || ext == ".h5";
+}
+
+// Does `path` (relative to loc) name an existing object? Checks each component, since
+// H5Lexists fails when an intermediate group is missing.
+bool PathExists(hid_t loc, const std::string& path) {
+  size_t pos = 0;
+  while (true) {
+    size_t slash = path.find('/', pos);
+    const std::string prefix = path.substr(0, slash);
+    if (prefix.empty() || H5Lexists(loc, prefix.c_str(), H5P_DEFAULT) <= 0) return false;
+    if (slash == std::string::npos) break;
+    pos = slash + 1;
+  }
+  return H5Oexists_by_name(loc, path.c_str(), H5P_DEFAULT) > 0;
+}
+
+// Opens `file` read-only; the status names the file.
+Result<H5::H5File> OpenFile(const std::string& file) {
+  QuietHdf5();
+  std::error_code ec;
+  if (!fs::is_regular_file(file, ec)) return NotFound(file + ": no such file");
+  htri_t is = H5Fis_hdf5(file.c_str());
+  if (is <= 0) return DataLoss(file + ": not an HDF5 file");
+  try {
+    return H5::H5File(file, H5F_ACC_RDONLY);
+  } catch (const H5::Exception& e) {
+    return DataLoss(file + ": cannot open as HDF5 (truncated or damaged?): " + H5Message(e));
+  }
+}
+
+// demo numbers under /data, sorted. Mutex held.
+Result<std::vector<int64_t>> ListDemos(const std::string& file) {
+  LASTCOT_ASSIGN_OR_RETURN(H5::H5File f, OpenFile(file));
+  try {
+    if (H5Lexists(f.getId(), "data", H5P_DEFAULT) <= 0 ||
+        f.childObjType("data") != H5O_TYPE_GROUP) {
+      return InvalidData(file + ": no group /data (not a robomimic-layout file)");
+    }
+    H5::Group data = f.openGroup("data");
+    std::vector<int64_t> out;
+    const hsize_t n = data.getNumObjs();
+    for (hsize_t i = 0; i < n; ++i) {
+      std::optional<int64_t> num = DemoNumber(data.getObjnameByIdx(i));
+      if (num) out.push_back(*num);
+    }
+    std::sort(out.begin(), out.end());
+    return out;
+  } catch (const H5::Exception& e) {
+    return DataLoss(file + ": cannot list /data: " + H5Message(e));
+  }
+}
+
+// Reads an integer or enum (h5py's bool) element buffer of `type` as doubles.
+Result<std::vector<double>> IntegersFromRaw(hid_t native, const std::vector<char>& raw,
+                                           size_t count) {
+  hid_t base = H5Tget_class(native) == H5T_ENUM ? H5Tget_super(native) : H5Tcopy(native);
+  const size_t size = H5Tget_size(base);
+  const bool is_signed = H5Tget_sign(base) == H5T_SGN_2;
+  H5Tclose(base);
+  std::vector<double> out(count);
+  for (size_t i = 0; i < count; ++i) {
+    const char* p = raw.data() + i * size;
+    switch (size) {
+      case 1: out[i] = is_signed ? double(*reinterpret_cast<const int8_t*>(p))
+                                 : double(*reinterpret_cast<const uint8_t*>(p)); break;
+      case 2: { int16_t s; uint16_t u; std::memcpy(&s, p, 2); std::memcpy(&u, p, 2);
+                out[i] = is_signed ? s : u; break; }
+      case 4: { int32_t s; uint32_t u; std::memcpy(&s, p, 4); std::memcpy(&u, p, 4);
+                out[i] = is_signed ? s : u; break; }
+      case 8: { int64_t s; uint64_t u; std::memcpy(&s, p, 8); std::memcpy(&u, p, 8);
+                out[i] = is_signed ? double(s) : double(u); break; }
+      default: return InvalidData("integer elements of " + std::to_string(size) + " bytes");
+    }
+  }
+  return out;
+}
+
+struct Array {
+  std::vector<hsize_t> dims;
+  std::vector<double> values;  // row-major, all elements
+};
+
+const char* ClassName(H5T_class_t c) {
+  switch (c) {
+    case H5T_INTEGER: return "integer";
+    case H5T_FLOAT: return "float";
+    case H5T_STRING: return "string";
+    case H5T_COMPOUND: return "compound";
+    case H5T_ENUM: return "enum";
+    case H5T_VLEN: return "variable-length";
+    case H5T_ARRAY: return "array";
+    case H5T_OPAQUE: return "opaque";
+    case H5T_REFERENCE: return "reference";
+    case H5T_BITFIELD: return "bitfield";
+    default: return "unknown";
+  }
+}
+
+// Any integer, float (float16 included: HDF5 converts) or enum dataset, as doubles. Mutex held.
+// Errors name the key.
+Result<Array> ReadNumeric(const H5::Group& demo, const std::string& key) {
+  if (!PathExists(demo.getId(), key)) return NotFound(key + ": missing");
+  try {
+    if (demo.childObjType(key) != H5O_TYPE_DATASET) return InvalidData(key + ": not a dataset");
+    H5::DataSet ds = demo.openDataSet(key);
+    H5::DataSpace space = ds.getSpace();
+    Array a;
+    a.dims.resize(space.getSimpleExtentNdims());
+    if (!a.dims.empty()) space.getSimpleExtentDims(a.dims.data());
+    size_t count = 1;
+    for (hsize_t d : a.dims) count *= d;
+    H5::DataType type = ds.getDataType();
+    const H5T_class_t cls = type.getClass();
+    if (count == 0) return a;
+    if (cls == H5T_FLOAT || cls == H5T_INTEGER) {
+      a.values.resize(count);
+      ds.read(a.values.data(), H5::PredType::NATIVE_DOUBLE);
+    } else if (cls == H5T_ENUM) {
+      hid_t native = H5Tget_native_type(type.getId(), H5T_DIR_ASCEND);
+      std::vector<char> raw(count * H5Tget_size(native));
+      herr_t st = H5Dread(ds.getId(), native, H5S_ALL, H5S_ALL, H5P_DEFAULT, raw.data());
+      Result<std::vector<double>> v =
+          st < 0 ? Result<std::vector<double>>(DataLoss("cannot read enum values"))
+                 : IntegersFromRaw(native, raw, count);
+      H5Tclose(native);
+      if (!v.ok()) return v.status().WithContext(key);
+      a.values = std::move(v).value();
+    } else {
+      return InvalidData(key + ": has HDF5 type class " + ClassName(cls) + ", expected numbers");
+    }
+    return a;
+  } catch (const H5::Exception& e) {
+    return DataLoss(key + ": cannot read: " + H5Message(e));
+  }
+}
+
+struct Images {
+  std::vector<hsize_t> dims;  // T, H, W[, C]
+  std::vector<uint8_t> pixels;
+};
+
+Result<Images> ReadImages(const H5::Group& demo, const std::string& key) {
+  if (!PathExists(demo.getId(), key)) return NotFound(key + ": missing");
+  try {
+    if (demo.childObjType(key) != H5O_TYPE_DATASET) return InvalidData(key + ": not a dataset");
+    H5::DataSet ds = demo.openDataSet(key);
+    H5::DataSpace space = ds.getSpace();
+    Images im;
+    im.dims.resize(space.getSimpleExtentNdims());
+    if (!im.dims.empty()) space.getSimpleExtentDims(im.dims.data());
+    auto shape = [&] {
+      std::string s;
+      for (hsize_t d : im.dims) s += (s.empty() ? "" : "x") + std::to_string(d);
+      return s;
+    };
+    if (im.dims.size() != 3 && im.dims.size() != 4) {
+      return InvalidData(key + ": rank " + std::to_string(im.dims.size()) + " (" + shape() +
+                         "), expected images (T, H, W, C) or (T, H, W)");
+    }
+    if (im.dims.size() == 4 && im.dims[3] != 1 && im.dims[3] != 3 && im.dims[3] != 4) {
+      return InvalidData(key + ": " + shape() + ": expected 1, 3 or 4 channels");
+    }
+    H5::DataType type = ds.getDataType();
+    if (type.getClass() != H5T_INTEGER || type.getSize() != 1) {
+      return InvalidData(key + ": images must be uint8, got " + ClassName(type.getClass()) +
+                         " of " + std::to_string(type.getSize()) + " bytes");
+    }
+    size_t count = 1;
+    for (hsize_t d : im.dims) count *= d;
+    im.pixels.resize(count);
+    if (count > 0) ds.read(im.pixels.data(), H5::PredType::NATIVE_UINT8);
+    return im;
+  } catch (const H5::Exception& e) {
+    return DataLoss(key + ": cannot read: " + H5Message(e));
+  }
+}
+
+// A string attribute (fixed or variable length); nullopt when absent. Mutex held.
+Result<std::optional<std::string>> StringAttr(const H5::H5Object& obj, const std::string& name) {
+  try {
+    if (!obj.attrExists(name)) return std::optional<std::string>();
+    H5::Attribute a = obj.openAttribute(name);
+    if (a.getDataType().getClass() != H5T_STRING) {
+      return InvalidData("@" + name + ": not a string attribute");
+    }
+    std::string s;
+    a.read(a.getStrType(), s);
+    while (!s.empty() && s.back() == '\0') s.pop_back();
+    return std::optional<std::string>(s);
+  } catch (const H5::Exception& e) {
+    return DataLoss("@" + name + ": cannot read: " + H5Message(e));
+  }
+}
+
+// A scalar numeric / bool (enum) attribute as a double; nullopt when absent. Mutex held.
+Result<std::optional<double>> NumberAttr(const H5::H5Object& obj, const std::string& name) {
+  try {
+    if (!obj.attrExists(name)) return std::optional<double>();
+    H5::Attribute a = obj.openAttribute(name);
+    H5::DataType type = a.getDataType();
+    const H5T_class_t cls = type.getClass();
+    if (a.getSpace().getSimpleExtentNpoints() != 1) {
+      return InvalidData("@" + name + ": expected one value");
+    }
+    if (cls == H5T_FLOAT || cls == H5T_INTEGER) {
+      double v = 0;
+      a.read(H5::PredType::NATIVE_DOUBLE, &v);
+      return std::optional<double>(v);
+    }
+    if (cls == H5T_ENUM) {
+      hid_t native = H5Tget_native_type(type.getId(), H5T_DIR_ASCEND);
+      std::vector<char> raw(H5Tget_size(native));
+      herr_t st = H5Aread(a.getId(), native, raw.data());
+      Result<std::vector<double>> v =
+          st < 0 ? Result<std::vector<double>>(DataLoss("cannot read"))
+                 : IntegersFromRaw(native, raw, 1);
+      H5Tclose(native);
+      if (!v.ok()) return v.status().WithContext("@" + name);
+      return std::optional<double>((*v)[0]);
+    }
+    return InvalidData("@" + name + ": has HDF5 type class " + ClassName(cls) +
+                       ", expected a number");
+  } catch (const H5::Exception& e) {
+    return DataLoss("@" + name + ": cannot read: " + H5Message(e));
+  }
+}
+
+// ---- input layout ----
+
+fs::path Normalised(const std::string& input) {
+  fs::path p = fs::absolute(fs::path(input)).lexically_normal();
+  if (p.filename().empty()) p = p.parent_path();
+  return p;
+}
+
+// The .hdf5/.h5 files of the input (itself, or a folder's, sorted by name).
+Result<std::vector<std::string>> InputHdf5Files(const std::string& input) {
+  const fs::path root = Normalised(input);
+  std::error_code ec;
+  if (fs::is_regular_file(root, ec)) return std::vector<std::string>{root.string()};
+  if (!fs::is_directory(root, ec)) return NotFound(input + ": no such file or folder");
+  std::vector<std::string> out;
+  for (fs::directory_iterator it(root, ec), end; !ec && it != end; it.increment(ec)) {
+    if (HasHdf5Extension(it->path()) && it->is_regular_file(ec)) out.push_back(it->path().string());
+  }
+  if (ec) return IoError("cannot list " + root.string() + ": " + ec.message());
+  std::sort(out.begin(), out.end());
+  if (out.empty()) return NotFound(input + ": no .hdf5 / .h5 files");
+  return out;
+}
+
+bool SniffFile(const fs::path& p) {
+  if (!HasHdf5Extension(p)) return false;
+  std::lock_guard<std::mutex> lock(Hdf5Mutex());
+  Result<std::vector<int64_t>> demos = ListDemos(p.string());
+  return demos.ok() && !demos->empty();
+}
+
+bool Sniff(const std::string& input) {
+  const fs::path root = Normalised(input);
+  std::error_code ec;
+  if (fs::is_regular_file(root, ec)) return SniffFile(root);
+  if (!fs::is_directory(root, ec)) return false;
+  Result<std::vector<std::string>> files = InputHdf5Files(input);
+  return files.ok() && SniffFile((*files)[0]);
+}
+
+std::string LastPart(const std::string& key) {
+  size_t slash = key.rfind('/');
+  return slash == std::string::npos ? key : key.substr(slash + 1);
+}
+
+std::string DemoId(const std::string& file, int64_t n) {
+  return fs::path(file).stem().string() + "/demo_" + std::to_string(n);
+}
+
+// ---- options ----
+
+Result<RobomimicKey> ParseKey(const Json& v, const std::string& where) {
+  RobomimicKey k;
+  if (v.is_string()) {
+    k.key = v.get<std::string>();
+    return k;
+  }
+  if (!v.is_object()) return InvalidArgument(where + ": expected a dataset key or {key, names}");
+  LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(v, {"key", "names"}, where));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(v, "key", &k.key, where));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(v, "names", &k.names, where));
+  if (k.key.empty() && !k.names.empty()) return InvalidArgument(where + ".names: but no key");
+  return k;
+}
+
+Json KeyJson(const RobomimicKey& k) {
+  if (k.names.empty()) return k.key;
+  return {{"key", k.key}, {"names", k.names}};
+}
+
+// ---- the reader ----
+
+struct RawDemo {
+  std::optional<double> num_samples;
+  std::map<std::string, Array> arrays;   // by key
+  std::map<std::string, Images> images;  // by camera name
+  std::optional<std::string> problem_info;
+  std::optional<double> success;
+};
+
+class RobomimicReader : public EpisodeReader {
+ public:
+  explicit RobomimicReader(RobomimicOptions options) : options_(std::move(options)) {}
+
+  std::string name() const override { return "robomimic"; }
+  nlohmann::json EffectiveOptions() const override { return options_.ToJson(); }
+
+  Result<std::vector<std::string>> InputFiles(const std::string& input) const override {
+    return InputHdf5Files(input);
+  }
+
+  Result<std::unique_ptr<ItemCursor>> Open(const std::string& input) const override {
+    LASTCOT_ASSIGN_OR_RETURN(std::vector<std::string> files, InputHdf5Files(input));
+    std::vector<RawItem> items;
+    for (const std::string& file : files) {
+      Result<std::vector<int64_t>> demos = [&] {
+        std::lock_guard<std::mutex> lock(Hdf5Mutex());
+        return ListDemos(file);
+      }();
+      if (!demos.ok()) return demos.status();
+      for (int64_t n : *demos) {
+        RawItem item;
+        item.ordinal = static_cast<int64_t>(items.size());
+        item.source_file = file;
+        item.record_index = n;
+        item.episode_hint = DemoId(file, n);
+        items.push_back(std::move(item));
+      }
+    }
+    if (items.empty()) return NotFound(input + ": no data/demo_<N> groups");
+    return std::unique_ptr<ItemCursor>(new Cursor(std::move(items)));
+  }
+
+  Result<Episode> Decode(const RawItem& item) const override {
+    if (!item.read_status.ok()) return item.read_status;
+    const std::string demo = "demo_" + std::to_string(item.record_index);
+    Result<Episode> ep = DecodeDemo(item.source_file, item.record_index);
+    if (!ep.ok()) {
+      return ep.status().WithContext("episode " + DemoId(item.source_file, item.record_index) +
+                                     ": " + fs::path(item.source_file).filename().string() + ": " +
+                                     demo);
+    }
+    LASTCOT_RETURN_IF_ERROR(ep->Validate());
+    return ep;
+  }
+
+ private:
+  class Cursor : public ItemCursor {
+   public:
+    explicit Cursor(std::vector<RawItem> items) : items_(std::move(items)) {}
+    Result<std::optional<RawItem>> Next() override {
+      if (next_ >= items_.size()) return std::optional<RawItem>();
+      return std::optional<RawItem>(items_[next_++]);
+    }
+    int64_t expected_items() const override { return static_cast<int64_t>(items_.size()); }
+
+   private:
+    std::vector<RawItem> items_;
+    size_t next_ = 0;
+  };
+
+  // The numeric keys a demo needs, deduplicated.
+  std::vector<std::string> NumericKeys() const {
+    std::vector<std::string> keys;
+    auto add = [&](const std::string& k) {
+      if (!k.empty() && std::find(keys.begin(), keys.end(), k) == keys.end()) keys.push_back(k);
+    };
+    add(options_.action.key);
+    for (const RobomimicKey& s : options_.state) add(s.key);
+    add(options_.joint_velocities.key);
+    if (options_.gripper_open) add(options_.gripper_open->key);
+    return keys;
+  }
+
+  // Everything HDF5 for one demo, with the mutex held.
+  Result<RawDemo> ReadDemo(const std::string& file, const std::string& demo_name) const {
+    std::lock_guard<std::mutex> lock(Hdf5Mutex());
+    LASTCOT_ASSIGN_OR_RETURN(H5::H5File f, OpenFile(file));
+    RawDemo raw;
+    try {
+      if (!PathExists(f.getId(), "data/" + demo_name)) return NotFound("no group /data/" + demo_name);
+      H5::Group data = f.openGroup("data");
+      H5::Group demo = data.openGroup(demo_name);
+      LASTCOT_ASSIGN_OR_RETURN(raw.num_samples, NumberAttr(demo, "num_samples"));
+      LASTCOT_ASSIGN_OR_RETURN(raw.success, NumberAttr(demo, "success"));
+      if (!options_.instruction) {
+        Result<std::optional<std::string>> pi = StringAttr(data, "problem_info");
+        if (!pi.ok()) return pi.status().WithContext("/data");
+        raw.problem_info = *pi;
+      }
+      for (const std::string& key : NumericKeys()) {
+        LASTCOT_ASSIGN_OR_RETURN(Array a, ReadNumeric(demo, key));
+        raw.arrays.emplace(key, std::move(a));
+      }
+      for (const auto& [cam, key] : options_.cameras) {
+        LASTCOT_ASSIGN_OR_RETURN(Images im, ReadImages(demo, key));
+        raw.images.emplace(cam, std::move(im));
+      }
+    } catch (const H5::Exception& e) {
+      return DataLoss(H5Message(e));
+    }
+    return raw;
+  }
+
+  // (T, D) view of a numeric array; checks rank and rows.
+  static Result<int64_t> Width(const std::string& key, const Array& a, int64_t steps) {
+    auto shape = [&] {
+      std::string s;
+      for (hsize_t d : a.dims) s += (s.empty() ? "" : "x") + std::to_string(d);
+      return s.empty() ? std::string("scalar") : s;
+    };
+    if (a.dims.size() != 1 && a.dims.size() != 2) {
+      return InvalidData(key + ": rank " + std::to_string(a.dims.size()) + " (" + shape() +
+                         "), expected (T) or (T, D)");
+    }
+    if (static_cast<int64_t>(a.dims[0]) != steps) {
+      return InvalidData(key + ": has " + std::to_string(a.dims[0]) + " steps (" + shape() +
+                         "), expected " + std::to_string(steps));
+    }
+    return a.dims.size() == 1 ? 1 : static_cast<int64_t>(a.dims[1]);
+  }
+
+  static Result<NamedMatrix> Matrix(const std::vector<const RobomimicKey*>& keys,
+                                    const std::map<std::string, Array>& arrays, int64_t steps) {
+    std::vector<std::string> names;
+    std::vector<std::pair<const Array*, int64_t>> parts;
+    for (const RobomimicKey* k : keys) {
+      const Array& a = arrays.at(k->key);
+      LASTCOT_ASSIGN_OR_RETURN(int64_t w, Width(k->key, a, steps));
+      if (!k->names.empty() && static_cast<int64_t>(k->names.size()) != w) {
+        return InvalidData(k->key + ": has " + std::to_string(w) + " values per step, the recipe "
+                           "names " + std::to_string(k->names.size()));
+      }
+      for (int64_t i = 0; i < w; ++i) {
+        names.push_back(k->names.empty() ? LastPart(k->key) + "_" + std::to_string(i)
+                                         : k->names[i]);
+      }
+      parts.emplace_back(&a, w);
+    }
+    NamedMatrix m(names, steps);
+    int64_t col = 0;
+    for (auto [a, w] : parts) {
+      for (int64_t t = 0; t < steps; ++t) {
+        for (int64_t i = 0; i < w; ++i) m.at(t, col + i) = a->values[t * w + i];
+      }
+      col += w;
+    }
+    return m;
+  }
+
+  // Rotated / flipped, RGB -> BGR for OpenCV, PNG.
+  Result<std::string> EncodeFrame(const Images& im, int64_t t) const {
+    const int h = static_cast<int>(im.dims[1]), w = static_cast<int>(im.dims[2]);
+    const int c = im.dims.size() == 4 ? static_cast<int>(im.dims[3]) : 1;
+    const uint8_t* src = im.pixels.data() + static_cast<size_t>(t) * h * w * c;
+    cv::Mat out(h, w, CV_8UC(c));
+    const bool flip_y = options_.image_rotation != "none";
+    const bool flip_x = options_.image_rotation == "rot180";
+    for (int y = 0; y < h; ++y) {
+      const int sy = flip_y ? h - 1 - y : y;
+      uint8_t* dst = out.ptr<uint8_t>(y);
+      for (int x = 0; x < w; ++x) {
+        const int sx = flip_x ? w - 1 - x : x;
+        const uint8_t* p = src + (static_cast<size_t>(sy) * w + sx) * c;
+        uint8_t* q = dst + x * c;
+        if (c == 1) {
+          q[0] = p[0];
+        } else {
+          q[0] = p[2];
+          q[1] = p[1];
+          q[2] = p[0];
+          if (c == 4) q[3] = p[3];
+        }
+      }
+    }
+    std::vector<uchar> png;
+    try {
+      if (!cv::imencode(".png", out, png)) return Internal("PNG encoding failed");
+    } catch (const cv::Exception& e) {
+      return Internal(std::string("PNG encoding failed: ") + e.what());
+    }
+    return std::string(png.begin(), png.end());
+  }
+
+  Result<Episode> DecodeDemo(const std::string& file, int64_t n) const {
+    const std::string demo_name = "demo_" + std::to_string(n);
+    LASTCOT_ASSIGN_OR_RETURN(RawDemo raw, ReadDemo(file, demo_name));
+
+    // Number of steps.
+    int64_t steps = -1;
+    std::string steps_from;
+    if (raw.num_samples) {
+      if (*raw.num_samples < 0 || *raw.num_samples != std::floor(*raw.num_samples)) {
+        return InvalidData("@num_samples: " + std::to_string(*raw.num_samples) +
+                           " is not a count");
+      }
+      steps = static_cast<int64_t>(*raw.num_samples);
+    } else if (!raw.arrays.empty() || !raw.images.empty()) {
+      const std::vector<hsize_t>& d = !options_.action.key.empty()
+                                          ? raw.arrays.at(options_.action.key).dims
+                                      : !raw.arrays.empty() ? raw.arrays.begin()->second.dims
+                                                            : raw.images.begin()->second.dims;
+      if (d.empty()) return InvalidData("a scalar dataset where (T, ...) is expected");
+      steps = static_cast<int64_t>(d[0]);
+    } else {
+      return InvalidArgument("nothing to read: no @num_samples and the recipe names no dataset");
+    }
+    if (steps == 0) return InvalidData("no steps");
+
+    Episode ep;
+    ep.id = DemoId(file, n);
+    ep.dataset = options_.dataset.value_or(fs::path(file).stem().string());
+    ep.provenance = {"robomimic", file, n};
+    if (raw.success) ep.success = *raw.success != 0;
+    if (options_.instruction) {
+      ep.instruction = *options_.instruction;
+    } else if (raw.problem_info) {
+      Json pi = Json::parse(*raw.problem_info, nullptr, /*allow_exceptions=*/false);
+      if (pi.is_discarded()) return InvalidData("/data@problem_info: not JSON");
+      if (pi.is_object() && pi.contains("language_instruction")) {
+        if (!pi["language_instruction"].is_string()) {
+          return InvalidData("/data@problem_info: language_instruction is not a string");
+        }
+        ep.instruction = pi["language_instruction"].get<std::string>();
+      }
+    }
+
+    // Per-step numbers.
+    std::vector<const RobomimicKey*> state_keys;
+    for (const RobomimicKey& k : options_.state) state_keys.push_back(&k);
+    LASTCOT_ASSIGN_OR_RETURN(ep.state, Matrix(state_keys, raw.arrays, steps));
+    if (!options_.action.key.empty()) {
+      LASTCOT_ASSIGN_OR_RETURN(ep.action, Matrix({&options_.action}, raw.arrays, steps));
+    }
+    if (!options_.joint_velocities.key.empty()) {
+      LASTCOT_ASSIGN_OR_RETURN(ep.joint_velocities,
+                               Matrix({&options_.joint_velocities}, raw.arrays, steps));
+    }
+    if (options_.gripper_open) {
+      const RobomimicGripperOptions& g = *options_.gripper_open;
+      const Array& a = raw.arrays.at(g.key);
+      LASTCOT_ASSIGN_OR_RETURN(int64_t w, Width(g.key, a, steps));
+      if (g.index >= w) {
+        return InvalidData(g.key + ": gripper_open.index " + std::to_string(g.index) +
+                           " is out of range for " + std::to_string(w) + " values per step");
+      }
+      ep.gripper_open.resize(steps);
+      for (int64_t t = 0; t < steps; ++t) {
+        const double x = a.values[t * w + g.index];
+        ep.gripper_open[t] = (g.open_above ? x > g.threshold : x < g.threshold) ? 1.0 : 0.0;
+      }
+    }
+    for (const auto& [cam, im] : raw.images) {
+      if (static_cast<int64_t>(im.dims[0]) != steps) {
+        return InvalidData(options_.cameras.at(cam) + ": has " + std::to_string(im.dims[0]) +
+                           " steps, expected " + std::to_string(steps));
+      }
+    }
+
+    // OpenVLA's no-op filter.
+    std::vector<int64_t> kept;
+    if (options_.noop_filter) {
+      const int64_t w = ep.action.cols();
+      if (w < 2) return InvalidArgument("noop_filter needs an action with at least 2 dims");
+      const double* prev = nullptr;
+      for (int64_t t = 0; t < steps; ++t) {
+        const double* a = ep.action.row(t);
+        double norm2 = 0;
+        for (int64_t i = 0; i + 1 < w; ++i) norm2 += a[i] * a[i];
+        const bool small = std::sqrt(norm2) < options_.noop_threshold;
+        const bool noop = small && (prev == nullptr || a[w - 1] == prev[w - 1]);
+        if (noop) continue;
+        kept.push_back(t);
+        prev = a;
+      }
+      if (kept.empty()) return InvalidData("every step is a no-op (noop_filter)");
+    } else {
+      kept.resize(steps);
+      for (int64_t t = 0; t < steps; ++t) kept[t] = t;
+    }
+    const int64_t k = static_cast<int64_t>(kept.size());
+    if (k != steps) {
+      auto select = [&](NamedMatrix* m) {
+        if (m->names.empty() && m->rows == 0) return;
+        NamedMatrix out(m->names, k);
+        for (int64_t i = 0; i < k; ++i) std::copy(m->row(kept[i]), m->row(kept[i]) + m->cols(),
+                                                  out.row(i));
+        *m = std::move(out);
+      };
+      select(&ep.state);
+      select(&ep.action);
+      select(&ep.joint_velocities);
+      if (!ep.gripper_open.empty()) {
+        std::vector<double> g(k);
+        for (int64_t i = 0; i < k; ++i) g[i] = ep.gripper_open[kept[i]];
+        ep.gripper_open = std::move(g);
+      }
+    }
+    ep.timestamps_s.resize(k);
+    for (int64_t i = 0; i < k; ++i) {
+      ep.timestamps_s[i] = options_.control_rate_hz > 0
+                               ? static_cast<double>(kept[i]) / options_.control_rate_hz
+                               : static_cast<double>(kept[i]);
+    }
+    ep.timestamps_synthetic = true;
+    ep.control_rate_hz = options_.control_rate_hz;
+    // A state of no columns still has a row per step.
+    if (ep.state.names.empty()) ep.state.rows = k;
+
+    // Cameras: outside the HDF5 lock.
+    for (const auto& [cam, im] : raw.images) {
+      CameraStream s;
+      s.name = cam;
+      s.source_key = options_.cameras.at(cam);
+      s.rgb_encoding = "png";
+      s.height = static_cast<int32_t>(im.dims[1]);
+      s.width = static_cast<int32_t>(im.dims[2]);
+      s.rgb.reserve(k);
+      for (int64_t i = 0; i < k; ++i) {
+        Result<std::string> png = EncodeFrame(im, kept[i]);
+        if (!png.ok()) {
+          return png.status().WithContext(s.source_key + ": step " + std::to_string(kept[i]));
+        }
+        s.rgb.push_back(std::move(png).value());
+      }
+      ep.cameras.push_back(std::move(s));
+    }
+    return ep;
+  }
+
+  RobomimicOptions options_;
+};
+
+}  // namespace
+
+Result<RobomimicOptions> RobomimicOptions::FromJson(const nlohmann::json& j) {
+  const std::string w = "robomimic options";
+  LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(
+      j,
+      {"dataset", "cameras", "image_rotation", "state", "action", "joint_velocities",
+       "instruction", "gripper_open", "control_rate_hz", "noop_filter", "format", "path"},
+      w));
+  RobomimicOptions o;
+  if (!j.is_object()) return o;
+  if (j.contains("dataset") && !j["dataset"].is_null()) {
+    std::string d;
+    LASTCOT_RETURN_IF_ERROR(GetOptional(j, "dataset", &d, w));
+    if (d.empty()) return InvalidArgument(w + ".dataset: must not be empty");
+    o.dataset = d;
+  }
+  if (j.contains("instruction") && !j["instruction"].is_null()) {
+    std::string s;
+    LASTCOT_RETURN_IF_ERROR(GetOptional(j, "instruction", &s, w));
+    o.instruction = s;
+  }
+  LASTCOT_RETURN_IF_ERROR(GetOptional(j, "cameras", &o.cameras, w));
+  for (const auto& [cam, key] : o.cameras) {
+    if (cam.empty() || key.empty()) {
+      return InvalidArgument(w + ".cameras: names and keys must not be empty");
+    }
+  }
+  LASTCOT_RETURN_IF_ERROR(GetOptional(j, "image_rotation", &o.image_rotation, w));
+  if (o.image_rotation != "rot180" && o.image_rotation != "flip_vertical" &&
+      o.image_rotation != "none") {
+    return InvalidArgument(w + ".image_rotation: '" + o.image_rotation +
+                           "' is not one of rot180, flip_vertical, none");
+  }
+  if (j.contains("state") && !j["state"].is_null()) {
+    const Json& s = j["state"];
+    if (!s.is_array()) return InvalidArgument(w + ".state: expected a list of dataset keys");
+    for (size_t i = 0; i < s.size(); ++i) {
+      const std::string where = w + ".state[" + std::to_string(i) + "]";
+      LASTCOT_ASSIGN_OR_RETURN(RobomimicKey k, ParseKey(s[i], where));
+      if (k.key.empty()) return InvalidArgument(where + ": empty key");
+      o.state.push_back(std::move(k));
+    }
+  }
+  if (j.contains("action") && !j["action"].is_null()) {
+    LASTCOT_ASSIGN_OR_RETURN(o.action, ParseKey(j["action"], w + ".action"));
+  }
+  if (j.contains("joint_velocities") && !j["joint_velocities"].is_null()) {
+    LASTCOT_ASSIGN_OR_RETURN(o.joint_velocities,
+                             ParseKey(j["joint_velocities"], w + ".joint_velocities"));
+  }
+  if (j.contains("gripper_open") && !j["gripper_open"].is_null()) {
+    const Json& g = j["gripper_open"];
+    const std::string gw = w + ".gripper_open";
+    LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(g, {"key", "index", "threshold", "open_above"}, gw));
+    RobomimicGripperOptions& go = o.gripper_open.emplace();
+    LASTCOT_RETURN_IF_ERROR(GetOptional(g, "key", &go.key, gw));
+    LASTCOT_RETURN_IF_ERROR(GetOptional(g, "index", &go.index, gw));
+    LASTCOT_RETURN_IF_ERROR(GetOptional(g, "threshold", &go.threshold, gw));
+    LASTCOT_RETURN_IF_ERROR(GetOptional(g, "open_above", &go.open_above, gw));
+    if (go.key.empty()) return InvalidArgument(gw + ".key: required");
+    if (go.index < 0) return InvalidArgument(gw + ".index: must be >= 0");
+    if (!std::isfinite(go.threshold)) return InvalidArgument(gw + ".threshold: must be finite");
+  }
+  LASTCOT_RETURN_IF_ERROR(GetOptional(j, "control_rate_hz", &o.control_rate_hz, w));
+  if (!std::isfinite(o.control_rate_hz) || o.control_rate_hz < 0) {
+    return InvalidArgument(w + ".control_rate_hz: must be >= 0 (0 = unknown)");
+  }
+  if (j.contains("noop_filter") && !j["noop_filter"].is_null()) {
+    const Json& f = j["noop_filter"];
+    if (f.is_boolean()) {
+      o.noop_filter = f.get<bool>();
+    } else if (f.is_object()) {
+      LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(f, {"threshold"}, w + ".noop_filter"));
+      o.noop_filter = true;
+      LASTCOT_RETURN_IF_ERROR(GetOptional(f, "threshold", &o.noop_threshold, w + ".noop_filter"));
+      if (!(o.noop_threshold > 0) || !std::isfinite(o.noop_threshold)) {
+        return InvalidArgument(w + ".noop_filter.threshold: must be > 0");
+      }
+    } else {
+      return InvalidArgument(w + ".noop_filter: expected true, false or {threshold}");
+    }
+    if (o.noop_filter && o.action.key.empty()) {
+      return InvalidArgument(w + ".noop_filter: needs an action");
+    }
+  }
+  return o;
+}
+
+nlohmann::json RobomimicOptions::ToJson() const {
+  Json j;
+  j["dataset"] = dataset ? Json(*dataset) : Json(nullptr);
+  j["cameras"] = Json(cameras);
+  j["image_rotation"] = image_rotation;
+  Json s = Json::array();
+  for (const RobomimicKey& k : state) s.push_back(KeyJson(k));
+  j["state"] = s;
+  j["action"] = KeyJson(action);
+  j["joint_velocities"] = KeyJson(joint_velocities);
+  j["instruction"] = instruction ? Json(*instruction) : Json(nullptr);
+  if (gripper_open) {
+    j["gripper_open"] = {{"key", gripper_open->key},
+                         {"index", gripper_open->index},
+                         {"threshold", gripper_open->threshold},
+                         {"open_above", gripper_open->open_above}};
+  } else {
+    j["gripper_open"] = Json(nullptr);
+  }
+  j["control_rate_hz"] = control_rate_hz;
+  j["noop_filter"] = noop_filter ? Json{{"threshold", noop_threshold}} : Json(false);
+  return j;
+}
+
+ReaderRegistration RobomimicReaderRegistration() {
+  return ReaderRegistration{
+      "robomimic",
+      "robomimic / LIBERO / robosuite HDF5: data/demo_<N> groups in .hdf5 files",
+      Sniff, [](const nlohmann::json& options) -> Result<std::unique_ptr<EpisodeReader>> {
+        LASTCOT_ASSIGN_OR_RETURN(RobomimicOptions o, RobomimicOptions::FromJson(options));
+        return std::unique_ptr<EpisodeReader>(new RobomimicReader(std::move(o)));
+      }};
+}
+
+}  // namespace lastcot
