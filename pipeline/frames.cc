@@ -5,6 +5,30 @@
 
 namespace lastcot {
 
+Result<JsonLines> JsonLines::Open(const std::string& path, const std::string& producer) {
+  JsonLines j;
+  j.in_ = std::make_unique<std::ifstream>(path);
+  j.path_ = path;
+  j.producer_ = producer;
+  if (!*j.in_) return NotFound("cannot read " + path + " (run " + producer + " first)");
+  return j;
+}
+
+Result<Json> JsonLines::Next() {
+  std::string line;
+  ++line_;
+  if (!std::getline(*in_, line)) {
+    return InvalidData(path_ + " has fewer lines than the ingest output has episodes (re-run " +
+                       producer_ + ")");
+  }
+  try {
+    return Json::parse(line);
+  } catch (const std::exception& e) {
+    return InvalidData(path_ + " line " + std::to_string(line_) + ": " + e.what() + " (re-run " +
+                       producer_ + ")");
+  }
+}
+
 Result<std::vector<int64_t>> NeededSteps(const Json& line, int64_t num_steps) {
   std::set<int64_t> steps;
   auto add = [&](const Json& v) -> Status {

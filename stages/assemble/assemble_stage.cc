@@ -12,6 +12,7 @@
 #include "formats/webdataset/tar_writer.h"
 #include "pipeline/episode_io.h"
 #include "pipeline/files.h"
+#include "pipeline/frames.h"
 #include "pipeline/ingested.h"
 #include "pipeline/latents.pb.h"
 #include "pipeline/log.h"
@@ -413,15 +414,17 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
   const int horizon = kf_manifest.at("/options/horizon"_json_pointer).get<int>();
   const std::vector<int32_t> zero_tokens =
       tok_manifest.at("zero_state_tokens").get<std::vector<int32_t>>();
-  std::ifstream kf_in(StageDir(common.workspace, "keyframes") + "/keyframes.jsonl");
-  if (!kf_in) return NotFound("keyframes.jsonl missing: run lastcot-keyframes");
+  LASTCOT_ASSIGN_OR_RETURN(
+      JsonLines kf_in,
+      JsonLines::Open(StageDir(common.workspace, "keyframes") + "/keyframes.jsonl",
+                      "lastcot-keyframes"));
   std::vector<std::string> token_files;
   for (const Json& s : tok_manifest.at("shards")) token_files.push_back(s.at("file").get<std::string>());
   ShardedRecordReader tokens_in(StageDir(common.workspace, "tokenize"), token_files);
 
   // Latent modalities: what the encode stage computed, in modality order.
   std::vector<LatentSpec> latents;
-  std::ifstream latents_in;
+  std::optional<JsonLines> latents_in;
   const std::string encode_dir = StageDir(common.workspace, "encode");
   if (with_latents) {
     Result<Json> enc_manifest = LoadStageManifest(common.workspace, "encode");
@@ -479,8 +482,8 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
       }
       latents.push_back(std::move(spec));
     }
-    latents_in.open(encode_dir + "/latents.jsonl");
-    if (!latents_in) return NotFound(encode_dir + "/latents.jsonl missing: run lastcot-encode");
+    LASTCOT_ASSIGN_OR_RETURN(latents_in,
+                             JsonLines::Open(encode_dir + "/latents.jsonl", "lastcot-encode"));
   }
 
   const std::string prefix = dataset_name + "-" + opts.split + "-";
@@ -528,29 +531,11 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
         if (!more) return false;
         it->where = episodes.where();
         it->ordinal = ordinal++;
-        std::string line;
-        if (!std::getline(kf_in, line)) {
-          return Internal("keyframes.jsonl has fewer lines than the ingest output has episodes; "
-                          "re-run lastcot-keyframes");
-        }
-        try {
-          it->keyframes = Json::parse(line);
-        } catch (const std::exception& e) {
-          return DataLoss("keyframes.jsonl line " + std::to_string(it->ordinal + 1) + ": " + e.what());
-        }
+        LASTCOT_ASSIGN_OR_RETURN(it->keyframes, kf_in.Next());
         LASTCOT_ASSIGN_OR_RETURN(bool tok_more, tokens_in.Next(&it->tokens_record));
         if (!tok_more) return Internal("tokenize output has fewer episodes than ingest; re-run lastcot-tokenize");
-        if (!latents.empty()) {
-          if (!std::getline(latents_in, line)) {
-            return Internal("encode latents.jsonl has fewer lines than ingest has episodes; "
-                            "re-run lastcot-encode");
-          }
-          try {
-            it->latents = Json::parse(line);
-          } catch (const std::exception& e) {
-            return DataLoss("encode latents.jsonl line " + std::to_string(it->ordinal + 1) + ": " +
-                            e.what());
-          }
+        if (latents_in) {
+          LASTCOT_ASSIGN_OR_RETURN(it->latents, latents_in->Next());
         }
         return true;
       },

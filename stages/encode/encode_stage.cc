@@ -5,10 +5,10 @@
 #include <chrono>
 #include <deque>
 #include <filesystem>
-#include <fstream>
 #include <map>
 #include <memory>
 #include <mutex>
+#include <optional>
 
 #include <ATen/Parallel.h>
 #include <tbb/task_group.h>
@@ -668,14 +668,12 @@ Result<StageOutcome> RunEncode(const CommonOptions& common, const Json& recipe) 
   LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes,
                            IngestedEpisodes::Open(common.workspace,
                                                   /*lowdim=*/!opts.visual.enabled()));
-  std::ifstream keyframes_in;
-  const std::string keyframes_path = StageDir(common.workspace, "keyframes") + "/keyframes.jsonl";
+  std::optional<JsonLines> keyframes;
   if (use_keyframes) {
-    keyframes_in.open(keyframes_path);
-    if (!keyframes_in) {
-      return NotFound("encode: cannot read " + keyframes_path +
-                      " (run lastcot-keyframes first, or set encode.frames: all)");
-    }
+    LASTCOT_ASSIGN_OR_RETURN(keyframes,
+                             JsonLines::Open(StageDir(common.workspace, "keyframes") +
+                                                 "/keyframes.jsonl",
+                                             "lastcot-keyframes, or set encode.frames: all"));
   }
   std::unique_ptr<ShardedRecordReader> clouds;
   if (opts.geometric.enabled()) {
@@ -698,18 +696,8 @@ Result<StageOutcome> RunEncode(const CommonOptions& common, const Json& recipe) 
         if (!more) return false;
         it->where = episodes.where();
         it->ordinal = ordinal++;
-        if (use_keyframes) {
-          std::string line;
-          if (!std::getline(keyframes_in, line)) {
-            return InvalidData(keyframes_path + " has fewer lines than the ingest output has "
-                               "episodes (re-run lastcot-keyframes)");
-          }
-          try {
-            it->keyframes = Json::parse(line);
-          } catch (const std::exception& e) {
-            return InvalidData(keyframes_path + " line " + std::to_string(it->ordinal + 1) + ": " +
-                               e.what());
-          }
+        if (keyframes) {
+          LASTCOT_ASSIGN_OR_RETURN(it->keyframes, keyframes->Next());
         }
         if (clouds) {
           LASTCOT_ASSIGN_OR_RETURN(bool has, clouds->Next(&it->clouds));

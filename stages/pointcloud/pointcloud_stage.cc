@@ -6,6 +6,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <optional>
 #include <set>
 #include <unistd.h>
 
@@ -237,14 +238,12 @@ Result<StageOutcome> RunPointcloud(const CommonOptions& common, const Json& reci
 
   LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes,
                            IngestedEpisodes::Open(common.workspace, /*lowdim=*/false));
-  std::ifstream keyframes_in;
-  const std::string keyframes_path = StageDir(common.workspace, "keyframes") + "/keyframes.jsonl";
+  std::optional<JsonLines> keyframes;
   if (use_keyframes) {
-    keyframes_in.open(keyframes_path);
-    if (!keyframes_in) {
-      return NotFound("pointcloud: cannot read " + keyframes_path +
-                      " (run lastcot-keyframes first, or set pointcloud.frames: all)");
-    }
+    LASTCOT_ASSIGN_OR_RETURN(keyframes,
+                             JsonLines::Open(StageDir(common.workspace, "keyframes") +
+                                                 "/keyframes.jsonl",
+                                             "lastcot-keyframes, or set pointcloud.frames: all"));
   }
   const Json& ingest_shards = episodes.manifest()["shards"]["episodes"];
   ShardedRecordWriter writer(
@@ -270,18 +269,8 @@ Result<StageOutcome> RunPointcloud(const CommonOptions& common, const Json& reci
         if (!more) return false;
         it->where = episodes.where();
         it->ordinal = ordinal++;
-        if (use_keyframes) {
-          std::string line;
-          if (!std::getline(keyframes_in, line)) {
-            return InvalidData(keyframes_path + " has fewer lines than the ingest output has "
-                               "episodes (re-run lastcot-keyframes)");
-          }
-          try {
-            it->keyframes = Json::parse(line);
-          } catch (const std::exception& e) {
-            return InvalidData(keyframes_path + " line " + std::to_string(it->ordinal + 1) +
-                               ": " + e.what());
-          }
+        if (keyframes) {
+          LASTCOT_ASSIGN_OR_RETURN(it->keyframes, keyframes->Next());
         }
         return true;
       },
