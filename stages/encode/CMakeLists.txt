@@ -25,7 +25,6 @@ set_source_files_properties(group.cc PROPERTIES COMPILE_OPTIONS -ffp-contract=of
 
 add_library(lastcot_encode_stage encode_stage.cc)
 target_link_libraries(lastcot_encode_stage PUBLIC lastcot_pipeline PRIVATE lastcot_encode)
-set_source_files_properties(encode_stage.cc PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 
 # Tests need the .npy decoder (webdataset) and, end to end, the other stages' executables; a
 # build of only this stage (-DLASTCOT_COMPONENTS="tfrecord;encode") skips them.

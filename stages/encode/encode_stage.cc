@@ -92,7 +92,7 @@ struct ModalityWork {
   bool active = false;
   std::string cache_rel;  // file relative to the stage dir
   pb::encode::EpisodeLatents cached;
-  std::vector<FrameWork> todo;
+  std::vector<FrameWork> to_compute;
   int64_t needed = 0, reused = 0;
 };
 
@@ -120,7 +120,6 @@ struct Prepared {
   Counter remaining;  // frames not yet computed (batches decrement it)
 };
 
-std::string HexOf(const std::string& s) { return Sha256Hex(s); }
 
 std::string CacheFile(const std::string& cache_rel, const std::string& id) {
   const std::string h = Sha256Hex(id);
@@ -221,7 +220,7 @@ Prepared Prepare(Item&& it, const EncodeOptions& opts, const std::vector<Encoder
         for (int64_t step : steps) {
           ++w.needed;
           const std::string& bytes = c->rgb[step];
-          const std::string sha = HexOf(bytes);
+          const std::string sha = Sha256Hex(bytes);
           if (FindCached(w.cached, step, c->name, sha, need_tokens)) {
             ++w.reused;
             continue;
@@ -240,7 +239,7 @@ Prepared Prepare(Item&& it, const EncodeOptions& opts, const std::vector<Encoder
             return fail(InvalidData(where + ": cannot resize a " + std::to_string(rgb->width) +
                                     "x" + std::to_string(rgb->height) + " image"));
           }
-          w.todo.push_back(std::move(f));
+          w.to_compute.push_back(std::move(f));
         }
       }
     } else {
@@ -283,7 +282,7 @@ Prepared Prepare(Item&& it, const EncodeOptions& opts, const std::vector<Encoder
             f.mask().size() != static_cast<size_t>(n)) {
           return fail(DataLoss(where + ": cloud arrays do not match num_points"));
         }
-        const std::string sha = HexOf(f.xyz() + f.rgb() + f.mask());
+        const std::string sha = Sha256Hex(f.xyz() + f.rgb() + f.mask());
         if (FindCached(w.cached, step, "cloud", sha, need_tokens)) {
           ++w.reused;
           continue;
@@ -298,7 +297,7 @@ Prepared Prepare(Item&& it, const EncodeOptions& opts, const std::vector<Encoder
         fw.camera = "cloud";
         fw.input_sha256 = sha;
         fw.groups = std::move(g).value();
-        w.todo.push_back(std::move(fw));
+        w.to_compute.push_back(std::move(fw));
       }
     }
   }
@@ -352,10 +351,10 @@ class Batcher {
     LASTCOT_RETURN_IF_ERROR(prepared.fatal);
     LASTCOT_RETURN_IF_ERROR(Error());
     auto p = std::make_shared<Prepared>(std::move(prepared));
-    p->remaining = static_cast<int64_t>(p->work[0].todo.size() + p->work[1].todo.size());
+    p->remaining = static_cast<int64_t>(p->work[0].to_compute.size() + p->work[1].to_compute.size());
     open_.push_back(p);
     for (int m = 0; m < 2; ++m) {
-      for (FrameWork& f : p->work[m].todo) queue_[m].push_back({p, &f});
+      for (FrameWork& f : p->work[m].to_compute) queue_[m].push_back({p, &f});
       while (static_cast<int>(queue_[m].size()) >= opts_.batch_size) {
         LASTCOT_RETURN_IF_ERROR(Launch(m));
       }
@@ -503,7 +502,7 @@ class Batcher {
       for (const pb::encode::FrameLatent& f : w.cached.frames()) {
         frames[{f.camera(), f.step()}] = f;
       }
-      for (FrameWork& f : w.todo) {
+      for (FrameWork& f : w.to_compute) {
         pb::encode::FrameLatent pf;
         pf.set_step(f.step);
         pf.set_camera(f.camera);
@@ -529,7 +528,7 @@ class Batcher {
       line[kModality[m]] = {{"file", w.cache_rel},
                             {"sha256", info.sha256},
                             {"frames", w.needed},
-                            {"computed", static_cast<int64_t>(w.todo.size())},
+                            {"computed", static_cast<int64_t>(w.to_compute.size())},
                             {"reused", w.reused}};
     }
     ++ok;
