@@ -1,11 +1,11 @@
-# lastcot_hdf5: the robomimic / LIBERO HDF5 reader (Debian's HDF5 C++ API, all calls behind one
-# mutex: the serial Debian build of HDF5 is not thread-safe).
+# lastcot_hdf5: the HDF5 readers, robomimic / LIBERO and teleop (ALOHA, RoboMIND), on Debian's
+# HDF5 C++ API (hdf5_access.h: all calls behind one mutex, the serial build is not thread-safe).
 enable_language(C)  # FindHDF5 test-compiles a C file for the C component
 find_package(HDF5 REQUIRED COMPONENTS C CXX)
-add_library(lastcot_hdf5 robomimic_reader.cc)
+add_library(lastcot_hdf5 hdf5_access.cc robomimic_reader.cc)
 target_link_libraries(lastcot_hdf5 PUBLIC lastcot_pipeline PRIVATE ${HDF5_LIBRARIES} ${OpenCV_LIBS})
-target_include_directories(lastcot_hdf5 PUBLIC ${LASTCOT_SOURCE_DIR} PRIVATE ${HDF5_INCLUDE_DIRS})
-target_compile_definitions(lastcot_hdf5 PRIVATE ${HDF5_DEFINITIONS})
+target_include_directories(lastcot_hdf5 PUBLIC ${LASTCOT_SOURCE_DIR} ${HDF5_INCLUDE_DIRS})
+target_compile_definitions(lastcot_hdf5 PUBLIC ${HDF5_DEFINITIONS})
 
 # Writes small HDF5 files in LIBERO's layout for the tests (synthetic data, never shipped).
 add_library(lastcot_hdf5_testing STATIC hdf5_test_writer.cc)

@@ -14,48 +14,21 @@
 #include <string_view>
 #include <utility>
 
+#include "formats/hdf5/hdf5_access.h"
 #include "pipeline/json_util.h"
 
 namespace lastcot {
 namespace {
 
 namespace fs = std::filesystem;
-
-// ---- HDF5 access: every call below runs with this mutex held ----
-
-std::mutex& Hdf5Mutex() {
-  static std::mutex m;
-  return m;
-}
-
-// Turns off HDF5's printing of error stacks to stderr (errors come back as exceptions/Status).
-// Call with the mutex held.
-void QuietHdf5() {
-  static bool done = false;
-  if (!done) {
-    H5::Exception::dontPrint();
-    done = true;
-  }
-}
-
-// The exception's message plus the innermost description on HDF5's error stack (the reason, e.g.
-// "truncated file: eof = ..."), when the stack still holds it.
-std::string H5Message(const H5::Exception& e) {
-  std::string m = e.getDetailMsg();
-  if (m.empty()) m = std::string("HDF5 error in ") + e.getFuncName();
-  std::string inner;
-  H5Ewalk2(
-      H5E_DEFAULT, H5E_WALK_UPWARD,
-      [](unsigned n, const H5E_error2_t* err, void* out) -> herr_t {
-        auto* s = static_cast<std::string*>(out);
-        if (n == 0 && err->desc != nullptr) *s = err->desc;
-        return 0;
-      },
-      &inner);
-  H5Eclear2(H5E_DEFAULT);
-  if (!inner.empty() && inner != m) m += " (" + inner + ")";
-  return m;
-}
+using hdf5::Array;
+using hdf5::Hdf5Mutex;
+using hdf5::H5Message;
+using hdf5::Images;
+using hdf5::OpenFile;
+using hdf5::PathExists;
+using hdf5::NumberAttr;
+using hdf5::StringAttr;
 
 std::optional<int64_t> DemoNumber(std::string_view name) {
   constexpr std::string_view kPrefix = "demo_";
@@ -68,39 +41,6 @@ std::optional<int64_t> DemoNumber(std::string_view name) {
     v = v * 10 + (c - '0');
   }
   return v;
-}
-
-bool HasHdf5Extension(const fs::path& p) {
-  const std::string ext = p.extension().string();
-  return ext == ".hdf5" || ext == ".h5";
-}
-
-// Does `path` (relative to loc) name an existing object? Checks each component, since
-// H5Lexists fails when an intermediate group is missing.
-bool PathExists(hid_t loc, const std::string& path) {
-  size_t pos = 0;
-  while (true) {
-    size_t slash = path.find('/', pos);
-    const std::string prefix = path.substr(0, slash);
-    if (prefix.empty() || H5Lexists(loc, prefix.c_str(), H5P_DEFAULT) <= 0) return false;
-    if (slash == std::string::npos) break;
-    pos = slash + 1;
-  }
-  return H5Oexists_by_name(loc, path.c_str(), H5P_DEFAULT) > 0;
-}
-
-// Opens `file` read-only; the status names the file.
-Result<H5::H5File> OpenFile(const std::string& file) {
-  QuietHdf5();
-  std::error_code ec;
-  if (!fs::is_regular_file(file, ec)) return NotFound(file + ": no such file");
-  htri_t is = H5Fis_hdf5(file.c_str());
-  if (is <= 0) return DataLoss(file + ": not an HDF5 file");
-  try {
-    return H5::H5File(file, H5F_ACC_RDONLY);
-  } catch (const H5::Exception& e) {
-    return DataLoss(file + ": cannot open as HDF5 (truncated or damaged?): " + H5Message(e));
-  }
 }
 
 // demo numbers under /data, sorted. Mutex held.
@@ -125,181 +65,6 @@ Result<std::vector<int64_t>> ListDemos(const std::string& file) {
   }
 }
 
-// Reads an integer or enum (h5py's bool) element buffer of `type` as doubles.
-Result<std::vector<double>> IntegersFromRaw(hid_t native, const std::vector<char>& raw,
-                                           size_t count) {
-  hid_t base = H5Tget_class(native) == H5T_ENUM ? H5Tget_super(native) : H5Tcopy(native);
-  const size_t size = H5Tget_size(base);
-  const bool is_signed = H5Tget_sign(base) == H5T_SGN_2;
-  H5Tclose(base);
-  std::vector<double> out(count);
-  for (size_t i = 0; i < count; ++i) {
-    const char* p = raw.data() + i * size;
-    switch (size) {
-      case 1: out[i] = is_signed ? double(*reinterpret_cast<const int8_t*>(p))
-                                 : double(*reinterpret_cast<const uint8_t*>(p)); break;
-      case 2: { int16_t s; uint16_t u; std::memcpy(&s, p, 2); std::memcpy(&u, p, 2);
-                out[i] = is_signed ? s : u; break; }
-      case 4: { int32_t s; uint32_t u; std::memcpy(&s, p, 4); std::memcpy(&u, p, 4);
-                out[i] = is_signed ? s : u; break; }
-      case 8: { int64_t s; uint64_t u; std::memcpy(&s, p, 8); std::memcpy(&u, p, 8);
-                out[i] = is_signed ? double(s) : double(u); break; }
-      default: return InvalidData("integer elements of " + std::to_string(size) + " bytes");
-    }
-  }
-  return out;
-}
-
-struct Array {
-  std::vector<hsize_t> dims;
-  std::vector<double> values;  // row-major, all elements
-};
-
-const char* ClassName(H5T_class_t c) {
-  switch (c) {
-    case H5T_INTEGER: return "integer";
-    case H5T_FLOAT: return "float";
-    case H5T_STRING: return "string";
-    case H5T_COMPOUND: return "compound";
-    case H5T_ENUM: return "enum";
-    case H5T_VLEN: return "variable-length";
-    case H5T_ARRAY: return "array";
-    case H5T_OPAQUE: return "opaque";
-    case H5T_REFERENCE: return "reference";
-    case H5T_BITFIELD: return "bitfield";
-    default: return "unknown";
-  }
-}
-
-// Any integer, float (float16 included: HDF5 converts) or enum dataset, as doubles. Mutex held.
-// Errors name the key.
-Result<Array> ReadNumeric(const H5::Group& demo, const std::string& key) {
-  if (!PathExists(demo.getId(), key)) return NotFound(key + ": missing");
-  try {
-    if (demo.childObjType(key) != H5O_TYPE_DATASET) return InvalidData(key + ": not a dataset");
-    H5::DataSet ds = demo.openDataSet(key);
-    H5::DataSpace space = ds.getSpace();
-    Array a;
-    a.dims.resize(space.getSimpleExtentNdims());
-    if (!a.dims.empty()) space.getSimpleExtentDims(a.dims.data());
-    size_t count = 1;
-    for (hsize_t d : a.dims) count *= d;
-    H5::DataType type = ds.getDataType();
-    const H5T_class_t cls = type.getClass();
-    if (count == 0) return a;
-    if (cls == H5T_FLOAT || cls == H5T_INTEGER) {
-      a.values.resize(count);
-      ds.read(a.values.data(), H5::PredType::NATIVE_DOUBLE);
-    } else if (cls == H5T_ENUM) {
-      hid_t native = H5Tget_native_type(type.getId(), H5T_DIR_ASCEND);
-      std::vector<char> raw(count * H5Tget_size(native));
-      herr_t st = H5Dread(ds.getId(), native, H5S_ALL, H5S_ALL, H5P_DEFAULT, raw.data());
-      Result<std::vector<double>> v =
-          st < 0 ? Result<std::vector<double>>(DataLoss("cannot read enum values"))
-                 : IntegersFromRaw(native, raw, count);
-      H5Tclose(native);
-      if (!v.ok()) return v.status().WithContext(key);
-      a.values = std::move(v).value();
-    } else {
-      return InvalidData(key + ": has HDF5 type class " + ClassName(cls) + ", expected numbers");
-    }
-    return a;
-  } catch (const H5::Exception& e) {
-    return DataLoss(key + ": cannot read: " + H5Message(e));
-  }
-}
-
-struct Images {
-  std::vector<hsize_t> dims;  // T, H, W[, C]
-  std::vector<uint8_t> pixels;
-};
-
-Result<Images> ReadImages(const H5::Group& demo, const std::string& key) {
-  if (!PathExists(demo.getId(), key)) return NotFound(key + ": missing");
-  try {
-    if (demo.childObjType(key) != H5O_TYPE_DATASET) return InvalidData(key + ": not a dataset");
-    H5::DataSet ds = demo.openDataSet(key);
-    H5::DataSpace space = ds.getSpace();
-    Images im;
-    im.dims.resize(space.getSimpleExtentNdims());
-    if (!im.dims.empty()) space.getSimpleExtentDims(im.dims.data());
-    auto shape = [&] {
-      std::string s;
-      for (hsize_t d : im.dims) s += (s.empty() ? "" : "x") + std::to_string(d);
-      return s;
-    };
-    if (im.dims.size() != 3 && im.dims.size() != 4) {
-      return InvalidData(key + ": rank " + std::to_string(im.dims.size()) + " (" + shape() +
-                         "), expected images (T, H, W, C) or (T, H, W)");
-    }
-    if (im.dims.size() == 4 && im.dims[3] != 1 && im.dims[3] != 3 && im.dims[3] != 4) {
-      return InvalidData(key + ": " + shape() + ": expected 1, 3 or 4 channels");
-    }
-    H5::DataType type = ds.getDataType();
-    if (type.getClass() != H5T_INTEGER || type.getSize() != 1) {
-      return InvalidData(key + ": images must be uint8, got " + ClassName(type.getClass()) +
-                         " of " + std::to_string(type.getSize()) + " bytes");
-    }
-    size_t count = 1;
-    for (hsize_t d : im.dims) count *= d;
-    im.pixels.resize(count);
-    if (count > 0) ds.read(im.pixels.data(), H5::PredType::NATIVE_UINT8);
-    return im;
-  } catch (const H5::Exception& e) {
-    return DataLoss(key + ": cannot read: " + H5Message(e));
-  }
-}
-
-// A string attribute (fixed or variable length); nullopt when absent. Mutex held.
-Result<std::optional<std::string>> StringAttr(const H5::H5Object& obj, const std::string& name) {
-  try {
-    if (!obj.attrExists(name)) return std::optional<std::string>();
-    H5::Attribute a = obj.openAttribute(name);
-    if (a.getDataType().getClass() != H5T_STRING) {
-      return InvalidData("@" + name + ": not a string attribute");
-    }
-    std::string s;
-    a.read(a.getStrType(), s);
-    while (!s.empty() && s.back() == '\0') s.pop_back();
-    return std::optional<std::string>(s);
-  } catch (const H5::Exception& e) {
-    return DataLoss("@" + name + ": cannot read: " + H5Message(e));
-  }
-}
-
-// A scalar numeric / bool (enum) attribute as a double; nullopt when absent. Mutex held.
-Result<std::optional<double>> NumberAttr(const H5::H5Object& obj, const std::string& name) {
-  try {
-    if (!obj.attrExists(name)) return std::optional<double>();
-    H5::Attribute a = obj.openAttribute(name);
-    H5::DataType type = a.getDataType();
-    const H5T_class_t cls = type.getClass();
-    if (a.getSpace().getSimpleExtentNpoints() != 1) {
-      return InvalidData("@" + name + ": expected one value");
-    }
-    if (cls == H5T_FLOAT || cls == H5T_INTEGER) {
-      double v = 0;
-      a.read(H5::PredType::NATIVE_DOUBLE, &v);
-      return std::optional<double>(v);
-    }
-    if (cls == H5T_ENUM) {
-      hid_t native = H5Tget_native_type(type.getId(), H5T_DIR_ASCEND);
-      std::vector<char> raw(H5Tget_size(native));
-      herr_t st = H5Aread(a.getId(), native, raw.data());
-      Result<std::vector<double>> v =
-          st < 0 ? Result<std::vector<double>>(DataLoss("cannot read"))
-                 : IntegersFromRaw(native, raw, 1);
-      H5Tclose(native);
-      if (!v.ok()) return v.status().WithContext("@" + name);
-      return std::optional<double>((*v)[0]);
-    }
-    return InvalidData("@" + name + ": has HDF5 type class " + ClassName(cls) +
-                       ", expected a number");
-  } catch (const H5::Exception& e) {
-    return DataLoss("@" + name + ": cannot read: " + H5Message(e));
-  }
-}
-
 // ---- input layout ----
 
 fs::path Normalised(const std::string& input) {
@@ -316,7 +81,7 @@ Result<std::vector<std::string>> InputHdf5Files(const std::string& input) {
   if (!fs::is_directory(root, ec)) return NotFound(input + ": no such file or folder");
   std::vector<std::string> out;
   for (fs::directory_iterator it(root, ec), end; !ec && it != end; it.increment(ec)) {
-    if (HasHdf5Extension(it->path()) && it->is_regular_file(ec)) out.push_back(it->path().string());
+    if (hdf5::HasHdf5Extension(it->path().string()) && it->is_regular_file(ec)) out.push_back(it->path().string());
   }
   if (ec) return IoError("cannot list " + root.string() + ": " + ec.message());
   std::sort(out.begin(), out.end());
@@ -325,7 +90,7 @@ Result<std::vector<std::string>> InputHdf5Files(const std::string& input) {
 }
 
 bool SniffFile(const fs::path& p) {
-  if (!HasHdf5Extension(p)) return false;
+  if (!hdf5::HasHdf5Extension(p.string())) return false;
   std::lock_guard<std::mutex> lock(Hdf5Mutex());
   Result<std::vector<int64_t>> demos = ListDemos(p.string());
   return demos.ok() && !demos->empty();
@@ -340,35 +105,11 @@ bool Sniff(const std::string& input) {
   return files.ok() && SniffFile((*files)[0]);
 }
 
-std::string LastPart(const std::string& key) {
-  size_t slash = key.rfind('/');
-  return slash == std::string::npos ? key : key.substr(slash + 1);
-}
-
 std::string DemoId(const std::string& file, int64_t n) {
   return fs::path(file).stem().string() + "/demo_" + std::to_string(n);
 }
 
 // ---- options ----
-
-Result<RobomimicKey> ParseKey(const Json& v, const std::string& where) {
-  RobomimicKey k;
-  if (v.is_string()) {
-    k.key = v.get<std::string>();
-    return k;
-  }
-  if (!v.is_object()) return InvalidArgument(where + ": expected a dataset key or {key, names}");
-  LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(v, {"key", "names"}, where));
-  LASTCOT_RETURN_IF_ERROR(GetOptional(v, "key", &k.key, where));
-  LASTCOT_RETURN_IF_ERROR(GetOptional(v, "names", &k.names, where));
-  if (k.key.empty() && !k.names.empty()) return InvalidArgument(where + ".names: but no key");
-  return k;
-}
-
-Json KeyJson(const RobomimicKey& k) {
-  if (k.names.empty()) return k.key;
-  return {{"key", k.key}, {"names", k.names}};
-}
 
 // ---- the reader ----
 
@@ -471,97 +212,17 @@ class RobomimicReader : public EpisodeReader {
         raw.problem_info = *pi;
       }
       for (const std::string& key : NumericKeys()) {
-        LASTCOT_ASSIGN_OR_RETURN(Array a, ReadNumeric(demo, key));
+        LASTCOT_ASSIGN_OR_RETURN(Array a, hdf5::ReadNumeric(demo, key));
         raw.arrays.emplace(key, std::move(a));
       }
       for (const auto& [cam, key] : options_.cameras) {
-        LASTCOT_ASSIGN_OR_RETURN(Images im, ReadImages(demo, key));
+        LASTCOT_ASSIGN_OR_RETURN(Images im, hdf5::ReadImages(demo, key));
         raw.images.emplace(cam, std::move(im));
       }
     } catch (const H5::Exception& e) {
       return DataLoss(H5Message(e));
     }
     return raw;
-  }
-
-  // (T, D) view of a numeric array; checks rank and rows.
-  static Result<int64_t> Width(const std::string& key, const Array& a, int64_t steps) {
-    auto shape = [&] {
-      std::string s;
-      for (hsize_t d : a.dims) s += (s.empty() ? "" : "x") + std::to_string(d);
-      return s.empty() ? std::string("scalar") : s;
-    };
-    if (a.dims.size() != 1 && a.dims.size() != 2) {
-      return InvalidData(key + ": rank " + std::to_string(a.dims.size()) + " (" + shape() +
-                         "), expected (T) or (T, D)");
-    }
-    if (static_cast<int64_t>(a.dims[0]) != steps) {
-      return InvalidData(key + ": has " + std::to_string(a.dims[0]) + " steps (" + shape() +
-                         "), expected " + std::to_string(steps));
-    }
-    return a.dims.size() == 1 ? 1 : static_cast<int64_t>(a.dims[1]);
-  }
-
-  static Result<NamedMatrix> Matrix(const std::vector<const RobomimicKey*>& keys,
-                                    const std::map<std::string, Array>& arrays, int64_t steps) {
-    std::vector<std::string> names;
-    std::vector<std::pair<const Array*, int64_t>> parts;
-    for (const RobomimicKey* k : keys) {
-      const Array& a = arrays.at(k->key);
-      LASTCOT_ASSIGN_OR_RETURN(int64_t w, Width(k->key, a, steps));
-      if (!k->names.empty() && static_cast<int64_t>(k->names.size()) != w) {
-        return InvalidData(k->key + ": has " + std::to_string(w) + " values per step, the recipe "
-                           "names " + std::to_string(k->names.size()));
-      }
-      for (int64_t i = 0; i < w; ++i) {
-        names.push_back(k->names.empty() ? LastPart(k->key) + "_" + std::to_string(i)
-                                         : k->names[i]);
-      }
-      parts.emplace_back(&a, w);
-    }
-    NamedMatrix m(names, steps);
-    int64_t col = 0;
-    for (auto [a, w] : parts) {
-      for (int64_t t = 0; t < steps; ++t) {
-        for (int64_t i = 0; i < w; ++i) m.at(t, col + i) = a->values[t * w + i];
-      }
-      col += w;
-    }
-    return m;
-  }
-
-  // Rotated / flipped, RGB -> BGR for OpenCV, PNG.
-  Result<std::string> EncodeFrame(const Images& im, int64_t t) const {
-    const int h = static_cast<int>(im.dims[1]), w = static_cast<int>(im.dims[2]);
-    const int c = im.dims.size() == 4 ? static_cast<int>(im.dims[3]) : 1;
-    const uint8_t* src = im.pixels.data() + static_cast<size_t>(t) * h * w * c;
-    cv::Mat out(h, w, CV_8UC(c));
-    const bool flip_y = options_.image_rotation != "none";
-    const bool flip_x = options_.image_rotation == "rot180";
-    for (int y = 0; y < h; ++y) {
-      const int sy = flip_y ? h - 1 - y : y;
-      uint8_t* dst = out.ptr<uint8_t>(y);
-      for (int x = 0; x < w; ++x) {
-        const int sx = flip_x ? w - 1 - x : x;
-        const uint8_t* p = src + (static_cast<size_t>(sy) * w + sx) * c;
-        uint8_t* q = dst + x * c;
-        if (c == 1) {
-          q[0] = p[0];
-        } else {
-          q[0] = p[2];
-          q[1] = p[1];
-          q[2] = p[0];
-          if (c == 4) q[3] = p[3];
-        }
-      }
-    }
-    std::vector<uchar> png;
-    try {
-      if (!cv::imencode(".png", out, png)) return Internal("PNG encoding failed");
-    } catch (const cv::Exception& e) {
-      return Internal(std::string("PNG encoding failed: ") + e.what());
-    }
-    return std::string(png.begin(), png.end());
   }
 
   Result<Episode> DecodeDemo(const std::string& file, int64_t n) const {
@@ -610,18 +271,22 @@ class RobomimicReader : public EpisodeReader {
     // Per-step numbers.
     std::vector<const RobomimicKey*> state_keys;
     for (const RobomimicKey& k : options_.state) state_keys.push_back(&k);
-    LASTCOT_ASSIGN_OR_RETURN(ep.state, Matrix(state_keys, raw.arrays, steps));
+    auto matrix = [&](const std::vector<const RobomimicKey*>& keys) {
+      std::vector<const Array*> arrays;
+      for (const RobomimicKey* k : keys) arrays.push_back(&raw.arrays.at(k->key));
+      return hdf5::ConcatColumns(keys, arrays, steps);
+    };
+    LASTCOT_ASSIGN_OR_RETURN(ep.state, matrix(state_keys));
     if (!options_.action.key.empty()) {
-      LASTCOT_ASSIGN_OR_RETURN(ep.action, Matrix({&options_.action}, raw.arrays, steps));
+      LASTCOT_ASSIGN_OR_RETURN(ep.action, matrix({&options_.action}));
     }
     if (!options_.joint_velocities.key.empty()) {
-      LASTCOT_ASSIGN_OR_RETURN(ep.joint_velocities,
-                               Matrix({&options_.joint_velocities}, raw.arrays, steps));
+      LASTCOT_ASSIGN_OR_RETURN(ep.joint_velocities, matrix({&options_.joint_velocities}));
     }
     if (options_.gripper_open) {
       const RobomimicGripperOptions& g = *options_.gripper_open;
       const Array& a = raw.arrays.at(g.key);
-      LASTCOT_ASSIGN_OR_RETURN(int64_t w, Width(g.key, a, steps));
+      LASTCOT_ASSIGN_OR_RETURN(int64_t w, hdf5::Width(g.key, a, steps));
       if (g.index >= w) {
         return InvalidData(g.key + ": gripper_open.index " + std::to_string(g.index) +
                            " is out of range for " + std::to_string(w) + " values per step");
@@ -699,7 +364,9 @@ class RobomimicReader : public EpisodeReader {
       s.width = static_cast<int32_t>(im.dims[2]);
       s.rgb.reserve(k);
       for (int64_t i = 0; i < k; ++i) {
-        Result<std::string> png = EncodeFrame(im, kept[i]);
+        Result<std::string> png =
+            hdf5::EncodePng(im, kept[i], /*flip_x=*/options_.image_rotation == "rot180",
+                            /*flip_y=*/options_.image_rotation != "none", /*source_is_bgr=*/false);
         if (!png.ok()) {
           return png.status().WithContext(s.source_key + ": step " + std::to_string(kept[i]));
         }
@@ -752,17 +419,17 @@ Result<RobomimicOptions> RobomimicOptions::FromJson(const nlohmann::json& j) {
     if (!s.is_array()) return InvalidArgument(w + ".state: expected a list of dataset keys");
     for (size_t i = 0; i < s.size(); ++i) {
       const std::string where = w + ".state[" + std::to_string(i) + "]";
-      LASTCOT_ASSIGN_OR_RETURN(RobomimicKey k, ParseKey(s[i], where));
+      LASTCOT_ASSIGN_OR_RETURN(RobomimicKey k, hdf5::ParseKey(s[i], where));
       if (k.key.empty()) return InvalidArgument(where + ": empty key");
       o.state.push_back(std::move(k));
     }
   }
   if (j.contains("action") && !j["action"].is_null()) {
-    LASTCOT_ASSIGN_OR_RETURN(o.action, ParseKey(j["action"], w + ".action"));
+    LASTCOT_ASSIGN_OR_RETURN(o.action, hdf5::ParseKey(j["action"], w + ".action"));
   }
   if (j.contains("joint_velocities") && !j["joint_velocities"].is_null()) {
     LASTCOT_ASSIGN_OR_RETURN(o.joint_velocities,
-                             ParseKey(j["joint_velocities"], w + ".joint_velocities"));
+                             hdf5::ParseKey(j["joint_velocities"], w + ".joint_velocities"));
   }
   if (j.contains("gripper_open") && !j["gripper_open"].is_null()) {
     const Json& g = j["gripper_open"];
@@ -808,10 +475,10 @@ nlohmann::json RobomimicOptions::ToJson() const {
   j["cameras"] = Json(cameras);
   j["image_rotation"] = image_rotation;
   Json s = Json::array();
-  for (const RobomimicKey& k : state) s.push_back(KeyJson(k));
+  for (const RobomimicKey& k : state) s.push_back(hdf5::KeyJson(k));
   j["state"] = s;
-  j["action"] = KeyJson(action);
-  j["joint_velocities"] = KeyJson(joint_velocities);
+  j["action"] = hdf5::KeyJson(action);
+  j["joint_velocities"] = hdf5::KeyJson(joint_velocities);
   j["instruction"] = instruction ? Json(*instruction) : Json(nullptr);
   if (gripper_open) {
     j["gripper_open"] = {{"key", gripper_open->key},

@@ -66,15 +66,14 @@
 #include <string>
 #include <vector>
 
+#include "formats/hdf5/hdf5_access.h"
 #include "pipeline/reader.h"
 #include "pipeline/status.h"
 
 namespace lastcot {
 
-struct RobomimicKey {
-  std::string key;                 // dataset path relative to the demo group; "" = not read
-  std::vector<std::string> names;  // empty = "<last key part>_<i>"
-};
+// A dataset path relative to the demo group ("" = not read) and optional column names.
+using RobomimicKey = hdf5::Key;
 
 struct RobomimicGripperOptions {
   std::string key;

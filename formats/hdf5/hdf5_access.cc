@@ -1,0 +1,570 @@
+#include "formats/hdf5/hdf5_access.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+
+#include "pipeline/json_util.h"
+
+namespace lastcot::hdf5 {
+namespace {
+
+namespace fs = std::filesystem;
+
+// Turns off HDF5's printing of error stacks to stderr (errors come back as exceptions/Status).
+// Call with the mutex held.
+void QuietHdf5() {
+  static bool done = false;
+  if (!done) {
+    H5::Exception::dontPrint();
+    done = true;
+  }
+}
+
+// Reads an integer or enum (h5py's bool) element buffer of `type` as doubles.
+Result<std::vector<double>> IntegersFromRaw(hid_t native, const std::vector<char>& raw,
+                                           size_t count) {
+  hid_t base = H5Tget_class(native) == H5T_ENUM ? H5Tget_super(native) : H5Tcopy(native);
+  const size_t size = H5Tget_size(base);
+  const bool is_signed = H5Tget_sign(base) == H5T_SGN_2;
+  H5Tclose(base);
+  std::vector<double> out(count);
+  for (size_t i = 0; i < count; ++i) {
+    const char* p = raw.data() + i * size;
+    switch (size) {
+      case 1: out[i] = is_signed ? double(*reinterpret_cast<const int8_t*>(p))
+                                 : double(*reinterpret_cast<const uint8_t*>(p)); break;
+      case 2: { int16_t s; uint16_t u; std::memcpy(&s, p, 2); std::memcpy(&u, p, 2);
+                out[i] = is_signed ? s : u; break; }
+      case 4: { int32_t s; uint32_t u; std::memcpy(&s, p, 4); std::memcpy(&u, p, 4);
+                out[i] = is_signed ? s : u; break; }
+      case 8: { int64_t s; uint64_t u; std::memcpy(&s, p, 8); std::memcpy(&u, p, 8);
+                out[i] = is_signed ? double(s) : double(u); break; }
+      default: return InvalidData("integer elements of " + std::to_string(size) + " bytes");
+    }
+  }
+  return out;
+}
+
+
+}  // namespace
+
+std::mutex& Hdf5Mutex() {
+  static std::mutex m;
+  return m;
+}
+
+// The exception's message plus the innermost description on HDF5's error stack (the reason, e.g.
+// "truncated file: eof = ..."), when the stack still holds it.
+std::string H5Message(const H5::Exception& e) {
+  std::string m = e.getDetailMsg();
+  if (m.empty()) m = std::string("HDF5 error in ") + e.getFuncName();
+  std::string inner;
+  H5Ewalk2(
+      H5E_DEFAULT, H5E_WALK_UPWARD,
+      [](unsigned n, const H5E_error2_t* err, void* out) -> herr_t {
+        auto* s = static_cast<std::string*>(out);
+        if (n == 0 && err->desc != nullptr) *s = err->desc;
+        return 0;
+      },
+      &inner);
+  H5Eclear2(H5E_DEFAULT);
+  if (!inner.empty() && inner != m) m += " (" + inner + ")";
+  return m;
+}
+bool HasHdf5Extension(const std::string& path) {
+  const std::string ext = fs::path(path).extension().string();
+  return ext == ".hdf5" || ext == ".h5";
+}
+
+// Does `path` (relative to loc) name an existing object? Checks each component, since
+// H5Lexists fails when an intermediate group is missing.
+bool PathExists(hid_t loc, const std::string& path) {
+  size_t pos = 0;
+  while (true) {
+    size_t slash = path.find('/', pos);
+    const std::string prefix = path.substr(0, slash);
+    if (prefix.empty() || H5Lexists(loc, prefix.c_str(), H5P_DEFAULT) <= 0) return false;
+    if (slash == std::string::npos) break;
+    pos = slash + 1;
+  }
+  return H5Oexists_by_name(loc, path.c_str(), H5P_DEFAULT) > 0;
+}
+
+// Opens `file` read-only; the status names the file.
+Result<H5::H5File> OpenFile(const std::string& file) {
+  QuietHdf5();
+  std::error_code ec;
+  if (!fs::is_regular_file(file, ec)) return NotFound(file + ": no such file");
+  htri_t is = H5Fis_hdf5(file.c_str());
+  if (is <= 0) return DataLoss(file + ": not an HDF5 file");
+  try {
+    return H5::H5File(file, H5F_ACC_RDONLY);
+  } catch (const H5::Exception& e) {
+    return DataLoss(file + ": cannot open as HDF5 (truncated or damaged?): " + H5Message(e));
+  }
+}
+
+const char* ClassName(H5T_class_t c) {
+  switch (c) {
+    case H5T_INTEGER: return "integer";
+    case H5T_FLOAT: return "float";
+    case H5T_STRING: return "string";
+    case H5T_COMPOUND: return "compound";
+    case H5T_ENUM: return "enum";
+    case H5T_VLEN: return "variable-length";
+    case H5T_ARRAY: return "array";
+    case H5T_OPAQUE: return "opaque";
+    case H5T_REFERENCE: return "reference";
+    case H5T_BITFIELD: return "bitfield";
+    default: return "unknown";
+  }
+}
+
+// Any integer, float (float16 included: HDF5 converts) or enum dataset, as doubles. Mutex held.
+// Errors name the key.
+Result<Array> ReadNumeric(const H5::Group& loc, const std::string& key) {
+  if (!PathExists(loc.getId(), key)) return NotFound(key + ": missing");
+  try {
+    if (loc.childObjType(key) != H5O_TYPE_DATASET) return InvalidData(key + ": not a dataset");
+    H5::DataSet ds = loc.openDataSet(key);
+    H5::DataSpace space = ds.getSpace();
+    Array a;
+    a.dims.resize(space.getSimpleExtentNdims());
+    if (!a.dims.empty()) space.getSimpleExtentDims(a.dims.data());
+    size_t count = 1;
+    for (hsize_t d : a.dims) count *= d;
+    H5::DataType type = ds.getDataType();
+    const H5T_class_t cls = type.getClass();
+    if (count == 0) return a;
+    if (cls == H5T_FLOAT || cls == H5T_INTEGER) {
+      a.values.resize(count);
+      ds.read(a.values.data(), H5::PredType::NATIVE_DOUBLE);
+    } else if (cls == H5T_ENUM) {
+      hid_t native = H5Tget_native_type(type.getId(), H5T_DIR_ASCEND);
+      std::vector<char> raw(count * H5Tget_size(native));
+      herr_t st = H5Dread(ds.getId(), native, H5S_ALL, H5S_ALL, H5P_DEFAULT, raw.data());
+      Result<std::vector<double>> v =
+          st < 0 ? Result<std::vector<double>>(DataLoss("cannot read enum values"))
+                 : IntegersFromRaw(native, raw, count);
+      H5Tclose(native);
+      if (!v.ok()) return v.status().WithContext(key);
+      a.values = std::move(v).value();
+    } else {
+      return InvalidData(key + ": has HDF5 type class " + ClassName(cls) + ", expected numbers");
+    }
+    return a;
+  } catch (const H5::Exception& e) {
+    return DataLoss(key + ": cannot read: " + H5Message(e));
+  }
+}
+
+Result<std::vector<hsize_t>> DatasetDims(const H5::Group& loc, const std::string& key) {
+  if (!PathExists(loc.getId(), key)) return NotFound(key + ": missing");
+  try {
+    if (loc.childObjType(key) != H5O_TYPE_DATASET) return InvalidData(key + ": not a dataset");
+    H5::DataSpace space = loc.openDataSet(key).getSpace();
+    std::vector<hsize_t> dims(space.getSimpleExtentNdims());
+    if (!dims.empty()) space.getSimpleExtentDims(dims.data());
+    return dims;
+  } catch (const H5::Exception& e) {
+    return DataLoss(key + ": cannot read: " + H5Message(e));
+  }
+}
+
+std::string ShapeString(const std::vector<hsize_t>& dims) {
+  std::string s;
+  for (hsize_t d : dims) s += (s.empty() ? "" : "x") + std::to_string(d);
+  return s.empty() ? std::string("scalar") : s;
+}
+
+Result<Images> ReadImages(const H5::Group& loc, const std::string& key, int64_t first,
+                          int64_t count) {
+  LASTCOT_ASSIGN_OR_RETURN(std::vector<hsize_t> dims, DatasetDims(loc, key));
+  try {
+    H5::DataSet ds = loc.openDataSet(key);
+    if (dims.size() != 3 && dims.size() != 4) {
+      return InvalidData(key + ": rank " + std::to_string(dims.size()) + " (" +
+                         ShapeString(dims) + "), expected images (T, H, W, C) or (T, H, W)");
+    }
+    if (dims.size() == 4 && dims[3] != 1 && dims[3] != 3 && dims[3] != 4) {
+      return InvalidData(key + ": " + ShapeString(dims) + ": expected 1, 3 or 4 channels");
+    }
+    H5::DataType type = ds.getDataType();
+    if (type.getClass() != H5T_INTEGER || type.getSize() != 1) {
+      return InvalidData(key + ": images must be uint8, got " + ClassName(type.getClass()) +
+                         " of " + std::to_string(type.getSize()) + " bytes");
+    }
+    const int64_t steps = static_cast<int64_t>(dims[0]);
+    if (count < 0) count = steps - first;
+    if (first < 0 || first + count > steps) {
+      return InvalidArgument(key + ": steps [" + std::to_string(first) + ", " +
+                             std::to_string(first + count) + ") out of range for " +
+                             std::to_string(steps));
+    }
+    Images im;
+    im.dims = dims;
+    im.dims[0] = static_cast<hsize_t>(count);
+    size_t n = 1;
+    for (hsize_t d : im.dims) n *= d;
+    im.pixels.resize(n);
+    if (n == 0) return im;
+    // A hyperslab of whole frames: readers go through long episodes a block of steps at a time.
+    H5::DataSpace file_space = ds.getSpace();
+    std::vector<hsize_t> start(dims.size(), 0);
+    start[0] = static_cast<hsize_t>(first);
+    file_space.selectHyperslab(H5S_SELECT_SET, im.dims.data(), start.data());
+    H5::DataSpace mem_space(static_cast<int>(im.dims.size()), im.dims.data());
+    ds.read(im.pixels.data(), H5::PredType::NATIVE_UINT8, mem_space, file_space);
+    return im;
+  } catch (const H5::Exception& e) {
+    return DataLoss(key + ": cannot read: " + H5Message(e));
+  }
+}
+
+// A string attribute (fixed or variable length); nullopt when absent. Mutex held.
+Result<std::optional<std::string>> StringAttr(const H5::H5Object& obj, const std::string& name) {
+  try {
+    if (!obj.attrExists(name)) return std::optional<std::string>();
+    H5::Attribute a = obj.openAttribute(name);
+    if (a.getDataType().getClass() != H5T_STRING) {
+      return InvalidData("@" + name + ": not a string attribute");
+    }
+    std::string s;
+    a.read(a.getStrType(), s);
+    while (!s.empty() && s.back() == '\0') s.pop_back();
+    return std::optional<std::string>(s);
+  } catch (const H5::Exception& e) {
+    return DataLoss("@" + name + ": cannot read: " + H5Message(e));
+  }
+}
+
+// A scalar numeric / bool (enum) attribute as a double; nullopt when absent. Mutex held.
+Result<std::optional<double>> NumberAttr(const H5::H5Object& obj, const std::string& name) {
+  try {
+    if (!obj.attrExists(name)) return std::optional<double>();
+    H5::Attribute a = obj.openAttribute(name);
+    H5::DataType type = a.getDataType();
+    const H5T_class_t cls = type.getClass();
+    if (a.getSpace().getSimpleExtentNpoints() != 1) {
+      return InvalidData("@" + name + ": expected one value");
+    }
+    if (cls == H5T_FLOAT || cls == H5T_INTEGER) {
+      double v = 0;
+      a.read(H5::PredType::NATIVE_DOUBLE, &v);
+      return std::optional<double>(v);
+    }
+    if (cls == H5T_ENUM) {
+      hid_t native = H5Tget_native_type(type.getId(), H5T_DIR_ASCEND);
+      std::vector<char> raw(H5Tget_size(native));
+      herr_t st = H5Aread(a.getId(), native, raw.data());
+      Result<std::vector<double>> v =
+          st < 0 ? Result<std::vector<double>>(DataLoss("cannot read"))
+                 : IntegersFromRaw(native, raw, 1);
+      H5Tclose(native);
+      if (!v.ok()) return v.status().WithContext("@" + name);
+      return std::optional<double>((*v)[0]);
+    }
+    return InvalidData("@" + name + ": has HDF5 type class " + ClassName(cls) +
+                       ", expected a number");
+  } catch (const H5::Exception& e) {
+    return DataLoss("@" + name + ": cannot read: " + H5Message(e));
+  }
+}
+
+std::string LastPart(const std::string& key) {
+  size_t slash = key.rfind('/');
+  return slash == std::string::npos ? key : key.substr(slash + 1);
+}
+
+Result<Key> ParseKey(const Json& v, const std::string& where) {
+  Key k;
+  if (v.is_string()) {
+    k.key = v.get<std::string>();
+    return k;
+  }
+  if (!v.is_object()) return InvalidArgument(where + ": expected a dataset key or {key, names}");
+  LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(v, {"key", "names"}, where));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(v, "key", &k.key, where));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(v, "names", &k.names, where));
+  if (k.key.empty() && !k.names.empty()) return InvalidArgument(where + ".names: but no key");
+  return k;
+}
+
+Json KeyJson(const Key& k) {
+  if (k.names.empty()) return k.key;
+  return {{"key", k.key}, {"names", k.names}};
+}
+
+Result<DepthFrames> ReadDepth(const H5::Group& loc, const std::string& key, double scale_m) {
+  LASTCOT_ASSIGN_OR_RETURN(std::vector<hsize_t> dims, DatasetDims(loc, key));
+  if (!(dims.size() == 3 || (dims.size() == 4 && dims[3] == 1))) {
+    return InvalidData(key + ": depth of shape " + ShapeString(dims) +
+                       ", expected (T, H, W) or (T, H, W, 1)");
+  }
+  LASTCOT_ASSIGN_OR_RETURN(Array a, ReadNumeric(loc, key));
+  DepthFrames d;
+  d.height = static_cast<int32_t>(dims[1]);
+  d.width = static_cast<int32_t>(dims[2]);
+  const size_t frame = static_cast<size_t>(d.height) * d.width;
+  d.depth_m.resize(dims[0]);
+  for (size_t t = 0; t < dims[0]; ++t) {
+    std::vector<float>& out = d.depth_m[t];
+    out.resize(frame);
+    for (size_t i = 0; i < frame; ++i) {
+      const double v = a.values[t * frame + i];
+      if (!std::isfinite(v)) {
+        return InvalidData(key + ": step " + std::to_string(t) + ": non-finite depth at pixel (" +
+                           std::to_string(i % d.width) + ", " + std::to_string(i / d.width) + ")");
+      }
+      out[i] = static_cast<float>(v * scale_m);
+    }
+  }
+  return d;
+}
+
+Result<bool> IsRawImageDataset(const H5::Group& loc, const std::string& key) {
+  LASTCOT_ASSIGN_OR_RETURN(std::vector<hsize_t> dims, DatasetDims(loc, key));
+  try {
+    H5::DataType type = loc.openDataSet(key).getDataType();
+    return dims.size() >= 3 && type.getClass() == H5T_INTEGER && type.getSize() == 1;
+  } catch (const H5::Exception& e) {
+    return DataLoss(key + ": cannot read: " + H5Message(e));
+  }
+}
+
+namespace {
+std::string TrimmedRow(const char* p, size_t n, const std::vector<double>* lengths, size_t t,
+                       Status* error, const std::string& key) {
+  size_t len = n;
+  if (lengths != nullptr) {
+    const double l = t < lengths->size() ? (*lengths)[t] : -1;
+    if (!(l >= 0 && l <= static_cast<double>(n) && l == std::floor(l))) {
+      *error = InvalidData(key + ": step " + std::to_string(t) + ": stored length " +
+                           std::to_string(l) + " is not within the row of " + std::to_string(n) +
+                           " bytes");
+      return {};
+    }
+    len = static_cast<size_t>(l);
+  } else {
+    while (len > 0 && p[len - 1] == '\0') --len;
+  }
+  return std::string(p, len);
+}
+}  // namespace
+
+Result<std::vector<std::string>> ReadEncoded(const H5::Group& loc, const std::string& key,
+                                             const std::vector<double>* lengths) {
+  LASTCOT_ASSIGN_OR_RETURN(std::vector<hsize_t> dims, DatasetDims(loc, key));
+  try {
+    H5::DataSet ds = loc.openDataSet(key);
+    H5::DataType type = ds.getDataType();
+    const H5T_class_t cls = type.getClass();
+    if (dims.empty()) return InvalidData(key + ": a scalar where per-step encoded images are expected");
+    const size_t steps = dims[0];
+    if (lengths != nullptr && lengths->size() != steps) {
+      return InvalidData(key + ": " + std::to_string(lengths->size()) + " stored lengths for " +
+                         std::to_string(steps) + " steps");
+    }
+    std::vector<std::string> out(steps);
+    Status error;
+    if (cls == H5T_INTEGER && type.getSize() == 1 && dims.size() == 2) {
+      // (T, N) zero-padded rows (ALOHA compress=True).
+      const size_t n = dims[1];
+      std::vector<char> raw(steps * n);
+      if (!raw.empty()) ds.read(raw.data(), H5::PredType::NATIVE_UINT8);
+      for (size_t t = 0; t < steps && error.ok(); ++t) {
+        out[t] = TrimmedRow(raw.data() + t * n, n, lengths, t, &error, key);
+      }
+    } else if (dims.size() != 1) {
+      return InvalidData(key + ": shape " + ShapeString(dims) + " of " + ClassName(cls) +
+                         ", expected encoded images (T,) or zero-padded bytes (T, N)");
+    } else if (cls == H5T_VLEN) {
+      hid_t super = H5Tget_super(type.getId());
+      const bool bytes = H5Tget_class(super) == H5T_INTEGER && H5Tget_size(super) == 1;
+      H5Tclose(super);
+      if (!bytes) return InvalidData(key + ": variable-length elements are not bytes");
+      hid_t mem = H5Tvlen_create(H5T_NATIVE_UINT8);
+      std::vector<hvl_t> buf(steps);
+      herr_t st = steps == 0 ? 0 : H5Dread(ds.getId(), mem, H5S_ALL, H5S_ALL, H5P_DEFAULT, buf.data());
+      if (st >= 0) {
+        for (size_t t = 0; t < steps; ++t) {
+          out[t].assign(static_cast<const char*>(buf[t].p), buf[t].len);
+        }
+        H5::DataSpace space = ds.getSpace();
+        H5Dvlen_reclaim(mem, space.getId(), H5P_DEFAULT, buf.data());
+      }
+      H5Tclose(mem);
+      if (st < 0) return DataLoss(key + ": cannot read variable-length bytes");
+    } else if (cls == H5T_STRING && H5Tis_variable_str(type.getId()) > 0) {
+      // Variable-length strings end at the first NUL: fine for text, not for binary data; JPEG
+      // and PNG contain NULs, so such a file cannot hold them intact and this is reported.
+      std::vector<char*> buf(steps, nullptr);
+      hid_t mem = H5Tcopy(H5T_C_S1);
+      H5Tset_size(mem, H5T_VARIABLE);
+      herr_t st = steps == 0 ? 0 : H5Dread(ds.getId(), mem, H5S_ALL, H5S_ALL, H5P_DEFAULT, buf.data());
+      if (st >= 0) {
+        for (size_t t = 0; t < steps; ++t) out[t] = buf[t] ? buf[t] : "";
+        H5::DataSpace space = ds.getSpace();
+        H5Dvlen_reclaim(mem, space.getId(), H5P_DEFAULT, buf.data());
+      }
+      H5Tclose(mem);
+      if (st < 0) return DataLoss(key + ": cannot read variable-length strings");
+    } else if (cls == H5T_STRING || cls == H5T_OPAQUE) {
+      const size_t n = type.getSize();
+      std::vector<char> raw(steps * n);
+      if (!raw.empty()) {
+        if (H5Dread(ds.getId(), type.getId(), H5S_ALL, H5S_ALL, H5P_DEFAULT, raw.data()) < 0) {
+          return DataLoss(key + ": cannot read");
+        }
+      }
+      for (size_t t = 0; t < steps && error.ok(); ++t) {
+        out[t] = TrimmedRow(raw.data() + t * n, n, lengths, t, &error, key);
+      }
+    } else {
+      return InvalidData(key + ": has HDF5 type class " + ClassName(cls) +
+                         ", expected encoded image bytes");
+    }
+    LASTCOT_RETURN_IF_ERROR(error);
+    return out;
+  } catch (const H5::Exception& e) {
+    return DataLoss(key + ": cannot read: " + H5Message(e));
+  }
+}
+
+Result<std::optional<std::vector<double>>> NumbersAttr(const H5::H5Object& obj,
+                                                       const std::string& name) {
+  try {
+    if (!obj.attrExists(name)) return std::optional<std::vector<double>>();
+    H5::Attribute a = obj.openAttribute(name);
+    const H5T_class_t cls = a.getDataType().getClass();
+    if (cls != H5T_FLOAT && cls != H5T_INTEGER) {
+      return InvalidData("@" + name + ": has HDF5 type class " + ClassName(cls) +
+                         ", expected numbers");
+    }
+    std::vector<double> v(a.getSpace().getSimpleExtentNpoints());
+    if (!v.empty()) a.read(H5::PredType::NATIVE_DOUBLE, v.data());
+    return std::optional<std::vector<double>>(std::move(v));
+  } catch (const H5::Exception& e) {
+    return DataLoss("@" + name + ": cannot read: " + H5Message(e));
+  }
+}
+
+Result<std::string> ReadString(const H5::Group& loc, const std::string& key) {
+  LASTCOT_ASSIGN_OR_RETURN(std::vector<hsize_t> dims, DatasetDims(loc, key));
+  try {
+    H5::DataSet ds = loc.openDataSet(key);
+    H5::DataType type = ds.getDataType();
+    if (type.getClass() == H5T_VLEN || (type.getClass() == H5T_INTEGER && type.getSize() == 1)) {
+      // Text stored as bytes (np.frombuffer(text.encode(), np.uint8) or a vlen uint8 element).
+      if (type.getClass() == H5T_VLEN) {
+        LASTCOT_ASSIGN_OR_RETURN(std::vector<std::string> v, ReadEncoded(loc, key, nullptr));
+        return v.empty() ? std::string() : v[0];
+      }
+      LASTCOT_ASSIGN_OR_RETURN(Array a, ReadNumeric(loc, key));
+      std::string s;
+      for (double c : a.values) s.push_back(static_cast<char>(static_cast<uint8_t>(c)));
+      while (!s.empty() && s.back() == '\0') s.pop_back();
+      return s;
+    }
+    if (type.getClass() != H5T_STRING) {
+      return InvalidData(key + ": has HDF5 type class " + ClassName(type.getClass()) +
+                         ", expected a string");
+    }
+    size_t n = 1;
+    for (hsize_t d : dims) n *= d;
+    if (n == 0) return std::string();
+    H5::StrType st = ds.getStrType();
+    std::string s;
+    if (dims.empty() || n == 1) {
+      ds.read(s, st);
+    } else {
+      // First element of a string array.
+      LASTCOT_ASSIGN_OR_RETURN(std::vector<std::string> v, ReadEncoded(loc, key, nullptr));
+      s = v[0];
+    }
+    while (!s.empty() && s.back() == '\0') s.pop_back();
+    return s;
+  } catch (const H5::Exception& e) {
+    return DataLoss(key + ": cannot read: " + H5Message(e));
+  }
+}
+
+Result<int64_t> Width(const std::string& key, const Array& a, int64_t steps) {
+  if (a.dims.size() != 1 && a.dims.size() != 2) {
+    return InvalidData(key + ": rank " + std::to_string(a.dims.size()) + " (" +
+                       ShapeString(a.dims) + "), expected (T) or (T, D)");
+  }
+  if (static_cast<int64_t>(a.dims[0]) != steps) {
+    return InvalidData(key + ": has " + std::to_string(a.dims[0]) + " steps (" +
+                       ShapeString(a.dims) + "), expected " + std::to_string(steps));
+  }
+  return a.dims.size() == 1 ? 1 : static_cast<int64_t>(a.dims[1]);
+}
+
+Result<NamedMatrix> ConcatColumns(const std::vector<const Key*>& keys,
+                                  const std::vector<const Array*>& arrays, int64_t steps) {
+  std::vector<std::string> names;
+  std::vector<int64_t> widths;
+  for (size_t k = 0; k < keys.size(); ++k) {
+    LASTCOT_ASSIGN_OR_RETURN(int64_t w, Width(keys[k]->key, *arrays[k], steps));
+    if (!keys[k]->names.empty() && static_cast<int64_t>(keys[k]->names.size()) != w) {
+      return InvalidData(keys[k]->key + ": has " + std::to_string(w) +
+                         " values per step, the recipe names " +
+                         std::to_string(keys[k]->names.size()));
+    }
+    for (int64_t i = 0; i < w; ++i) {
+      names.push_back(keys[k]->names.empty() ? LastPart(keys[k]->key) + "_" + std::to_string(i)
+                                             : keys[k]->names[i]);
+    }
+    widths.push_back(w);
+  }
+  NamedMatrix m(names, steps);
+  int64_t col = 0;
+  for (size_t k = 0; k < keys.size(); ++k) {
+    const int64_t w = widths[k];
+    for (int64_t t = 0; t < steps; ++t) {
+      for (int64_t i = 0; i < w; ++i) m.at(t, col + i) = arrays[k]->values[t * w + i];
+    }
+    col += w;
+  }
+  return m;
+}
+
+Result<std::string> EncodePng(const Images& im, int64_t t, bool flip_x, bool flip_y,
+                              bool source_is_bgr) {
+  const int h = static_cast<int>(im.dims[1]), w = static_cast<int>(im.dims[2]);
+  const int c = im.dims.size() == 4 ? static_cast<int>(im.dims[3]) : 1;
+  const uint8_t* src = im.pixels.data() + static_cast<size_t>(t) * h * w * c;
+  cv::Mat out(h, w, CV_8UC(c));
+  for (int y = 0; y < h; ++y) {
+    const int sy = flip_y ? h - 1 - y : y;
+    uint8_t* dst = out.ptr<uint8_t>(y);
+    for (int x = 0; x < w; ++x) {
+      const int sx = flip_x ? w - 1 - x : x;
+      const uint8_t* p = src + (static_cast<size_t>(sy) * w + sx) * c;
+      uint8_t* q = dst + x * c;
+      if (c == 1) {
+        q[0] = p[0];
+      } else {
+        // OpenCV writes BGR(A): swap an RGB source, copy a BGR one.
+        q[0] = source_is_bgr ? p[0] : p[2];
+        q[1] = p[1];
+        q[2] = source_is_bgr ? p[2] : p[0];
+        if (c == 4) q[3] = p[3];
+      }
+    }
+  }
+  std::vector<uchar> png;
+  try {
+    if (!cv::imencode(".png", out, png)) return Internal("PNG encoding failed");
+  } catch (const cv::Exception& e) {
+    return Internal(std::string("PNG encoding failed: ") + e.what());
+  }
+  return std::string(png.begin(), png.end());
+}
+
+}  // namespace lastcot::hdf5

@@ -1,0 +1,131 @@
+// HDF5 access shared by the HDF5 readers (robomimic_reader.cc, teleop_reader.cc) and the HDF5
+// ingest benchmark: typed reads of numeric, image and encoded-byte datasets and of attributes,
+// with errors that name the dataset, plus the recipe's {key, names} dataset selector.
+//
+// Debian's HDF5 is the serial build, which is not thread-safe: every function taking an H5 object
+// must be called with Hdf5Mutex() held. Readers read a whole episode under the lock, then do the
+// expensive work (image rotation, PNG/JPEG coding) outside it.
+//
+// Usage:
+//   std::lock_guard<std::mutex> lock(hdf5::Hdf5Mutex());
+//   LASTCOT_ASSIGN_OR_RETURN(H5::H5File f, hdf5::OpenFile(path));
+//   LASTCOT_ASSIGN_OR_RETURN(hdf5::Array qpos, hdf5::ReadNumeric(f, "observations/qpos"));
+#pragma once
+
+#include <H5Cpp.h>
+
+#include <cstdint>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "pipeline/episode.h"
+#include "pipeline/status.h"
+
+namespace lastcot::hdf5 {
+
+// The one lock around every HDF5 call in the process.
+std::mutex& Hdf5Mutex();
+
+// The exception's message plus the innermost reason on HDF5's error stack ("truncated file: eof =
+// ..."), when the stack still holds it.
+std::string H5Message(const H5::Exception& e);
+
+// Is this a ".hdf5" / ".h5" path?
+bool HasHdf5Extension(const std::string& path);
+
+// Does `path` (relative to loc, '/'-separated) name an existing object? Checks each component,
+// since H5Lexists fails when an intermediate group is missing.
+bool PathExists(hid_t loc, const std::string& path);
+
+// Opens `file` read-only (and turns off HDF5's printing of error stacks); the status names the
+// file: "no such file", "not an HDF5 file", "cannot open as HDF5 (truncated or damaged?)".
+Result<H5::H5File> OpenFile(const std::string& file);
+
+// The dataset's dimensions; errors when `key` is missing or not a dataset.
+Result<std::vector<hsize_t>> DatasetDims(const H5::Group& loc, const std::string& key);
+// "50x128x128x3" ("scalar" for rank 0), for messages.
+std::string ShapeString(const std::vector<hsize_t>& dims);
+
+// HDF5 type class name for messages ("integer", "compound", ...).
+const char* ClassName(H5T_class_t c);
+
+struct Array {
+  std::vector<hsize_t> dims;
+  std::vector<double> values;  // row-major, all elements
+};
+
+// Any integer, float (float16 included: HDF5 converts) or enum (h5py's bool) dataset, as doubles.
+// Errors name the key.
+Result<Array> ReadNumeric(const H5::Group& loc, const std::string& key);
+
+struct Images {
+  std::vector<hsize_t> dims;  // T, H, W[, C]
+  std::vector<uint8_t> pixels;
+};
+
+// A uint8 image dataset (T, H, W, C) with C in 1, 3, 4, or (T, H, W): `count` steps from `first`
+// (count -1 = to the end); the result's dims[0] is the number of steps read.
+Result<Images> ReadImages(const H5::Group& loc, const std::string& key, int64_t first = 0,
+                          int64_t count = -1);
+
+// A uint16 / float depth dataset (T, H, W) [or (T, H, W, 1)], converted to metres as float32:
+// value * scale_m (a 0 stays 0 = no measurement). Non-finite values are an error naming the step.
+struct DepthFrames {
+  int32_t height = 0, width = 0;
+  std::vector<std::vector<float>> depth_m;  // per step, row-major
+};
+Result<DepthFrames> ReadDepth(const H5::Group& loc, const std::string& key, double scale_m);
+
+// Per-step encoded byte strings (JPEG/PNG files) stored as
+//   - variable-length uint8 sequences, shape (T,) (h5py special_dtype(vlen=np.uint8): RoboMIND),
+//   - fixed or variable-length strings / opaque elements (T,) (np.bytes_, np.void),
+//   - a uint8 matrix (T, N) of zero-padded rows (ALOHA's compressed layout).
+// Fixed-size rows are cut to `lengths[t]` when given (ALOHA's /compress_len row of the camera),
+// else trailing zero bytes are removed (safe for JPEG, which ends in FF D9, and PNG, whose IEND
+// chunk ends in AE 42 60 82).
+Result<std::vector<std::string>> ReadEncoded(const H5::Group& loc, const std::string& key,
+                                             const std::vector<double>* lengths);
+
+// Is the dataset at `key` a uint8 (T, H, W[, C]) image array (true) or an encoded-bytes dataset
+// (false)? Errors when missing.
+Result<bool> IsRawImageDataset(const H5::Group& loc, const std::string& key);
+
+// A string attribute (fixed or variable length); nullopt when absent.
+Result<std::optional<std::string>> StringAttr(const H5::H5Object& obj, const std::string& name);
+// A scalar numeric / bool (enum) attribute; nullopt when absent.
+Result<std::optional<double>> NumberAttr(const H5::H5Object& obj, const std::string& name);
+// A numeric attribute of any size (intrinsics stored as 9 or 4 numbers); nullopt when absent.
+Result<std::optional<std::vector<double>>> NumbersAttr(const H5::H5Object& obj,
+                                                       const std::string& name);
+// A string dataset: scalar or the first element of (N,); fixed or variable length.
+Result<std::string> ReadString(const H5::Group& loc, const std::string& key);
+
+// ---- no lock needed below ----
+
+// A recipe's dataset selector: a key relative to the episode's group, and optional column names.
+struct Key {
+  std::string key;                 // "" = not read
+  std::vector<std::string> names;  // empty = "<last key part>_<i>"
+};
+// "obs/ee_pos" or {key: obs/ee_pos, names: [x, y, z]}; `where` names the option in errors.
+Result<Key> ParseKey(const nlohmann::json& v, const std::string& where);
+nlohmann::json KeyJson(const Key& k);
+std::string LastPart(const std::string& key);
+
+// Values per step of a (T) or (T, D) array (1 or D); checks rank and that it has `steps` rows.
+Result<int64_t> Width(const std::string& key, const Array& a, int64_t steps);
+
+// The named (steps x sum D) matrix of `keys`' arrays concatenated column-wise.
+Result<NamedMatrix> ConcatColumns(const std::vector<const Key*>& keys,
+                                  const std::vector<const Array*>& arrays, int64_t steps);
+
+// Image `t` of `im` as a lossless PNG: rotated by 180 degrees (flip_x and flip_y), flipped
+// vertically (flip_y), and with R and B swapped when the source is BGR.
+Result<std::string> EncodePng(const Images& im, int64_t t, bool flip_x, bool flip_y,
+                              bool source_is_bgr);
+
+}  // namespace lastcot::hdf5
