@@ -40,6 +40,44 @@ void WriteBytes(H5::Group& g, const std::string& name, const std::vector<hsize_t
   if (!values.empty()) ds.write(values.data(), H5::PredType::NATIVE_UINT8);
 }
 
+void WriteVlenBytes(H5::Group& g, const std::string& name, const std::vector<std::string>& rows) {
+  hsize_t n = rows.size();
+  H5::DataSpace space(1, &n);
+  H5::VarLenType t(H5::PredType::STD_U8LE);
+  H5::VarLenType mem(H5::PredType::NATIVE_UINT8);
+  H5::DataSet ds = g.createDataSet(name, t, space);
+  std::vector<hvl_t> buf(n);
+  for (size_t i = 0; i < n; ++i) {
+    buf[i].len = rows[i].size();
+    buf[i].p = const_cast<char*>(rows[i].data());
+  }
+  if (n > 0) ds.write(buf.data(), mem);
+}
+
+void WriteNumbersAttr(H5::H5Object& obj, const std::string& name,
+                      const std::vector<double>& values) {
+  hsize_t n = values.size();
+  H5::Attribute a = obj.createAttribute(name, H5::PredType::IEEE_F64LE, H5::DataSpace(1, &n));
+  a.write(H5::PredType::NATIVE_DOUBLE, values.data());
+}
+
+namespace {
+H5::Group MakeGroupsUnder(H5::Group& g, const std::string& path) {
+  const size_t slash = path.find('/');
+  const std::string part = path.substr(0, slash);
+  const std::string rest = slash == std::string::npos ? "" : path.substr(slash + 1);
+  if (part.empty()) return rest.empty() ? g.openGroup(".") : MakeGroupsUnder(g, rest);
+  H5::Group child = g.nameExists(part) ? g.openGroup(part) : g.createGroup(part);
+  return rest.empty() ? child : MakeGroupsUnder(child, rest);
+}
+}  // namespace
+
+H5::Group MakeGroups(H5::Group& root, const std::string& path) {
+  // openGroup("/"), not a copy: copying an H5File into a Group slices off the file's id.
+  H5::Group top = root.openGroup("/");
+  return MakeGroupsUnder(top, path);
+}
+
 void WriteStringAttr(H5::H5Object& obj, const std::string& name, const std::string& value) {
   H5::StrType t(H5::PredType::C_S1, H5T_VARIABLE);
   t.setCset(H5T_CSET_UTF8);

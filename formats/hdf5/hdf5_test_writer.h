@@ -37,6 +37,14 @@ void WriteBools(H5::Group& g, const std::string& name, const std::vector<hsize_t
                 const std::vector<int8_t>& values);
 void WriteBytes(H5::Group& g, const std::string& name, const std::vector<hsize_t>& dims,
                 const std::vector<uint8_t>& values);
+// (T,) variable-length uint8 sequences, as h5py writes special_dtype(vlen=np.uint8) (RoboMIND's
+// encoded images).
+void WriteVlenBytes(H5::Group& g, const std::string& name, const std::vector<std::string>& rows);
+// Numeric attribute of any length (an intrinsics vector), float64.
+void WriteNumbersAttr(H5::H5Object& obj, const std::string& name,
+                      const std::vector<double>& values);
+// Opens the group at '/'-separated `path` under `root`, creating missing groups.
+H5::Group MakeGroups(H5::Group& root, const std::string& path);
 // Variable-length UTF-8 string attribute (h5py's str).
 void WriteStringAttr(H5::H5Object& obj, const std::string& name, const std::string& value);
 void WriteInt64Attr(H5::H5Object& obj, const std::string& name, int64_t value);

@@ -4,6 +4,7 @@
 #include <vector>
 
 #include "formats/hdf5/robomimic_reader.h"
+#include "formats/hdf5/teleop_reader.h"
 #include "formats/rgbd/open3d_reader.h"
 #include "formats/rgbd/pcl_grabber_reader.h"
 #include "formats/rgbd/tum_reader.h"
@@ -23,6 +24,7 @@ const std::vector<ReaderRegistration>& RegisteredReaders() {
       PclGrabberReaderRegistration(),
       RosbagReaderRegistration(),
       RobomimicReaderRegistration(),
+      TeleopReaderRegistration(),
   };
   return kReaders;
 }
