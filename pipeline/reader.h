@@ -63,6 +63,10 @@ class EpisodeReader {
   virtual Result<Episode> Decode(const RawItem& item) const = 0;
   // The reader's effective options (recipe mapping with defaults filled in), for the manifest.
   virtual nlohmann::json EffectiveOptions() const = 0;
+  // Reader-specific counts over the episodes decoded successfully so far (e.g. the steps a no-op
+  // filter dropped), written into the ingest manifest's counts.reader. Sums only, so they do
+  // not depend on the decode order or thread count.
+  virtual nlohmann::json Counts() const { return nlohmann::json::object(); }
 };
 
 // Returns true when `input` looks like this format (used to guess the format when the recipe

@@ -150,7 +150,7 @@ Status WriteLiberoFile(const std::string& path, const LiberoFile& file) {
                         std::to_string(file.height) + ", \"camera_widths\": " +
                         std::to_string(file.width) + "}}");
     WriteStringAttr(data, "bddl_file_name", "synthetic.bddl");
-    WriteStringAttr(data, "macros_image_convention", "opengl");
+    WriteStringAttr(data, "macros_image_convention", file.image_convention);
     int64_t total = 0;
     for (const auto& [n, d] : file.demos) total += d.steps;
     WriteInt64Attr(data, "total", total);

@@ -65,6 +65,7 @@ struct LiberoDemo {
 struct LiberoFile {
   std::string language = "put the black bowl on the plate";
   int32_t width = 32, height = 32;
+  std::string image_convention = "opengl";  // data@macros_image_convention (LIBERO's default)
   std::map<int64_t, LiberoDemo> demos;  // demo number -> demo
 };
 

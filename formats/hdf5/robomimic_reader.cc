@@ -3,6 +3,7 @@
 #include <H5Cpp.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstring>
 #include <filesystem>
@@ -118,6 +119,7 @@ struct RawDemo {
   std::map<std::string, Array> arrays;   // by key
   std::map<std::string, Images> images;  // by camera name
   std::optional<std::string> problem_info;
+  std::optional<std::string> image_convention;  // data@macros_image_convention
   std::optional<double> success;
 };
 
@@ -127,6 +129,11 @@ class RobomimicReader : public EpisodeReader {
 
   std::string name() const override { return "robomimic"; }
   nlohmann::json EffectiveOptions() const override { return options_.ToJson(); }
+  nlohmann::json Counts() const override {
+    if (!options_.noop_filter) return Json::object();
+    return {{"noop_steps_dropped", noop_steps_dropped_.load()},
+            {"demos_with_noops_dropped", demos_with_noops_.load()}};
+  }
 
   Result<std::vector<std::string>> InputFiles(const std::string& input) const override {
     return InputHdf5Files(input);
@@ -157,13 +164,18 @@ class RobomimicReader : public EpisodeReader {
   Result<Episode> Decode(const RawItem& item) const override {
     if (!item.read_status.ok()) return item.read_status;
     const std::string demo = "demo_" + std::to_string(item.record_index);
-    Result<Episode> ep = DecodeDemo(item.source_file, item.record_index);
+    int64_t dropped = 0;
+    Result<Episode> ep = DecodeDemo(item.source_file, item.record_index, &dropped);
     if (!ep.ok()) {
       return ep.status().WithContext("episode " + DemoId(item.source_file, item.record_index) +
                                      ": " + fs::path(item.source_file).filename().string() + ": " +
                                      demo);
     }
     LASTCOT_RETURN_IF_ERROR(ep->Validate());
+    if (options_.noop_filter) {
+      noop_steps_dropped_ += dropped;
+      if (dropped > 0) ++demos_with_noops_;
+    }
     return ep;
   }
 
@@ -211,6 +223,11 @@ class RobomimicReader : public EpisodeReader {
         if (!pi.ok()) return pi.status().WithContext("/data");
         raw.problem_info = *pi;
       }
+      if (!options_.cameras.empty()) {
+        Result<std::optional<std::string>> c = StringAttr(data, "macros_image_convention");
+        if (!c.ok()) return c.status().WithContext("/data");
+        raw.image_convention = *c;
+      }
       for (const std::string& key : NumericKeys()) {
         LASTCOT_ASSIGN_OR_RETURN(Array a, hdf5::ReadNumeric(demo, key));
         raw.arrays.emplace(key, std::move(a));
@@ -225,7 +242,7 @@ class RobomimicReader : public EpisodeReader {
     return raw;
   }
 
-  Result<Episode> DecodeDemo(const std::string& file, int64_t n) const {
+  Result<Episode> DecodeDemo(const std::string& file, int64_t n, int64_t* noops_dropped) const {
     const std::string demo_name = "demo_" + std::to_string(n);
     LASTCOT_ASSIGN_OR_RETURN(RawDemo raw, ReadDemo(file, demo_name));
 
@@ -326,6 +343,7 @@ class RobomimicReader : public EpisodeReader {
       for (int64_t t = 0; t < steps; ++t) kept[t] = t;
     }
     const int64_t k = static_cast<int64_t>(kept.size());
+    *noops_dropped = steps - k;
     if (k != steps) {
       auto select = [&](NamedMatrix* m) {
         if (m->names.empty() && m->rows == 0) return;
@@ -354,6 +372,20 @@ class RobomimicReader : public EpisodeReader {
     // A state of no columns still has a row per step.
     if (ep.state.names.empty()) ep.state.rows = k;
 
+    // LIBERO records how its images are stored: "opengl" (upside down, LIBERO's default) or
+    // "opencv" (upright). Rotating upright images would silently corrupt them.
+    std::string rotation = options_.image_rotation;
+    if (!raw.images.empty()) {
+      const std::string convention = raw.image_convention.value_or("");
+      if (rotation == "auto") {
+        rotation = convention == "opencv" ? "none" : "rot180";
+      } else if (convention == "opencv" && rotation != "none") {
+        return InvalidData("/data@macros_image_convention is \"opencv\" (images stored upright) "
+                           "but image_rotation is " + rotation + ": set image_rotation to none "
+                           "or auto");
+      }
+    }
+
     // Cameras: outside the HDF5 lock.
     for (const auto& [cam, im] : raw.images) {
       CameraStream s;
@@ -365,8 +397,8 @@ class RobomimicReader : public EpisodeReader {
       s.rgb.reserve(k);
       for (int64_t i = 0; i < k; ++i) {
         Result<std::string> png =
-            hdf5::EncodePng(im, kept[i], /*flip_x=*/options_.image_rotation == "rot180",
-                            /*flip_y=*/options_.image_rotation != "none", /*source_is_bgr=*/false);
+            hdf5::EncodePng(im, kept[i], /*flip_x=*/rotation == "rot180",
+                            /*flip_y=*/rotation != "none", /*source_is_bgr=*/false);
         if (!png.ok()) {
           return png.status().WithContext(s.source_key + ": step " + std::to_string(kept[i]));
         }
@@ -378,6 +410,8 @@ class RobomimicReader : public EpisodeReader {
   }
 
   RobomimicOptions options_;
+  mutable std::atomic<int64_t> noop_steps_dropped_{0};
+  mutable std::atomic<int64_t> demos_with_noops_{0};
 };
 
 }  // namespace
@@ -410,9 +444,9 @@ Result<RobomimicOptions> RobomimicOptions::FromJson(const nlohmann::json& j) {
   }
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "image_rotation", &o.image_rotation, w));
   if (o.image_rotation != "rot180" && o.image_rotation != "flip_vertical" &&
-      o.image_rotation != "none") {
+      o.image_rotation != "none" && o.image_rotation != "auto") {
     return InvalidArgument(w + ".image_rotation: '" + o.image_rotation +
-                           "' is not one of rot180, flip_vertical, none");
+                           "' is not one of rot180, flip_vertical, none, auto");
   }
   if (j.contains("state") && !j["state"].is_null()) {
     const Json& s = j["state"];

@@ -20,8 +20,11 @@
 //                    Default {} = no cameras. Images are stored as lossless PNG (cv::imencode).
 //   image_rotation:  "rot180" (default; OpenVLA's LIBERO convention: pixel (x, y) of the output is
 //                    (W-1-x, H-1-y) of the stored, OpenGL-upside-down image) | "flip_vertical"
-//                    (DreamVLA: output (x, y) = stored (x, H-1-y)) | "none". Recorded in the
-//                    effective options (and so in the manifest).
+//                    (DreamVLA: output (x, y) = stored (x, H-1-y)) | "none" | "auto" (rot180
+//                    unless data@macros_image_convention is "opencv", then none). Recorded in the
+//                    effective options (and so in the manifest). A file whose
+//                    @macros_image_convention says "opencv" (stored upright) with rot180 or
+//                    flip_vertical is an error for each demo, never a silently flipped image.
 //   state:           list of entries, each a dataset key or {key, names}: numeric (T, ...) datasets
 //                    whose per-step values (trailing dims flattened) are concatenated in order.
 //                    names default to "<last key part>_<i>" ("ee_pos_0"). A (T, 0) dataset adds no
@@ -42,7 +45,8 @@
 //                    threshold and (t is the first kept step or action[t][-1] equals the previous
 //                    *kept* step's action[-1]). Applied to every per-step array before keyframes;
 //                    timestamps of kept steps keep their original step index / rate, so the gaps
-//                    show where steps were dropped. Needs an action.
+//                    show where steps were dropped. Needs an action. The ingest manifest's
+//                    counts.reader gives noop_steps_dropped and demos_with_noops_dropped.
 //   format, path:    accepted and ignored: they belong to ingest's part of the `input` mapping.
 //
 // Per demo: id "<file stem>/demo_N"; provenance record_index = N; success from demo@success

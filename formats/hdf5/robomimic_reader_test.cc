@@ -230,6 +230,39 @@ TEST_F(SyntheticLiberoTest, FlipVerticalAndNoRotation) {
   }
 }
 
+TEST_F(SyntheticLiberoTest, MacrosImageConventionOpencvIsNeverFlipped) {
+  // A file that says its images are stored upright ("opencv"): auto keeps them, an explicit
+  // rot180 (the default) is an error naming the attribute, never a silently flipped image.
+  h5test::LiberoFile upright = file_;
+  upright.image_convention = "opencv";
+  const std::string path = (dir_ / "upright.hdf5").string();
+  ASSERT_TRUE(h5test::WriteLiberoFile(path, upright).ok());
+  json o = LiberoOptions();
+  auto rot = MakeReader(o);
+  ASSERT_TRUE(rot);
+  Result<Episode> bad = rot->Decode(Items(*rot, path)[0]);
+  ASSERT_FALSE(bad.ok());
+  EXPECT_NE(bad.status().ToString().find("upright.hdf5: demo_0"), std::string::npos)
+      << bad.status().ToString();
+  EXPECT_NE(bad.status().ToString().find("macros_image_convention is \"opencv\""),
+            std::string::npos);
+  o["image_rotation"] = "auto";
+  auto reader = MakeReader(o);
+  ASSERT_TRUE(reader);
+  for (const std::string& p : {path, path_}) {
+    Result<Episode> ep = reader->Decode(Items(*reader, p)[1]);
+    ASSERT_TRUE(ep.ok()) << ep.status().ToString();
+    Result<cv::Mat> bgr = DecodeImage(ep->cameras[0].rgb[2], cv::IMREAD_COLOR);
+    ASSERT_TRUE(bgr.ok());
+    const bool opengl = p == path_;  // auto rotates only the "opengl" file
+    for (int y = 0; y < 32; ++y)
+      for (int x = 0; x < 32; ++x)
+        ASSERT_EQ(bgr->at<cv::Vec3b>(y, x)[2],
+                  h5test::SyntheticPixel(1, 0, 2, opengl ? 31 - y : y, opengl ? 31 - x : x, 0))
+            << p;
+  }
+}
+
 TEST_F(SyntheticLiberoTest, NoopFilterDropsOpenVlaNoops) {
   json o = LiberoOptions();
   o["noop_filter"] = true;
@@ -257,6 +290,9 @@ TEST_F(SyntheticLiberoTest, NoopFilterDropsOpenVlaNoops) {
   ASSERT_EQ(ep1->num_steps(), 11);
   EXPECT_DOUBLE_EQ(ep1->timestamps_s[0], 1 / 20.0);
   EXPECT_EQ(reader->EffectiveOptions()["noop_filter"]["threshold"], 1e-4);
+  // The drop counts the ingest manifest records (demo 0: 2 steps, demo 1: 1 step).
+  EXPECT_EQ(reader->Counts()["noop_steps_dropped"], 3);
+  EXPECT_EQ(reader->Counts()["demos_with_noops_dropped"], 2);
 }
 
 TEST_F(SyntheticLiberoTest, DemosInNumericOrderAcrossFilesOfAFolder) {

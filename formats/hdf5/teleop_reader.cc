@@ -613,7 +613,7 @@ Status TeleopReader::ApplyKinematics(const RawEpisode& raw, int64_t steps, Episo
     std::vector<std::vector<double>> ac(6, std::vector<double>(steps, 0.0));
     for (int64_t t = 0; t < steps; ++t) {
       const Mat4& p = pose[t];
-      const std::array<double, 3> e = EulerXyzFromRotation(RotationOf(p));
+      const std::array<double, 3> e = EulerXyzFromRotation(RotationOfPose(p));
       sc[0][t] = p[3];
       sc[1][t] = p[7];
       sc[2][t] = p[11];
@@ -623,7 +623,8 @@ Status TeleopReader::ApplyKinematics(const RawEpisode& raw, int64_t steps, Episo
       const Mat4* next = commanded ? &target[t] : (t + 1 < steps ? &pose[t + 1] : nullptr);
       if (next != nullptr) {
         const std::array<double, 6> d =
-            DeltaPose(p, *next, tool_frame ? DeltaFrame::kTool : DeltaFrame::kBase);
+            ComputeEePoseDelta(p, *next, tool_frame ? DeltaFrame::kTool : DeltaFrame::kBase)
+                .AsArray();
         for (int c = 0; c < 6; ++c) ac[c][t] = d[c];
       }
     }

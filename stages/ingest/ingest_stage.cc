@@ -216,7 +216,8 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
   outputs.push_back(OutputEntry("episodes.jsonl", index_info));
   outputs.push_back(OutputEntry("failed.jsonl", failed_info));
   manifest["outputs"] = outputs;
-  manifest["counts"] = {{"episodes", ok_count}, {"failed", failed_count}, {"steps", steps}};
+  manifest["counts"] = {{"episodes", ok_count}, {"failed", failed_count}, {"steps", steps},
+                        {"reader", reader->Counts()}};
   manifest["schema"] = schema;
   manifest["failed_preview"] = failed_preview;
   manifest["conventions"] = {{"camera_pose", "world_from_camera, 4x4 row-major"},

@@ -1,0 +1,406 @@
+#include "formats/urdf/kinematics.h"
+
+#include <console_bridge/console.h>
+#include <tinyxml2.h>
+#include <urdf_model/model.h>
+#include <urdf_parser/urdf_parser.h>
+
+#include <Eigen/Geometry>
+#include <algorithm>
+#include <cerrno>
+#include <cmath>
+#include <cstring>
+#include <fstream>
+#include <kdl/chain.hpp>
+#include <kdl/chainfksolverpos_recursive.hpp>
+#include <kdl/frames.hpp>
+#include <kdl/jntarray.hpp>
+#include <kdl/tree.hpp>
+#include <kdl_parser/kdl_parser.hpp>
+#include <limits>
+#include <map>
+#include <mutex>
+#include <sstream>
+
+namespace lastcot {
+
+struct KinematicChain::Impl {
+  // A prototype that is only ever copied, never evaluated: see Forward().
+  KDL::Chain chain;
+  std::vector<std::string> joint_names;
+  std::vector<std::pair<double, double>> limits;
+  std::string base_link;
+  std::string tip_link;
+  std::string source;
+};
+
+namespace {
+
+using Matrix3Rm = Eigen::Matrix<double, 3, 3, Eigen::RowMajor>;
+
+Eigen::Matrix3d ToEigen(const Mat3& r) { return Eigen::Map<const Matrix3Rm>(r.data()); }
+
+Mat3 FromEigen(const Eigen::Matrix3d& m) {
+  Mat3 r;
+  Eigen::Map<Matrix3Rm>(r.data()) = m;
+  return r;
+}
+
+// urdfdom reports why it rejected a file through console_bridge, not through its return value.
+// While we parse, a handler collects those error messages (so the Status carries them) and forwards
+// everything below error level to the previous handler. console_bridge's handler is process-global,
+// so parses are serialised; a message another thread logs in that window lands in our Status.
+class CapturingOutputHandler : public console_bridge::OutputHandler {
+ public:
+  explicit CapturingOutputHandler(console_bridge::OutputHandler* previous) : previous_(previous) {}
+  void log(const std::string& text, console_bridge::LogLevel level, const char* filename,
+           int line) override {
+    if (level >= console_bridge::CONSOLE_BRIDGE_LOG_ERROR) {
+      if (!errors_.empty()) errors_ += "; ";
+      errors_ += text;
+    } else if (previous_ != nullptr) {
+      previous_->log(text, level, filename, line);
+    }
+  }
+  const std::string& errors() const { return errors_; }
+
+ private:
+  console_bridge::OutputHandler* previous_;
+  std::string errors_;
+};
+
+Result<urdf::ModelInterfaceSharedPtr> ParseWithUrdfdom(const std::string& xml) {
+  static std::mutex mu;
+  std::lock_guard<std::mutex> lock(mu);
+  console_bridge::OutputHandler* previous = console_bridge::getOutputHandler();
+  CapturingOutputHandler capture(previous);
+  console_bridge::useOutputHandler(&capture);
+  urdf::ModelInterfaceSharedPtr model = urdf::parseURDF(xml);
+  console_bridge::useOutputHandler(previous);
+  if (model == nullptr) {
+    return InvalidData("urdfdom rejected the URDF: " + (capture.errors().empty()
+                                                            ? std::string("(no reason given)")
+                                                            : capture.errors()));
+  }
+  return model;
+}
+
+// "a, b, c, ... (12 links)": enough names for a user to spot a typo without flooding the message.
+std::string SomeLinkNames(const urdf::ModelInterface& model) {
+  std::vector<urdf::LinkSharedPtr> links;
+  model.getLinks(links);
+  std::vector<std::string> names;
+  for (const auto& l : links) names.push_back(l->name);
+  std::sort(names.begin(), names.end());
+  constexpr size_t kMaxNames = 8;
+  std::string out;
+  for (size_t i = 0; i < names.size() && i < kMaxNames; ++i) {
+    if (i > 0) out += ", ";
+    out += "'" + names[i] + "'";
+  }
+  if (names.size() > kMaxNames) out += ", ...";
+  out += " (" + std::to_string(names.size()) + " links)";
+  return out;
+}
+
+const char* JointTypeName(int type) {
+  switch (type) {
+    case urdf::Joint::REVOLUTE:
+      return "revolute";
+    case urdf::Joint::CONTINUOUS:
+      return "continuous";
+    case urdf::Joint::PRISMATIC:
+      return "prismatic";
+    case urdf::Joint::FLOATING:
+      return "floating";
+    case urdf::Joint::PLANAR:
+      return "planar";
+    case urdf::Joint::FIXED:
+      return "fixed";
+    default:
+      return "unknown";
+  }
+}
+
+// The URDF joints from base_link down to tip_link, in chain order. Checked here rather than left to
+// KDL::Tree::getChain because getChain also accepts a tip above or beside the base (it walks up
+// through the common ancestor), which for a "base_from_tip" API is almost always a caller mistake.
+Result<std::vector<urdf::JointConstSharedPtr>> JointsFromBaseToTip(
+    const urdf::ModelInterface& model, const std::string& base_link, const std::string& tip_link) {
+  if (model.getLink(base_link) == nullptr) {
+    return InvalidData("base link '" + base_link +
+                       "' not in the URDF; links: " + SomeLinkNames(model));
+  }
+  if (model.getLink(tip_link) == nullptr) {
+    return InvalidData("tip link '" + tip_link +
+                       "' not in the URDF; links: " + SomeLinkNames(model));
+  }
+  std::vector<urdf::JointConstSharedPtr> joints;
+  std::vector<std::string> path;  // tip up to the root, for the error message
+  urdf::LinkConstSharedPtr link = model.getLink(tip_link);
+  while (link != nullptr && link->name != base_link) {
+    path.push_back(link->name);
+    if (link->parent_joint == nullptr) {
+      link = nullptr;
+      break;
+    }
+    joints.push_back(link->parent_joint);
+    link = link->getParent();
+  }
+  if (link == nullptr) {
+    std::string up;
+    for (const auto& p : path) up += (up.empty() ? "" : " -> ") + p;
+    return InvalidData("tip link '" + tip_link + "' is not downstream of base link '" + base_link +
+                       "' (from the tip up to the root: " + up + ")");
+  }
+  std::reverse(joints.begin(), joints.end());
+  for (const auto& j : joints) {
+    if (j->type == urdf::Joint::FLOATING || j->type == urdf::Joint::PLANAR ||
+        j->type == urdf::Joint::UNKNOWN) {
+      return InvalidData("joint '" + j->name + "' between '" + base_link + "' and '" + tip_link +
+                         "' is " + JointTypeName(j->type) +
+                         "; only revolute, continuous, prismatic and fixed joints are supported");
+    }
+  }
+  return joints;
+}
+
+Result<std::string> ReadFile(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return NotFound(std::string("cannot open URDF file: ") + std::strerror(errno));
+  std::ostringstream buffer;
+  buffer << in.rdbuf();
+  if (in.bad()) return IoError("read failed");
+  return buffer.str();
+}
+
+}  // namespace
+
+KinematicChain::KinematicChain(std::shared_ptr<const Impl> impl) : impl_(std::move(impl)) {}
+
+Result<KinematicChain> KinematicChain::FromUrdfFile(const std::string& path,
+                                                    const std::string& base_link,
+                                                    const std::string& tip_link) {
+  Result<std::string> xml = ReadFile(path);
+  if (!xml.ok()) return xml.status().WithContext(path);
+  return FromUrdfString(*xml, base_link, tip_link, path);
+}
+
+Result<KinematicChain> KinematicChain::FromUrdfString(const std::string& xml,
+                                                      const std::string& base_link,
+                                                      const std::string& tip_link,
+                                                      const std::string& source_name) {
+  // tinyxml2 first: it says where the XML breaks (urdfdom only says that it does).
+  {
+    tinyxml2::XMLDocument doc;
+    if (doc.Parse(xml.data(), xml.size()) != tinyxml2::XML_SUCCESS) {
+      return InvalidData(source_name + ": not valid XML: " + doc.ErrorStr());
+    }
+    const tinyxml2::XMLElement* root = doc.RootElement();
+    if (root == nullptr || std::string(root->Name()) != "robot") {
+      return InvalidData(source_name + ": not a URDF: root element is <" +
+                         (root ? root->Name() : "") + ">, expected <robot>");
+    }
+  }
+  Result<urdf::ModelInterfaceSharedPtr> model = ParseWithUrdfdom(xml);
+  if (!model.ok()) return model.status().WithContext(source_name);
+
+  Result<std::vector<urdf::JointConstSharedPtr>> urdf_joints =
+      JointsFromBaseToTip(**model, base_link, tip_link);
+  if (!urdf_joints.ok()) return urdf_joints.status().WithContext(source_name);
+
+  KDL::Tree tree;
+  if (!kdl_parser::treeFromUrdfModel(**model, tree)) {
+    return InvalidData(source_name + ": kdl_parser could not build a KDL tree from the URDF");
+  }
+  auto impl = std::make_shared<Impl>();
+  if (!tree.getChain(base_link, tip_link, impl->chain)) {
+    return Internal(source_name + ": KDL found no chain '" + base_link + "' -> '" + tip_link +
+                    "' although the URDF has one");
+  }
+  std::map<std::string, urdf::JointConstSharedPtr> by_name;
+  for (const auto& j : *urdf_joints) by_name[j->name] = j;
+  constexpr double kInf = std::numeric_limits<double>::infinity();
+  for (unsigned i = 0; i < impl->chain.getNrOfSegments(); ++i) {
+    const KDL::Joint& kj = impl->chain.getSegment(i).getJoint();
+    if (kj.getType() == KDL::Joint::Fixed) continue;
+    impl->joint_names.push_back(kj.getName());
+    auto it = by_name.find(kj.getName());
+    if (it == by_name.end()) {
+      return Internal(source_name + ": KDL joint '" + kj.getName() + "' not found in the URDF");
+    }
+    const urdf::JointConstSharedPtr& uj = it->second;
+    if (uj->type != urdf::Joint::CONTINUOUS && uj->limits != nullptr) {
+      impl->limits.emplace_back(uj->limits->lower, uj->limits->upper);
+    } else {
+      impl->limits.emplace_back(-kInf, kInf);
+    }
+  }
+  if (impl->joint_names.empty()) {
+    return InvalidData(source_name + ": the chain '" + base_link + "' -> '" + tip_link +
+                       "' has no movable joint (" + std::to_string(urdf_joints->size()) +
+                       " fixed)");
+  }
+  impl->base_link = base_link;
+  impl->tip_link = tip_link;
+  impl->source = source_name;
+  return KinematicChain(std::move(impl));
+}
+
+const std::vector<std::string>& KinematicChain::joint_names() const { return impl_->joint_names; }
+int KinematicChain::num_joints() const { return static_cast<int>(impl_->joint_names.size()); }
+const std::vector<std::pair<double, double>>& KinematicChain::limits() const {
+  return impl_->limits;
+}
+const std::string& KinematicChain::base_link() const { return impl_->base_link; }
+const std::string& KinematicChain::tip_link() const { return impl_->tip_link; }
+
+Result<Mat4> KinematicChain::Forward(std::span<const double> q) const {
+  if (static_cast<int>(q.size()) != num_joints()) {
+    return InvalidArgument("forward kinematics " + impl_->base_link + " -> " + impl_->tip_link +
+                           ": got " + std::to_string(q.size()) + " joint values, the chain has " +
+                           std::to_string(num_joints()));
+  }
+  KDL::JntArray joints(q.size());
+  for (size_t i = 0; i < q.size(); ++i) {
+    if (!std::isfinite(q[i])) {
+      return InvalidArgument("forward kinematics " + impl_->base_link + " -> " + impl_->tip_link +
+                             ": joint '" + impl_->joint_names[i] + "' (index " + std::to_string(i) +
+                             ") is not finite");
+    }
+    joints(i) = q[i];
+  }
+  // KDL is not thread-safe even through const methods: KDL::Joint::pose() caches its last q and
+  // pose in `mutable` members (kdl/joint.hpp), so two threads evaluating one chain race (the
+  // concurrency test caught wrong poses). Each call therefore evaluates its own copy of the
+  // prototype chain, which no thread ever evaluates, so concurrent copies only read it. The copy
+  // (one Segment per link) and the solver (which keeps a reference) are cheap next to the FK.
+  const KDL::Chain chain = impl_->chain;
+  KDL::ChainFkSolverPos_recursive solver(chain);
+  KDL::Frame frame;
+  if (int rc = solver.JntToCart(joints, frame); rc < 0) {
+    return Internal("KDL ChainFkSolverPos_recursive failed with code " + std::to_string(rc));
+  }
+  Mat4 m{};
+  for (int r = 0; r < 3; ++r) {
+    for (int c = 0; c < 3; ++c) m[4 * r + c] = frame.M(r, c);
+    m[4 * r + 3] = frame.p(r);
+  }
+  m[15] = 1.0;
+  return m;
+}
+
+Mat3 RotationOfPose(const Mat4& pose) {
+  Mat3 r;
+  for (int i = 0; i < 3; ++i) {
+    for (int j = 0; j < 3; ++j) r[3 * i + j] = pose[4 * i + j];
+  }
+  return r;
+}
+
+std::array<double, 3> TranslationOfPose(const Mat4& pose) { return {pose[3], pose[7], pose[11]}; }
+
+Mat4 PoseFromRotationTranslation(const Mat3& rotation, const std::array<double, 3>& translation) {
+  Mat4 m{};
+  for (int i = 0; i < 3; ++i) {
+    for (int j = 0; j < 3; ++j) m[4 * i + j] = rotation[3 * i + j];
+    m[4 * i + 3] = translation[i];
+  }
+  m[15] = 1.0;
+  return m;
+}
+
+std::array<double, 3> EulerXyzFromRotation(const Mat3& r) {
+  // R = Rz(y) Ry(p) Rx(r) = [ cy cp, ., . ; sy cp, ., . ; -sp, cp sr, cp cr ].
+  const double cos_pitch = std::hypot(r[0], r[3]);
+  const double pitch = std::atan2(-r[6], cos_pitch);
+  constexpr double kGimbalEps = 1e-9;
+  if (cos_pitch < kGimbalEps) {
+    // pitch = +pi/2: R01 = sin(roll - yaw), R11 = cos(roll - yaw).
+    // pitch = -pi/2: R01 = -sin(roll + yaw), R11 = cos(roll + yaw). With yaw = 0 both give roll.
+    const double roll = r[6] < 0 ? std::atan2(r[1], r[4]) : std::atan2(-r[1], r[4]);
+    return {roll, pitch, 0.0};
+  }
+  return {std::atan2(r[7], r[8]), pitch, std::atan2(r[3], r[0])};
+}
+
+Mat3 RotationFromEulerXyz(const std::array<double, 3>& rpy) {
+  const Eigen::Matrix3d m = (Eigen::AngleAxisd(rpy[2], Eigen::Vector3d::UnitZ()) *
+                             Eigen::AngleAxisd(rpy[1], Eigen::Vector3d::UnitY()) *
+                             Eigen::AngleAxisd(rpy[0], Eigen::Vector3d::UnitX()))
+                                .toRotationMatrix();
+  return FromEigen(m);
+}
+
+std::array<double, 3> AxisAngleFromRotation(const Mat3& rotation) {
+  // Via the unit quaternion, made w >= 0 as scipy's as_rotvec does: angle = 2 atan2(|v|, w).
+  Eigen::Quaterniond q(ToEigen(rotation));
+  q.normalize();
+  if (q.w() < 0) q.coeffs() = -q.coeffs();
+  Eigen::Vector3d v = q.vec();
+  const double n = v.norm();
+  if (n == 0.0) return {0.0, 0.0, 0.0};
+  // Near a half turn w is round-off, so its sign (hence the axis sign) would be arbitrary. Pick the
+  // axis whose first non-negligible component (x, then y, then z) is positive.
+  constexpr double kHalfTurnW = 1e-12;  // |w| = cos(angle / 2): within 2e-12 rad of pi
+  if (q.w() < kHalfTurnW) {
+    for (int i = 0; i < 3; ++i) {
+      if (std::abs(v[i]) > 1e-9 * n) {
+        if (v[i] < 0) v = -v;
+        break;
+      }
+    }
+  }
+  const Eigen::Vector3d r = v / n * (2.0 * std::atan2(n, q.w()));
+  return {r.x(), r.y(), r.z()};
+}
+
+Mat3 RotationFromAxisAngle(const std::array<double, 3>& rotation_vector) {
+  const Eigen::Vector3d v(rotation_vector[0], rotation_vector[1], rotation_vector[2]);
+  const double angle = v.norm();
+  if (angle == 0.0) return FromEigen(Eigen::Matrix3d::Identity());
+  return FromEigen(Eigen::AngleAxisd(angle, v / angle).toRotationMatrix());
+}
+
+std::array<double, 6> EePoseDelta::AsArray() const {
+  return {translation[0],        translation[1],        translation[2],
+          rotation_euler_xyz[0], rotation_euler_xyz[1], rotation_euler_xyz[2]};
+}
+
+EePoseDelta ComputeEePoseDelta(const Mat4& pose0, const Mat4& pose1, DeltaFrame frame) {
+  const Eigen::Matrix3d r0 = ToEigen(RotationOfPose(pose0));
+  const Eigen::Matrix3d r1 = ToEigen(RotationOfPose(pose1));
+  const Eigen::Vector3d dp(pose1[3] - pose0[3], pose1[7] - pose0[7], pose1[11] - pose0[11]);
+  Eigen::Vector3d t;
+  Eigen::Matrix3d dr;
+  if (frame == DeltaFrame::kBase) {
+    t = dp;
+    dr = r1 * r0.transpose();
+  } else {
+    t = r0.transpose() * dp;
+    dr = r0.transpose() * r1;
+  }
+  EePoseDelta d;
+  d.translation = {t.x(), t.y(), t.z()};
+  d.rotation_euler_xyz = EulerXyzFromRotation(FromEigen(dr));
+  return d;
+}
+
+Mat4 ApplyEePoseDelta(const Mat4& pose0, const EePoseDelta& delta, DeltaFrame frame) {
+  const Eigen::Matrix3d r0 = ToEigen(RotationOfPose(pose0));
+  const Eigen::Matrix3d dr = ToEigen(RotationFromEulerXyz(delta.rotation_euler_xyz));
+  const Eigen::Vector3d p0(pose0[3], pose0[7], pose0[11]);
+  const Eigen::Vector3d t(delta.translation[0], delta.translation[1], delta.translation[2]);
+  Eigen::Vector3d p1;
+  Eigen::Matrix3d r1;
+  if (frame == DeltaFrame::kBase) {
+    p1 = p0 + t;
+    r1 = dr * r0;
+  } else {
+    p1 = p0 + r0 * t;
+    r1 = r0 * dr;
+  }
+  return PoseFromRotationTranslation(FromEigen(r1), {p1.x(), p1.y(), p1.z()});
+}
+
+}  // namespace lastcot
