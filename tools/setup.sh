@@ -12,8 +12,8 @@ PACKAGES=(
   libyaml-cpp-dev nlohmann-json3-dev libssl-dev libtbb-dev libopencv-dev
   libgtest-dev libgmock-dev libbenchmark-dev libtinyxml2-dev
   libpcl-dev liboctomap-dev libassimp-dev librosbag-dev libsensor-msgs-dev
-  libtorch-dev libopenblas0-openmp libhdf5-dev
-  python3 python3-numpy python3-open3d python3-torch python3-pil
+  libtorch-dev libopenblas0-openmp libhdf5-dev libeigen3-dev liburdfdom-dev liborocos-kdl-dev libkdl-parser-dev
+  python3 python3-numpy python3-open3d python3-torch python3-pil python3-h5py
 )
 missing=()
 for p in "${PACKAGES[@]}"; do

@@ -23,6 +23,10 @@ lastcot_test(robomimic_reader_test SOURCES robomimic_reader_test.cc
 # CreateReader("teleop", ...) goes through the registry (formats/registry, lastcot_formats).
 lastcot_test(teleop_reader_test SOURCES teleop_reader_test.cc
              LIBS lastcot_formats lastcot_hdf5_testing ${HDF5_LIBRARIES} ${OpenCV_LIBS})
+if(TARGET teleop_reader_test AND (NOT LASTCOT_COMPONENTS OR "urdf" IN_LIST LASTCOT_COMPONENTS))
+  target_link_libraries(teleop_reader_test PRIVATE lastcot_kinematics)
+  target_compile_definitions(teleop_reader_test PRIVATE LASTCOT_HAVE_KINEMATICS)
+endif()
 if(TARGET robomimic_reader_test)
   # The LIBERO recipe end to end needs the executables (defined later, in tools/).
   function(_lastcot_hdf5_test_tools)

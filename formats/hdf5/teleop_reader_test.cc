@@ -17,6 +17,9 @@
 #include "formats/hdf5/hdf5_test_writer.h"
 #include "pipeline/image.h"
 #include "pipeline/json_util.h"
+#ifdef LASTCOT_HAVE_KINEMATICS
+#include "formats/urdf/kinematics.h"
+#endif
 
 namespace lastcot {
 namespace {
@@ -54,7 +57,7 @@ std::string Jpeg(int ep, int cam, int64_t t, int h, int w) {
 }
 
 constexpr int kH = 12, kW = 16, kJoints = 14;
-const std::vector<std::string> kAlohaCams = {"cam_high", "cam_left_wrist"};
+const std::vector<std::string> kAlohaCams = {"cam_high", "cam_left_wrist", "cam_right_wrist"};
 
 // ALOHA record_episodes.py layout: root@sim, @compress; observations/{qpos, qvel, effort},
 // observations/images/<cam>; action; with compress, (T, padded) JPEG rows and compress_len.
@@ -207,8 +210,8 @@ TEST(SyntheticAlohaTest, RawImagesEveryValueRoundTrips) {
       }
     }
     EXPECT_TRUE(ep.timestamps_synthetic);
-    ASSERT_EQ(ep.cameras.size(), 2u);
-    for (size_t c = 0; c < 2; ++c) {
+    ASSERT_EQ(ep.cameras.size(), kAlohaCams.size());
+    for (size_t c = 0; c < kAlohaCams.size(); ++c) {
       const CameraStream& cam = ep.cameras[c];
       EXPECT_EQ(cam.name, kAlohaCams[c]);
       EXPECT_EQ(cam.rgb_encoding, "png");
@@ -449,6 +452,233 @@ TEST(SyntheticBadTeleopTest, UndecodableEncodedFrameNamesStep) {
   EXPECT_NE(eps.status().ToString().find("e.hdf5: episode e: rgb: step 1"), std::string::npos)
       << eps.status().ToString();
 }
+
+#ifdef LASTCOT_HAVE_KINEMATICS
+// ---- forward kinematics: joint-space recordings to EE state and 7-DoF delta actions ----
+
+const std::string kPlanarUrdf =
+    std::string(LASTCOT_SOURCE_DIR) + "/formats/urdf/testdata/planar_3link.urdf";
+const std::string kPandaUrdf = std::string(LASTCOT_SOURCE_DIR) + "/formats/urdf/testdata/panda_dh.urdf";
+
+double Joint(int arm, int64_t t, int j) { return 0.3 * std::sin(0.2 * t + j + arm) + 0.1 * j; }
+double Grip(int arm, int64_t t) { return t % 5 < 2 ? 0.04 + arm * 0.001 : 0.001; }
+
+// Planar arm (the URDF's closed form): tool at z = 0.05, x/y = sum of 0.3, 0.25, 0.15 links.
+std::array<double, 3> PlanarTool(double a, double b, double c) {
+  return {0.3 * std::cos(a) + 0.25 * std::cos(a + b) + 0.15 * std::cos(a + b + c),
+          0.3 * std::sin(a) + 0.25 * std::sin(a + b) + 0.15 * std::sin(a + b + c), 0.05};
+}
+double Wrap(double a) { return std::atan2(std::sin(a), std::cos(a)); }
+
+TEST(SyntheticTeleopKinematicsTest, PlanarArmStateAndDeltaActionsMatchClosedForm) {
+  const fs::path file = TempDir("fk_planar") / "episode_0.hdf5";
+  constexpr int64_t kSteps = 12;
+  {
+    H5::H5File f(file.string(), H5F_ACC_TRUNC);
+    std::vector<double> q;
+    for (int64_t t = 0; t < kSteps; ++t) {
+      for (int j = 0; j < 3; ++j) q.push_back(Joint(0, t, j));
+      q.push_back(Grip(0, t));
+    }
+    H5::Group obs = MakeGroups(f, "observations");
+    WriteNumbers(obs, "qpos", {kSteps, 4}, q);
+  }
+  for (const std::string frame : {"base", "tool"}) {
+    Result<std::vector<Episode>> eps = ReadAll(
+        file.string(),
+        {{"state", {"observations/qpos"}},
+         {"control_rate_hz", 10},
+         {"kinematics",
+          {{"urdf", kPlanarUrdf},
+           {"delta_frame", frame},
+           {"arms",
+            {{{"base_link", "base_link"},
+              {"tip_link", "tool"},
+              {"joints_key", "observations/qpos"},
+              {"gripper_column", 3},
+              {"gripper_threshold", 0.02}}}}}}});
+    ASSERT_TRUE(eps.ok()) << eps.status().ToString();
+    const Episode& ep = (*eps)[0];
+    ASSERT_EQ(ep.state.names,
+              (std::vector<std::string>{"ee_x", "ee_y", "ee_z", "ee_roll", "ee_pitch", "ee_yaw",
+                                        "ee_gripper"}));
+    ASSERT_EQ(ep.action.names,
+              (std::vector<std::string>{"ee_dx", "ee_dy", "ee_dz", "ee_droll", "ee_dpitch",
+                                        "ee_dyaw", "ee_gripper"}));
+    for (int64_t t = 0; t < kSteps; ++t) {
+      const double a = Joint(0, t, 0), b = Joint(0, t, 1), c = Joint(0, t, 2);
+      const std::array<double, 3> p = PlanarTool(a, b, c);
+      for (int i = 0; i < 3; ++i) EXPECT_NEAR(ep.state.at(t, i), p[i], 1e-12) << t;
+      EXPECT_NEAR(ep.state.at(t, 3), 0.0, 1e-12);
+      EXPECT_NEAR(ep.state.at(t, 4), 0.0, 1e-12);
+      EXPECT_NEAR(ep.state.at(t, 5), Wrap(a + b + c), 1e-12);
+      EXPECT_EQ(ep.state.at(t, 6), Grip(0, t) > 0.02 ? 1.0 : 0.0);
+      // Action: to the next step's pose; the last step holds still.
+      const int64_t n = std::min(t + 1, kSteps - 1);
+      const std::array<double, 3> pn =
+          PlanarTool(Joint(0, n, 0), Joint(0, n, 1), Joint(0, n, 2));
+      const double yaw0 = a + b + c;
+      double dx = pn[0] - p[0], dy = pn[1] - p[1];
+      if (frame == "tool") {  // R0^T (p1 - p0)
+        const double rx = std::cos(yaw0) * dx + std::sin(yaw0) * dy;
+        const double ry = -std::sin(yaw0) * dx + std::cos(yaw0) * dy;
+        dx = rx;
+        dy = ry;
+      }
+      EXPECT_NEAR(ep.action.at(t, 0), dx, 1e-12) << frame << " " << t;
+      EXPECT_NEAR(ep.action.at(t, 1), dy, 1e-12);
+      EXPECT_NEAR(ep.action.at(t, 2), 0.0, 1e-12);
+      const double dyaw = Wrap(Joint(0, n, 0) + Joint(0, n, 1) + Joint(0, n, 2) - yaw0);
+      EXPECT_NEAR(ep.action.at(t, 5), dyaw, 1e-12);
+      EXPECT_EQ(ep.action.at(t, 6), Grip(0, n) > 0.02 ? 1.0 : 0.0);
+    }
+    EXPECT_EQ(ep.action.at(kSteps - 1, 0), 0.0);
+  }
+}
+
+TEST(SyntheticTeleopKinematicsTest, TwoFrankaArmsGive14DofFromCommandedJoints) {
+  // Two Panda-like arms in one ALOHA-style (T, 16) qpos / action pair: 7 joints + gripper per
+  // arm. action_from: commanded -> the delta from the observed pose to the commanded one.
+  const fs::path file = TempDir("fk_dual") / "episode_0.hdf5";
+  constexpr int64_t kSteps = 6;
+  auto row = [](int64_t t, double offset) {
+    std::vector<double> r;
+    for (int arm = 0; arm < 2; ++arm) {
+      for (int j = 0; j < 7; ++j) r.push_back(Joint(arm, t, j) + offset);
+      r.push_back(Grip(arm, t));
+    }
+    return r;
+  };
+  {
+    H5::H5File f(file.string(), H5F_ACC_TRUNC);
+    std::vector<double> q, a;
+    for (int64_t t = 0; t < kSteps; ++t) {
+      for (double v : row(t, 0.0)) q.push_back(v);
+      for (double v : row(t, 0.05)) a.push_back(v);
+    }
+    H5::Group obs = MakeGroups(f, "observations");
+    WriteNumbers(obs, "qpos", {kSteps, 16}, q);
+    WriteNumbers(f, "action", {kSteps, 16}, a);
+  }
+  Json arms = Json::array();
+  for (int arm = 0; arm < 2; ++arm) {
+    std::vector<int64_t> cols;
+    for (int j = 0; j < 7; ++j) cols.push_back(arm * 8 + j);
+    arms.push_back({{"name", arm == 0 ? "left" : "right"},
+                    {"base_link", "panda_link0"},
+                    {"tip_link", "panda_link8"},
+                    {"joints_key", "observations/qpos"},
+                    {"joint_columns", cols},
+                    {"gripper_column", arm * 8 + 7}});
+  }
+  Result<std::vector<Episode>> eps = ReadAll(
+      file.string(), {{"layout", "aloha"},
+                      {"joint_velocities", ""},
+                      {"kinematics",
+                       {{"urdf", kPandaUrdf},
+                        {"action_from", "commanded"},
+                        {"commanded_key", "action"},
+                        {"arms", arms}}}});
+  ASSERT_TRUE(eps.ok()) << eps.status().ToString();
+  const Episode& ep = (*eps)[0];
+  ASSERT_EQ(ep.state.cols(), 14);
+  ASSERT_EQ(ep.action.cols(), 14);
+  EXPECT_EQ(ep.action.names[7], "right_dx");
+  Result<KinematicChain> chain = KinematicChain::FromUrdfFile(kPandaUrdf, "panda_link0", "panda_link8");
+  ASSERT_TRUE(chain.ok());
+  for (int64_t t = 0; t < kSteps; ++t) {
+    for (int arm = 0; arm < 2; ++arm) {
+      std::vector<double> q(7), c(7);
+      for (int j = 0; j < 7; ++j) {
+        q[j] = Joint(arm, t, j);
+        c[j] = q[j] + 0.05;
+      }
+      Result<Mat4> p0 = chain->Forward(q), p1 = chain->Forward(c);
+      ASSERT_TRUE(p0.ok() && p1.ok());
+      const std::array<double, 6> d = ComputeEePoseDelta(*p0, *p1, DeltaFrame::kBase).AsArray();
+      const std::array<double, 3> e = EulerXyzFromRotation(RotationOfPose(*p0));
+      for (int i = 0; i < 6; ++i) EXPECT_NEAR(ep.action.at(t, arm * 7 + i), d[i], 1e-12);
+      EXPECT_NEAR(ep.state.at(t, arm * 7 + 0), (*p0)[3], 1e-12);
+      EXPECT_NEAR(ep.state.at(t, arm * 7 + 2), (*p0)[11], 1e-12);
+      EXPECT_NEAR(ep.state.at(t, arm * 7 + 5), e[2], 1e-12);
+      EXPECT_EQ(ep.state.at(t, arm * 7 + 6), Grip(arm, t));   // raw value: no threshold given
+      EXPECT_EQ(ep.action.at(t, arm * 7 + 6), Grip(arm, t));  // the commanded gripper column
+    }
+  }
+}
+
+TEST(SyntheticTeleopKinematicsTest, BadKinematicsAreNamed) {
+  const fs::path file = TempDir("fk_bad") / "e.hdf5";
+  {
+    H5::H5File f(file.string(), H5F_ACC_TRUNC);
+    std::vector<double> q = {0, 0, std::nan(""), 0, 0, 0};
+    WriteNumbers(f, "q", {2, 3}, q);
+  }
+  auto options = [&](const Json& arm) {
+    return Json{{"state", {"q"}}, {"kinematics", {{"urdf", kPlanarUrdf}, {"arms", {arm}}}}};
+  };
+  const Json good = {{"base_link", "base_link"}, {"tip_link", "tool"}, {"joints_key", "q"}};
+  // A tip the URDF lacks: the reader is not created.
+  Json no_tip = good;
+  no_tip["tip_link"] = "gripper";
+  Result<std::unique_ptr<EpisodeReader>> r = CreateReader("teleop", options(no_tip));
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().ToString().find("tip link 'gripper'"), std::string::npos);
+  // NaN joint value: the episode fails naming the dataset and step.
+  Result<std::vector<Episode>> eps = ReadAll(file.string(), options(good));
+  ASSERT_FALSE(eps.ok());
+  EXPECT_NE(eps.status().ToString().find("e.hdf5: episode e: q: step 0: forward kinematics base_link -> tool: joint 'joint3'"), std::string::npos)
+      << eps.status().ToString();
+  // A joint column past the dataset's width.
+  Json wide = good;
+  wide["joint_columns"] = {0, 1, 5};
+  eps = ReadAll(file.string(), options(wide));
+  ASSERT_FALSE(eps.ok());
+  EXPECT_NE(eps.status().ToString().find("reads column 5"), std::string::npos);
+}
+// configs/aloha.yaml end to end on synthetic ALOHA episodes (compress=True JPEG rows), with the
+// 6-joint test URDF instead of the real vx300s.urdf and the random-weight visual fixture instead
+// of Janus-Pro-1B: 14-DoF FK state and actions, [z^v, z^s] samples.
+TEST(SyntheticTeleopKinematicsTest, AlohaRecipeEndToEnd) {
+  const std::string bin = std::string(LASTCOT_BINARY_DIR) + "/tools/";
+  if (!fs::exists(bin + "lastcot-run") || !fs::exists(bin + "lastcot-encode")) {
+    GTEST_SKIP() << "lastcot-run / lastcot-encode not built";
+  }
+  const fs::path dir = TempDir("aloha_recipe");
+  fs::create_directories(dir / "in");
+  WriteAloha(dir / "in/episode_0.hdf5", 0, 20, true);
+  WriteAloha(dir / "in/episode_1.hdf5", 1, 15, true);
+  const std::string src = LASTCOT_SOURCE_DIR;
+  const std::string ws = (dir / "ws").string(), log = (dir / "log.txt").string();
+  const std::string cmd =
+      bin + "lastcot-run " + src + "/configs/aloha.yaml --workspace " + ws + " --input " +
+      (dir / "in").string() + " --set input.kinematics.urdf=" + src +
+      "/formats/urdf/testdata/sixdof_test_arm.urdf --set encode.visual.model=" + src +
+      "/tests/data/encoders/tiny_random_siglip_aligner.pt --set encode.visual.dim=128"
+      " --set assemble.action.chunk=4 2> " + log;
+  const int rc = std::system(cmd.c_str());
+  std::ifstream in(log);
+  std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  ASSERT_EQ(rc, 0) << text;
+  Result<Json> ingest = LoadJsonFile(ws + "/ingest/manifest.json");
+  ASSERT_TRUE(ingest.ok());
+  EXPECT_EQ((*ingest)["counts"]["episodes"], 2);
+  EXPECT_EQ((*ingest)["counts"]["steps"], 35);
+  EXPECT_EQ((*ingest)["options"]["reader"]["kinematics"]["arms"].size(), 2u);
+  Result<Json> a = LoadJsonFile(ws + "/assemble/manifest.json");
+  ASSERT_TRUE(a.ok());
+  EXPECT_EQ((*a)["schema"]["modality_order"], Json::array({"visual", "state"}));
+  EXPECT_EQ((*a)["counts"]["samples"], 35);
+  Result<Json> stats = LoadJsonFile(ws + "/tokenize/dataset_statistics.json");
+  ASSERT_TRUE(stats.ok());
+  const Json& d = stats->begin().value();
+  ASSERT_EQ(d["action"]["names"].size(), 14u);
+  EXPECT_EQ(d["action"]["names"][0], "left_dx");
+  EXPECT_EQ(d["action"]["names"][13], "right_gripper");
+  EXPECT_EQ(d["proprio"]["mask"][6], false);
+  EXPECT_EQ(d["proprio"]["mask"][5], true);
+}
+#endif  // LASTCOT_HAVE_KINEMATICS
 
 }  // namespace
 }  // namespace lastcot
