@@ -1,6 +1,7 @@
 #include "stages/assemble/assemble_stage.h"
 
 #include <algorithm>
+#include <filesystem>
 #include <cstdio>
 #include <cstring>
 #include <map>
@@ -14,6 +15,7 @@
 #include "pipeline/files.h"
 #include "pipeline/frames.h"
 #include "pipeline/ingested.h"
+#include "pipeline/cloud.pb.h"
 #include "pipeline/latents.pb.h"
 #include "pipeline/log.h"
 #include "pipeline/ordered_pipeline.h"
@@ -52,6 +54,16 @@ Status AssembleOptions::Validate() const {
   for (int r : ratios) {
     if (r < 1) return InvalidArgument("assemble.ratios: every ratio must be >= 1");
   }
+  if (writers.empty()) return InvalidArgument("assemble.writers: at least one of webdataset, last0");
+  for (const std::string& w : writers) {
+    if (w != "webdataset" && w != "last0") {
+      return InvalidArgument("assemble.writers: unknown writer '" + w + "' (known: webdataset, last0)");
+    }
+    if (std::count(writers.begin(), writers.end(), w) > 1) {
+      return InvalidArgument("assemble.writers lists '" + w + "' twice");
+    }
+  }
+  LASTCOT_RETURN_IF_ERROR(last0.Validate());
   if (shard_max_samples < 1) return InvalidArgument("assemble.shard_max_samples must be >= 1");
   if (shard_max_bytes < 4096) return InvalidArgument("assemble.shard_max_bytes must be >= 4096");
   if (split.empty() || split.find_first_of("/.\\ ") != std::string::npos) {
@@ -69,6 +81,8 @@ Json AssembleOptions::ToJson() const {
           {"cameras", cameras},
           {"action", {{"mode", action_mode}, {"chunk", chunk}, {"delta_dims", delta_dims}}},
           {"ratios", ratios},
+          {"writers", writers},
+          {"last0", last0.ToJson()},
           {"shard_max_samples", shard_max_samples},
           {"shard_max_bytes", shard_max_bytes}};
 }
@@ -78,7 +92,11 @@ Result<AssembleOptions> AssembleOptions::FromJson(const Json& j) {
   const std::string w = "assemble";
   LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(j, {"split", "modalities", "latent_dtype", "padded_latents", "visual_camera",
                                              "cameras", "action", "ratios", "shard_max_samples",
-                                             "shard_max_bytes"}, w));
+                                             "shard_max_bytes", "writers", "last0"}, w));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(j, "writers", &o.writers, w));
+  if (j.is_object() && j.contains("last0") && !j.at("last0").is_null()) {
+    LASTCOT_ASSIGN_OR_RETURN(o.last0, Last0ExportOptions::FromJson(j.at("last0")));
+  }
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "latent_dtype", &o.latent_dtype, w));
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "padded_latents", &o.padded_latents, w));
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "visual_camera", &o.visual_camera, w));
@@ -106,6 +124,7 @@ using Files = std::vector<std::pair<std::string, std::string>>;
 struct Item {
   int64_t ordinal = 0;
   std::string episode_record, where, tokens_record;
+  std::string clouds;  // the pointcloud stage's record (LaST0 export with clouds)
   Json keyframes;
   Json latents;  // the episode's line of DIR/encode/latents.jsonl (latent modalities only)
 };
@@ -146,6 +165,8 @@ struct Built {
   std::vector<std::pair<std::string, Files>> samples;  // key -> files
   std::vector<double> action_rows;  // every row of every action chunk, for sample statistics
   uint64_t bytes = 0;
+  int64_t num_samples = 0;  // whichever writers run
+  std::optional<Last0EpisodeOut> last0;  // the LaST0 export's part (writers: last0)
 };
 
 std::string SampleKey(int64_t ordinal, int64_t step) {
@@ -162,7 +183,7 @@ std::string ImageExtension(const std::string& encoding) {
 // Builds every sample of one episode. Pure function of its inputs (runs on worker threads).
 Built BuildEpisode(const Item& it, const AssembleOptions& opt, int horizon,
                    const std::vector<int32_t>& zero_tokens, const std::vector<LatentSpec>& latents,
-                   const std::string& encode_dir) {
+                   const std::string& encode_dir, bool last0, bool last0_clouds) {
   Built b;
   Result<Episode> parsed = ParseEpisode(it.episode_record, it.where);
   if (!parsed.ok()) {
@@ -247,6 +268,14 @@ Built BuildEpisode(const Item& it, const AssembleOptions& opt, int horizon,
   std::vector<int64_t> slow_steps;
   for (const Json& s : samples) slow_steps.push_back(s["slow_step"].get<int64_t>());
 
+  const bool webdataset =
+      std::find(opt.writers.begin(), opt.writers.end(), "webdataset") != opt.writers.end();
+  Last0EpisodeIn l0;
+  l0.episode = &ep;
+  l0.ordinal = it.ordinal;
+  l0.horizon = horizon;
+  l0.chunk = opt.chunk;
+
   for (int64_t si = 0; si < num_samples; ++si) {
     const Json& s = samples[si];
     const int64_t t = slow_steps[si];
@@ -285,6 +314,16 @@ Built BuildEpisode(const Item& it, const AssembleOptions& opt, int horizon,
       for (int dd : opt.delta_dims) {
         action[dd] = static_cast<float>(ep.state.at(f, dd) - ep.state.at(t, dd));
       }
+    }
+
+    Last0SampleIn* l0s = nullptr;
+    if (last0) {
+      l0.action_dims = static_cast<int>(action_dims);
+      l0s = &l0.samples.emplace_back();
+      l0s->key = key;
+      l0s->step = t;
+      l0s->future = future;
+      l0s->action = action;
     }
 
     Json meta;
@@ -372,6 +411,7 @@ Built BuildEpisode(const Item& it, const AssembleOptions& opt, int horizon,
         }
       }
       if (!st.ok()) break;
+      if (l0s != nullptr && spec.pooled && opt.last0.latents) l0s->latents[spec.modality] = pooled;
       if (spec.pooled) {
         std::vector<int64_t> shape = {horizon, spec.dim};
         if (spec.chunks > 1) shape = {horizon, spec.chunks, spec.dim};
@@ -386,8 +426,27 @@ Built BuildEpisode(const Item& it, const AssembleOptions& opt, int horizon,
     }
     if (!st.ok()) return fail(st);
     b.action_rows.insert(b.action_rows.end(), action.begin(), action.end());
-    for (const auto& [name, bytes] : files) b.bytes += 512 + ((bytes.size() + 511) / 512) * 512;
-    b.samples.emplace_back(key, std::move(files));
+    ++b.num_samples;
+    if (webdataset) {
+      for (const auto& [name, bytes] : files) b.bytes += 512 + ((bytes.size() + 511) / 512) * 512;
+      b.samples.emplace_back(key, std::move(files));
+    }
+  }
+  if (last0) {
+    pb::pointcloud::EpisodeClouds clouds;
+    if (last0_clouds) {
+      if (!clouds.ParseFromString(it.clouds) || clouds.id() != ep.id) {
+        return fail(Internal("the pointcloud output is out of step with the ingest output; "
+                             "re-run lastcot-pointcloud"));
+      }
+      if (!clouds.error().empty()) {
+        return fail(InvalidData("skipped: the pointcloud stage failed: " + clouds.error()));
+      }
+      l0.clouds = &clouds;
+    }
+    Result<Last0EpisodeOut> part = BuildLast0Episode(l0, opt.last0);
+    if (!part.ok()) return fail(part.status().WithContext("last0 export"));
+    b.last0 = std::move(part).value();
   }
   return b;
 }
@@ -404,6 +463,17 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
                                         [](const std::string& m) { return m != "state"; });
   std::vector<std::string> upstream = {"ingest", "keyframes", "tokenize"};
   if (with_latents) upstream.push_back("encode");
+  const bool last0 = std::find(opts.writers.begin(), opts.writers.end(), "last0") != opts.writers.end();
+  // The LaST0 export's clouds come from the pointcloud stage when it ran (pointclouds: auto).
+  bool last0_clouds = false;
+  if (last0 && opts.last0.pointclouds != "none") {
+    last0_clouds = LoadStageManifest(common.workspace, "pointcloud").ok();
+    if (!last0_clouds && opts.last0.pointclouds == "required") {
+      return NotFound("assemble.last0.pointclouds is required but the pointcloud stage has not "
+                      "run (add a pointcloud: section to the recipe)");
+    }
+    if (last0_clouds) upstream.push_back("pointcloud");
+  }
   LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, upstream));
   if (start.skipped) return *start.skipped;
   const std::string& dir = start.dir;
@@ -486,6 +556,14 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
                              JsonLines::Open(encode_dir + "/latents.jsonl", "lastcot-encode"));
   }
 
+  std::unique_ptr<ShardedRecordReader> clouds_in;
+  if (last0_clouds) {
+    LASTCOT_ASSIGN_OR_RETURN(Json pc, LoadStageManifest(common.workspace, "pointcloud"));
+    std::vector<std::string> files;
+    for (const Json& sh : pc.at("shards")) files.push_back(sh.at("file").get<std::string>());
+    clouds_in = std::make_unique<ShardedRecordReader>(StageDir(common.workspace, "pointcloud"), files);
+  }
+
   const std::string prefix = dataset_name + "-" + opts.split + "-";
   LASTCOT_RETURN_IF_ERROR(ValidateSampleKey(dataset_name));
   std::unique_ptr<TarShardWriter> shard;
@@ -520,6 +598,33 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
   StatsAccumulator sample_actions(std::max(action_dims, 1), action_names, dir);
   int64_t action_rows = 0;
 
+  // The LaST0 export normalises with the masks of the tokenize statistics (gripper dims raw).
+  std::unique_ptr<Last0ExportWriter> last0_writer;
+  if (last0) {
+    LASTCOT_ASSIGN_OR_RETURN(Json tok_stats, LoadJsonFile(StageDir(common.workspace, "tokenize") +
+                                                          "/dataset_statistics.json"));
+    const std::vector<std::string> state_names =
+        schema_names["state_names"].get<std::vector<std::string>>();
+    auto mask_of = [&](const std::string& block, const std::vector<std::string>& names) {
+      std::vector<bool> m;
+      if (tok_stats.contains(dataset_name) && tok_stats[dataset_name].contains(block)) {
+        m = tok_stats[dataset_name][block]["mask"].get<std::vector<bool>>();
+      }
+      if (m.size() != names.size()) {
+        m.clear();
+        for (const std::string& n : names) m.push_back(n.find("gripper") == std::string::npos);
+      }
+      return m;
+    };
+    const std::vector<bool> state_mask = mask_of("proprio", state_names);
+    const std::vector<bool> action_mask =
+        opts.action_mode == "source" ? mask_of("action", action_names) : state_mask;
+    LASTCOT_ASSIGN_OR_RETURN(last0_writer,
+                             Last0ExportWriter::Create(dir + "/last0", dataset_name, dataset_name,
+                                                       opts.last0, state_names, state_mask,
+                                                       action_names, action_mask));
+  }
+
   Progress progress(stage, "episodes", episodes.num_episodes());
   int64_t ok = 0, failed = 0, total_samples = 0, ordinal = 0;
   Json failed_preview = Json::array();
@@ -537,10 +642,18 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
         if (latents_in) {
           LASTCOT_ASSIGN_OR_RETURN(it->latents, latents_in->Next());
         }
+        if (clouds_in) {
+          LASTCOT_ASSIGN_OR_RETURN(bool has, clouds_in->Next(&it->clouds));
+          if (!has) {
+            return InvalidData("the pointcloud stage has fewer records than ingest has episodes "
+                               "(re-run lastcot-pointcloud)");
+          }
+        }
         return true;
       },
       [&](Item&& it) -> Built {
-        return BuildEpisode(it, opts, horizon, zero_tokens, latents, encode_dir);
+        return BuildEpisode(it, opts, horizon, zero_tokens, latents, encode_dir, last0,
+                            clouds_in != nullptr);
       },
       [&](Built&& b) -> Status {
         progress.Add();
@@ -550,35 +663,39 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
           if (failed_preview.size() < 100) failed_preview.push_back({{"id", b.id}, {"error", b.status.message()}});
           return Status::Ok();
         }
-        if (b.samples.empty()) {
+        if (b.last0) LASTCOT_RETURN_IF_ERROR(last0_writer->Add(std::move(*b.last0)));
+        if (b.num_samples == 0) {
           ++ok;
           return Status::Ok();
         }
-        // An episode's samples stay in one shard so that a loader pairing a fast step with an
-        // older slow step (fast:slow ratios) finds both in the same shard.
-        if (shard && (shard_samples + static_cast<int64_t>(b.samples.size()) > opts.shard_max_samples ||
-                      shard_bytes + b.bytes > static_cast<uint64_t>(opts.shard_max_bytes))) {
-          LASTCOT_RETURN_IF_ERROR(close_shard());
-        }
-        if (!shard) {
-          char num[16];
-          std::snprintf(num, sizeof(num), "%06zu", shard_names.size());
-          shard_names.push_back(prefix + num + ".tar");
-          LASTCOT_ASSIGN_OR_RETURN(shard, TarShardWriter::Create(dir + "/" + shard_names.back()));
-          samples_writer = std::make_unique<WebDatasetSampleWriter>(shard.get());
-        }
-        Json line = {{"id", b.id}, {"shard", shard_names.back()}, {"first_key", b.samples.front().first},
-                     {"samples", b.samples.size()}};
-        for (const auto& [key, files] : b.samples) {
-          LASTCOT_RETURN_IF_ERROR(samples_writer->AddSample(key, files));
+        Json line = {{"id", b.id}, {"shard", ""}, {"first_key", ""}, {"samples", b.num_samples}};
+        if (!b.samples.empty()) {
+          // An episode's samples stay in one shard so that a loader pairing a fast step with an
+          // older slow step (fast:slow ratios) finds both in the same shard.
+          if (shard && (shard_samples + static_cast<int64_t>(b.samples.size()) > opts.shard_max_samples ||
+                        shard_bytes + b.bytes > static_cast<uint64_t>(opts.shard_max_bytes))) {
+            LASTCOT_RETURN_IF_ERROR(close_shard());
+          }
+          if (!shard) {
+            char num[16];
+            std::snprintf(num, sizeof(num), "%06zu", shard_names.size());
+            shard_names.push_back(prefix + num + ".tar");
+            LASTCOT_ASSIGN_OR_RETURN(shard, TarShardWriter::Create(dir + "/" + shard_names.back()));
+            samples_writer = std::make_unique<WebDatasetSampleWriter>(shard.get());
+          }
+          line["shard"] = shard_names.back();
+          line["first_key"] = b.samples.front().first;
+          for (const auto& [key, files] : b.samples) {
+            LASTCOT_RETURN_IF_ERROR(samples_writer->AddSample(key, files));
+          }
+          shard_samples += b.samples.size();
+          shard_bytes += b.bytes;
         }
         for (size_t r = 0; action_dims > 0 && r < b.action_rows.size(); r += action_dims) {
           LASTCOT_RETURN_IF_ERROR(sample_actions.Add(b.action_rows.data() + r));
           ++action_rows;
         }
-        shard_samples += b.samples.size();
-        shard_bytes += b.bytes;
-        total_samples += b.samples.size();
+        total_samples += b.num_samples;
         ++ok;
         return index_file->Write(line.dump() + "\n");
       });
@@ -658,10 +775,24 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
   schema["meta"] = "meta.json";
 
   Json manifest;
+  if (last0_writer) {
+    Json encoders = Json::object();
+    for (const LatentSpec& spec : latents) {
+      encoders[spec.modality] = spec.identity;
+      encoders[spec.modality]["key"] = spec.key;
+      encoders[spec.modality]["camera"] = spec.camera;
+    }
+    LASTCOT_ASSIGN_OR_RETURN(manifest["last0"], last0_writer->Finish(encoders));
+  } else {
+    // A previous run's export is stale once the recipe no longer asks for it.
+    std::error_code ec;
+    std::filesystem::remove_all(dir + "/last0", ec);
+  }
   manifest["fingerprint"] = start.fingerprint;
   manifest["options"] = options;
   manifest["recipe"] = recipe;
-  manifest["format"] = "webdataset";
+  manifest["format"] = opts.writers.size() == 1 ? opts.writers[0] : "webdataset+last0";
+  manifest["writers"] = opts.writers;
   manifest["shards"] = shards;
   manifest["outputs"] = outputs;
   manifest["schema"] = schema;

@@ -23,11 +23,15 @@
 // Latents of padded future steps (future_valid false, index -1) are zeros, or the encoder's
 // latent of a black image / zero cloud (padded_latents: encoder). float32 by option.
 // The CoT sequence is, for k in 0..H-1, for m in manifest["schema"]["modality_order"]: z_m[k].
+//
+// With `writers: [..., last0]` the same samples are also written in the layout LaST0's own
+// training code reads, under DIR/assemble/last0/ (formats/last0/last0_export.h).
 #pragma once
 
 #include <string>
 #include <vector>
 
+#include "formats/last0/last0_export.h"
 #include "pipeline/json_util.h"
 #include "pipeline/stage.h"
 
@@ -58,6 +62,10 @@ struct AssembleOptions {
   // fast:slow ratios a loader may train with; each sample lists the key of its anchor sample
   // (sample index (i // r) * r of the same episode) for each r.
   std::vector<int> ratios = {1, 2, 4};
+  // Output writers: "webdataset" (the tar shards above) and/or "last0" (LaST0's JSON list,
+  // PNGs, .npy clouds and statistics, options in `last0`).
+  std::vector<std::string> writers = {"webdataset"};
+  Last0ExportOptions last0;
   int64_t shard_max_samples = 1000;         // samples per tar shard
   int64_t shard_max_bytes = int64_t{1} << 30;  // bytes per tar shard (an episode is never split)
 
