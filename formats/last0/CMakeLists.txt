@@ -3,3 +3,14 @@
 add_library(lastcot_last0 last0_export.cc)
 target_include_directories(lastcot_last0 PUBLIC ${LASTCOT_SOURCE_DIR})
 target_link_libraries(lastcot_last0 PUBLIC lastcot_pipeline PRIVATE lastcot_webdataset ${OpenCV_LIBS})
+
+lastcot_test(last0_export_test SOURCES last0_export_test.cc LIBS lastcot_last0 ${OpenCV_LIBS})
+if(TARGET last0_export_test)
+  # The end-to-end case runs lastcot-run (defined later, in tools/).
+  function(_lastcot_last0_test_tools)
+    if(TARGET lastcot-run)
+      add_dependencies(last0_export_test lastcot-run)
+    endif()
+  endfunction()
+  cmake_language(DEFER DIRECTORY ${CMAKE_SOURCE_DIR} CALL _lastcot_last0_test_tools)
+endif()
