@@ -62,8 +62,9 @@ struct Last0ExportOptions {
   // "auto" (default): input/output_pointcloud when the pointcloud stage ran; "none": never;
   // "required": an error when it did not run.
   std::string pointclouds = "auto";
-  // zlib level of the written PNGs: 1 (default) is ~3x faster than OpenCV's 3 for ~10 % more
-  // bytes (README, "Benchmarks"); PNG sources that are already 8-bit RGB are copied unchanged.
+  // zlib level of the written PNGs (OpenCV's default, 1, is the fastest that compresses: on
+  // camera frames levels 3-9 were slower for < 0.5 % fewer bytes, level 0 ~20 % more bytes;
+  // README, "Benchmarks"). PNG sources that are already 8-bit RGB are copied unchanged.
   int png_compression = 1;
   bool latents = false;  // also write the precomputed latents (output_latent_<m>)
   std::string prompt = "{instruction}";  // input_prompt; "{instruction}" is replaced
