@@ -294,13 +294,13 @@ class RlbenchE2e : public E2e {
     if (!fs::exists(kRlbench)) GTEST_SKIP() << "RLBench sample not found at " << kRlbench;
   }
   // The shipped recipe with the random-weight encoder fixtures instead of the real models.
-  int RunRlbench(const std::string& ws, const std::string& input) {
+  int RunRlbench(const std::string& ws, const std::string& input, const std::string& extra = "") {
     const std::string models = kRepo + "/tests/data/encoders/";
     return Run(kBin + "lastcot-run " + kRepo + "/configs/rlbench.yaml --workspace " + ws +
                " --input " + input + " --set encode.visual.model=" + models +
                "tiny_random_siglip_aligner.pt --set encode.visual.dim=128"
                " --set encode.geometric.model=" + models +
-               "tiny_random_uni3d_xyz.pt --set encode.geometric.dim=96");
+               "tiny_random_uni3d_xyz.pt --set encode.geometric.dim=96 " + extra);
   }
   // A task folder with variation0 holding copies of episode0 as episode0 and episode1.
   std::string TwoEpisodeTask() {
@@ -331,6 +331,36 @@ TEST_F(RlbenchE2e, ReachTargetKeyframesAndKeyframeActions) {
   EXPECT_EQ(line["samples"][0]["future"], Json::array({69, 69, 69, 69}));
   EXPECT_EQ(line["samples"][0]["valid"], Json::array({true, false, false, false}));
   EXPECT_EQ(ds["schema"]["arrays"]["action"]["shape"], Json::array({1, 7}));
+  ExpectNoTemporaries(ws);
+}
+
+// The LaST0 export beside the WebDataset shards, with the precomputed visual and geometric latents
+// (for a trainer patched to skip its online encoders) and the encoder identities beside them.
+TEST_F(RlbenchE2e, Last0ExportCarriesPrecomputedLatentsAndClouds) {
+  const std::string ws = (tmp_ / "ws").string();
+  ASSERT_EQ(RunRlbench(ws, kRlbench,
+                       "--set 'assemble.writers=[webdataset, last0]' --set assemble.last0.latents=true"),
+            0)
+      << Log();
+  const std::string dir = ws + "/assemble/last0/";
+  Json list = LoadJsonFile(dir + "rlbench_train.json").value();
+  ASSERT_EQ(list.size(), 3u);  // one sample x ratios 1, 2, 4
+  Json manifest = Manifest(ws, "assemble");
+  EXPECT_EQ(manifest["format"], "webdataset+last0");
+  EXPECT_EQ(manifest["last0"]["counts"]["samples"], 3);
+  Json encoders = LoadJsonFile(dir + "latents/encoders.json").value();
+  for (const auto& [m, dim] : std::map<std::string, int>{{"visual", 128}, {"geometric", 96}}) {
+    const std::string path = list[0]["output_latent_" + m].get<std::string>();
+    EXPECT_EQ(list[2]["output_latent_" + m], path);  // the anchor's file, written once
+    const std::string npy = ReadFileToString(dir + path).value();
+    EXPECT_NE(npy.find("'descr': '<f4', 'fortran_order': False, 'shape': (4, " +
+                       std::to_string(dim) + ")"),
+              std::string::npos);
+    EXPECT_EQ(encoders[m]["key"], manifest["schema"]["latents"][m]["encoder"]["key"]);
+    EXPECT_TRUE(encoders[m].contains("model_sha256"));
+  }
+  const std::string cloud = ReadFileToString(dir + list[0]["input_pointcloud"].get<std::string>()).value();
+  EXPECT_NE(cloud.find("'shape': (1024, 3)"), std::string::npos);
   ExpectNoTemporaries(ws);
 }
 
