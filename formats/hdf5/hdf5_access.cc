@@ -1,5 +1,7 @@
 #include "formats/hdf5/hdf5_access.h"
 
+#include <sys/mman.h>
+
 #include <algorithm>
 #include <cmath>
 #include <cstring>
@@ -51,6 +53,20 @@ Result<std::vector<double>> IntegersFromRaw(hid_t native, const std::vector<char
 
 
 }  // namespace
+
+void* AllocateReadBuffer(size_t bytes) {
+  constexpr size_t kHuge = size_t{2} << 20, kLarge = size_t{4} << 20;
+  void* p = nullptr;
+  if (bytes >= kLarge) {
+    p = std::aligned_alloc(kHuge, (bytes + kHuge - 1) / kHuge * kHuge);
+    // Advice only: without transparent huge pages the buffer still works with 4 KiB pages.
+    if (p != nullptr) ::madvise(p, bytes, MADV_HUGEPAGE);
+  } else {
+    p = std::malloc(bytes == 0 ? 1 : bytes);
+  }
+  if (p == nullptr) throw std::bad_alloc();
+  return p;
+}
 
 std::mutex& Hdf5Mutex() {
   static std::mutex m;
@@ -212,6 +228,10 @@ Result<Images> ReadImages(const H5::Group& loc, const std::string& key, int64_t 
     for (hsize_t d : im.dims) n *= d;
     im.pixels.resize(n);
     if (n == 0) return im;
+    if (first == 0 && count == steps) {
+      ds.read(im.pixels.data(), H5::PredType::NATIVE_UINT8);
+      return im;
+    }
     // A hyperslab of whole frames: readers go through long episodes a block of steps at a time.
     H5::DataSpace file_space = ds.getSpace();
     std::vector<hsize_t> start(dims.size(), 0);

@@ -15,6 +15,9 @@
 #include <H5Cpp.h>
 
 #include <cstdint>
+#include <cstdlib>
+#include <new>
+#include <utility>
 #include <mutex>
 #include <optional>
 #include <string>
@@ -62,9 +65,39 @@ struct Array {
 // Errors name the key.
 Result<Array> ReadNumeric(const H5::Group& loc, const std::string& key);
 
+// Allocator of large read buffers. Elements are left uninitialised (HDF5 overwrites them all),
+// and buffers of 4 MiB or more are 2 MiB-aligned and marked MADV_HUGEPAGE, as NumPy does for
+// large arrays: with 4 KiB pages, a fresh 15 MB camera dataset costs ~3,700 page faults per demo,
+// which made reading into arrays slower than h5py (README, "Benchmarks").
+template <typename T>
+struct ReadBufferAllocator {
+  using value_type = T;
+  ReadBufferAllocator() = default;
+  template <typename U>
+  ReadBufferAllocator(const ReadBufferAllocator<U>&) {}
+  T* allocate(size_t n);
+  void deallocate(T* p, size_t) { std::free(p); }
+  template <typename U>
+  void construct(U* p) noexcept {
+    ::new (static_cast<void*>(p)) U;  // default-initialise: no zero fill
+  }
+  template <typename U, typename... Args>
+  void construct(U* p, Args&&... args) {
+    ::new (static_cast<void*>(p)) U(std::forward<Args>(args)...);
+  }
+  template <typename U>
+  bool operator==(const ReadBufferAllocator<U>&) const { return true; }
+};
+void* AllocateReadBuffer(size_t bytes);  // aligned + MADV_HUGEPAGE when large; throws bad_alloc
+template <typename T>
+T* ReadBufferAllocator<T>::allocate(size_t n) {
+  return static_cast<T*>(AllocateReadBuffer(n * sizeof(T)));
+}
+using PixelBuffer = std::vector<uint8_t, ReadBufferAllocator<uint8_t>>;
+
 struct Images {
   std::vector<hsize_t> dims;  // T, H, W[, C]
-  std::vector<uint8_t> pixels;
+  PixelBuffer pixels;
 };
 
 // A uint8 image dataset (T, H, W, C) with C in 1, 3, 4, or (T, H, W): `count` steps from `first`

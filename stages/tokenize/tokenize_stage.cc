@@ -232,10 +232,26 @@ Result<StageOutcome> RunTokenize(const CommonOptions& common, const Json& recipe
   manifest["zero_state_tokens"] = zero_tokens;
   manifest["counts"] = {{"episodes", trajectories}, {"steps", transitions}, {"failed", 0}};
   LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage, manifest));
+  // The worst dimension is named: a large error there usually means a dimension left out of the
+  // normalisation mask (raw values, as OpenVLA and LaST0 tokenize them) lies outside [-1, 1] and
+  // is clipped by the tokenizer.
   double worst = 0;
-  for (const auto& e : errors) worst = std::max(worst, e.max_abs);
+  int worst_dim = 0;
+  for (int c = 0; c < sd; ++c) {
+    if (errors[c].max_abs > worst) {
+      worst = errors[c].max_abs;
+      worst_dim = c;
+    }
+  }
+  std::string worst_what = " (normalised units)";
+  if (sd > 0) {
+    worst_what = " in '" + state_names[worst_dim] + "' (normalised units" +
+                 (state_mask[worst_dim] ? std::string(")")
+                                        : std::string("; not normalised by the mask, values outside "
+                                                      "[-1, 1] are clipped)"));
+  }
   p2.Finish(std::to_string(trajectories) + " episodes; state token round-trip max abs error " +
-            std::to_string(worst) + " (normalised units)");
+            std::to_string(worst) + worst_what);
   return StageOutcome{false, trajectories, 0};
 }
 
