@@ -78,12 +78,15 @@ Json Identity(int modality, const EncodeOptions& o, const std::string& sha) {
   return id;
 }
 
-// A frame to compute: its input, then its result.
+// A frame to compute: where its input is, then its result. The input is decoded and
+// preprocessed (or grouped) only inside its batch, so memory holds at most the batches in flight
+// of preprocessed frames, not every frame of the episodes in flight (a 300-step LIBERO episode is
+// 130 MB of 384 x 384 images per camera).
 struct FrameWork {
   int64_t step = 0;
   std::string camera, input_sha256;
-  encode::Rgb8 image;          // visual: S x S RGB after resize and pad (normalised per batch)
-  encode::Groups groups;       // geometric
+  const std::string* rgb = nullptr;             // visual: the encoded frame (in Prepared::episode)
+  const pb::pointcloud::Frame* cloud = nullptr;  // geometric (in Prepared::clouds)
   std::string latent, tokens;  // results: float32 chunks x D; float16 T x D
   int32_t num_tokens = 0;
 };
@@ -115,9 +118,12 @@ struct Counter {
 
 struct Prepared {
   Status fatal;
-  std::string id, error;
+  std::string id, error;  // error: set by Prepare, or by a batch (under Batcher::mu_)
   ModalityWork work[2];
   Counter remaining;  // frames not yet computed (batches decrement it)
+  // The inputs FrameWork points into, alive until the episode is written.
+  std::shared_ptr<const Episode> episode;
+  std::shared_ptr<const pb::pointcloud::EpisodeClouds> clouds;
 };
 
 
@@ -159,11 +165,14 @@ std::string Context(const Encoder& e, const std::string& id, int64_t step,
 Prepared Prepare(Item&& it, const EncodeOptions& opts, const std::vector<Encoder*>& enc,
                  const std::string& dir) {
   Prepared p;
-  Result<Episode> ep = ParseEpisode(it.record, it.where);
-  if (!ep.ok()) {
-    p.error = ep.status().message();
+  Result<Episode> parsed = ParseEpisode(it.record, it.where);
+  if (!parsed.ok()) {
+    p.error = parsed.status().message();
     return p;
   }
+  auto episode = std::make_shared<const Episode>(std::move(parsed).value());
+  p.episode = episode;
+  const Episode* ep = episode.get();
   p.id = ep->id;
   auto fail = [&](const Status& s) {
     p.error = s.message();
@@ -225,25 +234,18 @@ Prepared Prepare(Item&& it, const EncodeOptions& opts, const std::vector<Encoder
             ++w.reused;
             continue;
           }
-          const std::string where = Context(*e, ep->id, step, c->name);
-          Result<cv::Mat> m = DecodeImage(bytes, cv::IMREAD_COLOR | cv::IMREAD_IGNORE_ORIENTATION);
-          if (!m.ok()) return fail(m.status().WithContext(where));
-          Result<encode::Rgb8> rgb = encode::RgbFromDecoded(*m);
-          if (!rgb.ok()) return fail(rgb.status().WithContext(where));
           FrameWork f;
           f.step = step;
           f.camera = c->name;
           f.input_sha256 = sha;
-          f.image = encode::ResizeAndPad(*rgb, v.preprocess);
-          if (f.image.data.empty()) {
-            return fail(InvalidData(where + ": cannot resize a " + std::to_string(rgb->width) +
-                                    "x" + std::to_string(rgb->height) + " image"));
-          }
+          f.rgb = &bytes;
           w.to_compute.push_back(std::move(f));
         }
       }
     } else {
-      pb::pointcloud::EpisodeClouds clouds;
+      auto owned = std::make_shared<pb::pointcloud::EpisodeClouds>();
+      p.clouds = owned;
+      pb::pointcloud::EpisodeClouds& clouds = *owned;
       if (!clouds.ParseFromString(it.clouds)) {
         return fail(DataLoss("episode " + ep->id + ": pointcloud record " +
                              std::to_string(it.ordinal) + " does not parse"));
@@ -287,16 +289,11 @@ Prepared Prepare(Item&& it, const EncodeOptions& opts, const std::vector<Encoder
           ++w.reused;
           continue;
         }
-        Result<encode::Groups> g = encode::GroupCloud(
-            reinterpret_cast<const float*>(f.xyz().data()),
-            reinterpret_cast<const uint8_t*>(f.rgb().data()),
-            reinterpret_cast<const uint8_t*>(f.mask().data()), n, opts.geometric.group);
-        if (!g.ok()) return fail(g.status().WithContext(where));
         FrameWork fw;
         fw.step = step;
         fw.camera = "cloud";
         fw.input_sha256 = sha;
-        fw.groups = std::move(g).value();
+        fw.cloud = &f;
         w.to_compute.push_back(std::move(fw));
       }
     }
@@ -406,27 +403,84 @@ class Batcher {
     return Status::Ok();
   }
 
-  Status RunBatch(int m, std::vector<Pending>& batch) {
+  // Marks the frame's episode failed (the first error wins); its other frames are still
+  // computed, and their results dropped when the episode is written.
+  void FailEpisode(Prepared& p, const Status& s) {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (p.error.empty()) p.error = s.message();
+  }
+
+  // Decodes, resizes and pads an image (visual) or groups a cloud (geometric) of the batch.
+  Status PreprocessVisual(const Pending& f, encode::Rgb8* out) const {
+    const Encoder& e = *enc_[kVisual];
+    const std::string where = Context(e, f.episode->id, f.frame->step, f.frame->camera);
+    Result<cv::Mat> m = DecodeImage(*f.frame->rgb, cv::IMREAD_COLOR | cv::IMREAD_IGNORE_ORIENTATION);
+    if (!m.ok()) return m.status().WithContext(where);
+    Result<encode::Rgb8> rgb = encode::RgbFromDecoded(*m);
+    if (!rgb.ok()) return rgb.status().WithContext(where);
+    *out = encode::ResizeAndPad(*rgb, opts_.visual.preprocess);
+    if (out->data.empty()) {
+      return InvalidData(where + ": cannot resize a " + std::to_string(rgb->width) + "x" +
+                         std::to_string(rgb->height) + " image");
+    }
+    return Status::Ok();
+  }
+  Status PreprocessCloud(const Pending& f, encode::Groups* out) const {
+    const Encoder& e = *enc_[kGeometric];
+    const pb::pointcloud::Frame& c = *f.frame->cloud;
+    Result<encode::Groups> g = encode::GroupCloud(
+        reinterpret_cast<const float*>(c.xyz().data()),
+        reinterpret_cast<const uint8_t*>(c.rgb().data()),
+        reinterpret_cast<const uint8_t*>(c.mask().data()), c.num_points(), opts_.geometric.group);
+    if (!g.ok()) return g.status().WithContext(Context(e, f.episode->id, f.frame->step, "cloud"));
+    *out = std::move(g).value();
+    return Status::Ok();
+  }
+
+  Status RunBatch(int m, std::vector<Pending>& all) {
     const Encoder& e = *enc_[m];
+    // Preprocess inside the batch; a frame that fails fails its episode and leaves the batch
+    // (results do not depend on the batch's composition, see above).
+    std::vector<Pending> batch;
+    std::vector<encode::Rgb8> images;
+    std::vector<encode::Groups> groups;
+    for (Pending& f : all) {
+      Status st;
+      if (m == kVisual) {
+        encode::Rgb8 img;
+        st = PreprocessVisual(f, &img);
+        if (st.ok()) images.push_back(std::move(img));
+      } else {
+        encode::Groups g;
+        st = PreprocessCloud(f, &g);
+        if (st.ok()) groups.push_back(std::move(g));
+      }
+      if (st.ok()) {
+        batch.push_back(f);
+      } else {
+        FailEpisode(*f.episode, st);
+        --f.episode->remaining.value;
+      }
+    }
     const int64_t b = static_cast<int64_t>(batch.size());
+    if (b == 0) return Status::Ok();
     std::vector<torch::Tensor> inputs;
     if (m == kVisual) {
       const encode::PreprocessOptions& p = opts_.visual.preprocess;
       torch::Tensor x = torch::empty({b, 3, p.image_size, p.image_size}, torch::kFloat);
       const int64_t per = 3LL * p.image_size * p.image_size;
       for (int64_t i = 0; i < b; ++i) {
-        LASTCOT_RETURN_IF_ERROR(
-            encode::Normalize(batch[i].frame->image, p, x.data_ptr<float>() + i * per));
-        batch[i].frame->image = encode::Rgb8();
+        LASTCOT_RETURN_IF_ERROR(encode::Normalize(images[i], p, x.data_ptr<float>() + i * per));
+        images[i] = encode::Rgb8();
       }
       inputs.push_back(std::move(x));
     } else {
-      const encode::Groups& g0 = batch[0].frame->groups;
+      const encode::Groups& g0 = groups[0];
       torch::Tensor feat =
           torch::empty({b, g0.num_group, g0.group_size, g0.channels}, torch::kFloat);
       torch::Tensor ctr = torch::empty({b, g0.num_group, 3}, torch::kFloat);
       for (int64_t i = 0; i < b; ++i) {
-        encode::Groups& g = batch[i].frame->groups;
+        encode::Groups& g = groups[i];
         std::copy(g.features.begin(), g.features.end(),
                   feat.data_ptr<float>() + i * static_cast<int64_t>(g.features.size()));
         std::copy(g.centers.begin(), g.centers.end(),
@@ -484,6 +538,8 @@ class Batcher {
 
   Status WriteEpisode(Prepared& p) {
     Json line = {{"id", p.id}};
+    // A batch that set p.error did so before its (atomic) decrement of p.remaining, which
+    // WriteDone saw reach 0: the write is visible here.
     if (!p.error.empty()) {
       ++failed;
       LogWarn("encode: episode failed, skipped: " + p.error);
