@@ -52,6 +52,38 @@ Result<std::vector<double>> IntegersFromRaw(hid_t native, const std::vector<char
 }
 
 
+
+// Every value must be one of the enum's members: an unknown value (a bool enum holding 2, a
+// label table from another version) is not silently taken as a number.
+Status CheckEnumMembers(hid_t native, const std::vector<double>& values) {
+  const int n = H5Tget_nmembers(native);
+  if (n <= 0) return InvalidData("enum type without members");
+  const size_t size = H5Tget_size(native);
+  std::vector<char> raw(size);
+  std::vector<double> members;
+  std::string names;
+  for (int i = 0; i < n; ++i) {
+    if (H5Tget_member_value(native, static_cast<unsigned>(i), raw.data()) < 0) {
+      return DataLoss("cannot read enum member " + std::to_string(i));
+    }
+    LASTCOT_ASSIGN_OR_RETURN(std::vector<double> v, IntegersFromRaw(native, raw, 1));
+    members.push_back(v[0]);
+    char* name = H5Tget_member_name(native, static_cast<unsigned>(i));
+    if (i < 8) {
+      names += (names.empty() ? "" : ", ") + std::string(name ? name : "?") + " = " +
+               std::to_string(static_cast<int64_t>(v[0]));
+    }
+    H5free_memory(name);
+  }
+  for (size_t i = 0; i < values.size(); ++i) {
+    if (std::find(members.begin(), members.end(), values[i]) == members.end()) {
+      return InvalidData("element " + std::to_string(i) + " has the unknown enum value " +
+                         std::to_string(static_cast<int64_t>(values[i])) + " (members: " + names +
+                         (n > 8 ? ", ..." : "") + ")");
+    }
+  }
+  return Status::Ok();
+}
 }  // namespace
 
 void* AllocateReadBuffer(size_t bytes) {
@@ -166,8 +198,10 @@ Result<Array> ReadNumeric(const H5::Group& loc, const std::string& key) {
       Result<std::vector<double>> v =
           st < 0 ? Result<std::vector<double>>(DataLoss("cannot read enum values"))
                  : IntegersFromRaw(native, raw, count);
+      Status members = v.ok() ? CheckEnumMembers(native, *v) : Status::Ok();
       H5Tclose(native);
       if (!v.ok()) return v.status().WithContext(key);
+      if (!members.ok()) return members.WithContext(key);
       a.values = std::move(v).value();
     } else {
       return InvalidData(key + ": has HDF5 type class " + ClassName(cls) + ", expected numbers");
@@ -284,8 +318,10 @@ Result<std::optional<double>> NumberAttr(const H5::H5Object& obj, const std::str
       Result<std::vector<double>> v =
           st < 0 ? Result<std::vector<double>>(DataLoss("cannot read"))
                  : IntegersFromRaw(native, raw, 1);
+      Status members = v.ok() ? CheckEnumMembers(native, *v) : Status::Ok();
       H5Tclose(native);
       if (!v.ok()) return v.status().WithContext("@" + name);
+      if (!members.ok()) return members.WithContext("@" + name);
       return std::optional<double>((*v)[0]);
     }
     return InvalidData("@" + name + ": has HDF5 type class " + ClassName(cls) +

@@ -438,6 +438,24 @@ TEST(SyntheticBadTeleopTest, BadEpisodesFailNamingFileEpisodeAndDatasetOthersCon
   EXPECT_NE(m5.find("episode_5.hdf5"), std::string::npos) << m5;
 }
 
+TEST(SyntheticBadTeleopTest, UnknownEnumValueIsAnErrorNamingTheDataset) {
+  const fs::path file = TempDir("bad_enum") / "e.hdf5";
+  {
+    H5::H5File f(file.string(), H5F_ACC_TRUNC);
+    WriteNumbers(f, "q", {3}, {0, 1, 2});
+    WriteBools(f, "grip", {3}, {1, 2, 0});  // 2 is no member of h5py's bool enum
+  }
+  Result<std::vector<Episode>> eps = ReadAll(
+      file.string(), {{"state", {"q"}}, {"gripper_open", {{"key", "grip"}, {"threshold", 0.5},
+                                                          {"open_above", true}}}});
+  ASSERT_FALSE(eps.ok());
+  EXPECT_NE(eps.status().ToString().find(
+                "e.hdf5: episode e: grip: element 1 has the unknown enum value 2 (members: "
+                "FALSE = 0, TRUE = 1)"),
+            std::string::npos)
+      << eps.status().ToString();
+}
+
 TEST(SyntheticBadTeleopTest, UndecodableEncodedFrameNamesStep) {
   const fs::path file = TempDir("bad_jpeg") / "e.hdf5";
   {
