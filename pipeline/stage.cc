@@ -149,6 +149,7 @@ int ExitCodeFor(const Result<StageOutcome>& r) {
     LogError(r.status().ToString());
     return kExitFatal;
   }
+  if (r->gate_failed) return kExitGateFailed;
   return r->failed > 0 ? kExitEpisodesFailed : kExitOk;
 }
 

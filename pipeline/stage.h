@@ -35,6 +35,7 @@ namespace lastcot {
 inline constexpr int kExitOk = 0;
 inline constexpr int kExitEpisodesFailed = 1;  // ran to the end; some episodes failed (listed)
 inline constexpr int kExitFatal = 2;           // could not run (bad options, unreadable input)
+inline constexpr int kExitGateFailed = 3;      // lastcot-validate's quality gate failed
 
 struct CommonOptions {
   std::string workspace;              // --workspace DIR (required)
@@ -59,6 +60,7 @@ struct StageOutcome {
   bool skipped = false;     // up to date, nothing done
   int64_t processed = 0;    // episodes (or samples) done
   int64_t failed = 0;       // episodes failed (this run or, when skipped, the recorded run)
+  bool gate_failed = false; // validate: the quality gate failed (this run or the recorded one)
 };
 
 // Fingerprint of a stage run: sha256 over stage, tool version, options and upstream manifests.

@@ -1,7 +1,8 @@
 // lastcot-run RECIPE --workspace DIR [--input PATH]: runs the recipe's stages in order, skipping
 // each stage whose outputs are up to date for its inputs and options. Changing only the keyframe
 // policy or stride re-runs keyframes and assemble; nothing else.
-// Exit status: 0 ok, 1 finished but some episodes failed, 2 fatal.
+// Exit status: 0 ok, 1 finished but some episodes failed, 2 fatal, 3 the validation gate failed
+// (recipes with a validate: section; the stages after validate do not run).
 #include <CLI/CLI.hpp>
 
 #include <algorithm>
@@ -17,6 +18,9 @@
 #endif
 #if defined(LASTCOT_HAVE_ENCODE)
 #include "stages/encode/encode_stage.h"
+#endif
+#if defined(LASTCOT_HAVE_VALIDATE)
+#include "stages/validate/validate_stage.h"
 #endif
 
 int main(int argc, char** argv) {
@@ -51,6 +55,18 @@ int main(int argc, char** argv) {
   all.insert(all.begin() + 2, "pointcloud");
   if (recipe->contains("pointcloud")) stages = all;
 #endif
+#if defined(LASTCOT_HAVE_VALIDATE)
+  // After keyframes (it checks their count and spacing), before anything spends compute on the
+  // data; only for recipes with a validate: section.
+  {
+    auto pos = std::find(all.begin(), all.end(), "keyframes") + 1;
+    all.insert(pos, "validate");
+    if (recipe->contains("validate")) {
+      auto spos = std::find(stages.begin(), stages.end(), "keyframes") + 1;
+      stages.insert(spos, "validate");
+    }
+  }
+#endif
 #if defined(LASTCOT_HAVE_ENCODE)
   // After pointcloud (geometric latents read its clouds), before tokenize and assemble.
   {
@@ -83,6 +99,9 @@ int main(int argc, char** argv) {
 #if defined(LASTCOT_HAVE_ENCODE)
                              : s == "encode"     ? RunEncode(common, *recipe)
 #endif
+#if defined(LASTCOT_HAVE_VALIDATE)
+                             : s == "validate"   ? RunValidate(common, *recipe)
+#endif
                                                 : RunAssemble(common, *recipe);
     if (!r.ok()) {
       LogError("stage " + s + ": " + r.status().ToString());
@@ -90,6 +109,11 @@ int main(int argc, char** argv) {
     }
     r->skipped ? ++skipped : ++ran;
     failed = std::max(failed, r->failed);
+    if (r->gate_failed) {
+      LogError("lastcot-run: the validation gate failed (DIR/validate/report.html); the later "
+               "stages did not run");
+      return kExitGateFailed;
+    }
   }
   LogInfo("lastcot-run: " + std::to_string(ran) + " stage(s) ran, " + std::to_string(skipped) +
           " up to date; " + std::to_string(failed) + " episode(s) failed");

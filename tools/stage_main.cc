@@ -4,7 +4,9 @@
 //   lastcot-tokenize  --workspace DIR
 //   lastcot-assemble  --workspace DIR
 //   lastcot-pointcloud --workspace DIR [--set pointcloud.num_points=2048]
-// Exit status: 0 ok, 1 finished but some episodes failed (see the stage manifest), 2 fatal.
+//   lastcot-validate  --workspace DIR [--set validate.gate.max_errors=0]
+// Exit status: 0 ok, 1 finished but some episodes failed (see the stage manifest), 2 fatal,
+// 3 the validation gate failed.
 #include <CLI/CLI.hpp>
 
 #include "pipeline/log.h"
@@ -34,6 +36,10 @@
 #include "stages/encode/encode_stage.h"
 #define STAGE_NAME "encode"
 #define STAGE_HELP "frozen-encoder latents (SigLIP + Janus aligner, Uni3D) of the selected frames"
+#elif defined(LASTCOT_STAGE_validate)
+#include "stages/validate/validate_stage.h"
+#define STAGE_NAME "validate"
+#define STAGE_HELP "data-quality checks, quarantine and an HTML report (exit 3: the gate failed)"
 #endif
 
 int main(int argc, char** argv) {
@@ -70,5 +76,7 @@ int main(int argc, char** argv) {
   return lastcot::ExitCodeFor(lastcot::RunPointcloud(common, *recipe));
 #elif defined(LASTCOT_STAGE_encode)
   return lastcot::ExitCodeFor(lastcot::RunEncode(common, *recipe));
+#elif defined(LASTCOT_STAGE_validate)
+  return lastcot::ExitCodeFor(lastcot::RunValidate(common, *recipe));
 #endif
 }

@@ -125,6 +125,7 @@ struct Item {
   int64_t ordinal = 0;
   std::string episode_record, where, tokens_record;
   std::string clouds;  // the pointcloud stage's record (LaST0 export with clouds)
+  bool quarantined = false;  // validate: error findings, validate.quarantine on
   Json keyframes;
   Json latents;  // the episode's line of DIR/encode/latents.jsonl (latent modalities only)
 };
@@ -166,6 +167,7 @@ struct Built {
   std::vector<double> action_rows;  // every row of every action chunk, for sample statistics
   uint64_t bytes = 0;
   int64_t num_samples = 0;  // whichever writers run
+  bool quarantined = false;
   std::optional<Last0EpisodeOut> last0;  // the LaST0 export's part (writers: last0)
 };
 
@@ -192,6 +194,10 @@ Built BuildEpisode(const Item& it, const AssembleOptions& opt, int horizon,
   }
   const Episode& ep = *parsed;
   b.id = ep.id;
+  if (it.quarantined) {
+    b.quarantined = true;
+    return b;
+  }
   auto fail = [&](Status s) {
     b.status = std::move(s).WithContext("episode " + ep.id);
     b.samples.clear();
@@ -474,6 +480,15 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
     }
     if (last0_clouds) upstream.push_back("pointcloud");
   }
+  // Quarantine: the episodes the validate stage found errors in, when its recipe says so.
+  std::map<int64_t, Json> quarantined;  // ordinal -> {episode, reasons}
+  if (Result<Json> vm = LoadStageManifest(common.workspace, "validate");
+      vm.ok() && (*vm)["options"]["validate"].value("quarantine", false)) {
+    upstream.push_back("validate");
+    LASTCOT_ASSIGN_OR_RETURN(Json q, LoadJsonFile(StageDir(common.workspace, "validate") +
+                                                  "/quarantine.json"));
+    for (const Json& e : q["episodes"]) quarantined[e["ordinal"].get<int64_t>()] = e;
+  }
   LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, upstream));
   if (start.skipped) return *start.skipped;
   const std::string& dir = start.dir;
@@ -626,7 +641,7 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
   }
 
   Progress progress(stage, "episodes", episodes.num_episodes());
-  int64_t ok = 0, failed = 0, total_samples = 0, ordinal = 0;
+  int64_t ok = 0, failed = 0, total_samples = 0, ordinal = 0, num_quarantined = 0;
   Json failed_preview = Json::array();
   const int threads = common.ResolvedThreads();
   Status run = RunOrdered<Item, Built>(
@@ -636,6 +651,7 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
         if (!more) return false;
         it->where = episodes.where();
         it->ordinal = ordinal++;
+        it->quarantined = quarantined.count(it->ordinal) > 0;
         LASTCOT_ASSIGN_OR_RETURN(it->keyframes, kf_in.Next());
         LASTCOT_ASSIGN_OR_RETURN(bool tok_more, tokens_in.Next(&it->tokens_record));
         if (!tok_more) return Internal("tokenize output has fewer episodes than ingest; re-run lastcot-tokenize");
@@ -657,6 +673,10 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
       },
       [&](Built&& b) -> Status {
         progress.Add();
+        if (b.quarantined) {
+          ++num_quarantined;
+          return Status::Ok();
+        }
         if (!b.status.ok()) {
           ++failed;
           LogWarn("assemble: episode failed, skipped: " + b.status.message());
@@ -799,7 +819,11 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
   manifest["statistics"] = statistics;
   manifest["tokenizer"] = tok_manifest["options"];
   manifest["keyframes"] = kf_manifest["options"];
-  manifest["counts"] = {{"episodes", ok}, {"failed", failed}, {"samples", total_samples}, {"shards", shards.size()}};
+  manifest["counts"] = {{"episodes", ok}, {"failed", failed}, {"samples", total_samples},
+                        {"shards", shards.size()}, {"quarantined", num_quarantined}};
+  Json qlist = Json::array();
+  for (const auto& [o, e] : quarantined) qlist.push_back(e);
+  manifest["quarantined"] = qlist;  // excluded by validate.quarantine, with the reasons
   manifest["failed_preview"] = failed_preview;
   LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage, manifest));
   progress.Finish(std::to_string(total_samples) + " samples in " + std::to_string(shards.size()) +

@@ -24,6 +24,9 @@
 // latent of a black image / zero cloud (padded_latents: encoder). float32 by option.
 // The CoT sequence is, for k in 0..H-1, for m in manifest["schema"]["modality_order"]: z_m[k].
 //
+// Episodes the validate stage found errors in are left out when its recipe has
+// `validate.quarantine: true`; the manifest lists them with the reasons (counts.quarantined).
+//
 // With `writers: [..., last0]` the same samples are also written in the layout LaST0's own
 // training code reads, under DIR/assemble/last0/ (formats/last0/last0_export.h).
 #pragma once

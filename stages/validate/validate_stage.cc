@@ -1,0 +1,560 @@
+#include "stages/validate/validate_stage.h"
+
+#include <algorithm>
+#include <cmath>
+#include <map>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <regex>
+#include <set>
+
+#include "pipeline/episode_io.h"
+#include "pipeline/files.h"
+#include "pipeline/frames.h"
+#include "pipeline/image.h"
+#include "pipeline/ingested.h"
+#include "pipeline/log.h"
+#include "pipeline/ordered_pipeline.h"
+#include "pipeline/statistics.h"
+#include "stages/validate/checks.h"
+#include "stages/validate/diagnostics.h"
+#include "stages/validate/report_html.h"
+
+namespace lastcot {
+namespace {
+
+constexpr int kHistogramBins = 30;
+constexpr int kThumbnailWidth = 96;
+constexpr int kMaxWorst = 10;  // worst findings listed per check
+
+std::string Base64(const std::string& in) {
+  static const char* kTable = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+  std::string out;
+  out.reserve((in.size() + 2) / 3 * 4);
+  size_t i = 0;
+  for (; i + 2 < in.size(); i += 3) {
+    const uint32_t v = (uint8_t(in[i]) << 16) | (uint8_t(in[i + 1]) << 8) | uint8_t(in[i + 2]);
+    for (int s : {18, 12, 6, 0}) out.push_back(kTable[(v >> s) & 63]);
+  }
+  if (i < in.size()) {
+    uint32_t v = uint8_t(in[i]) << 16;
+    if (i + 1 < in.size()) v |= uint8_t(in[i + 1]) << 8;
+    out.push_back(kTable[(v >> 18) & 63]);
+    out.push_back(kTable[(v >> 12) & 63]);
+    out.push_back(i + 1 < in.size() ? kTable[(v >> 6) & 63] : '=');
+    out.push_back('=');
+  }
+  return out;
+}
+
+Json FindingJson(const Finding& f, const std::string& id, int64_t ordinal) {
+  return {{"episode", id},
+          {"ordinal", ordinal},
+          {"check", f.check},
+          {"severity", SeverityName(f.severity)},
+          {"step", f.step},
+          {"camera", f.camera},
+          {"value", std::isfinite(f.value) ? Json(f.value) : Json(nullptr)},
+          {"message", f.message}};
+}
+
+// An ingest error message names its step ("... step 4: ..."): the finding's step.
+int64_t StepInMessage(const std::string& m) {
+  static const std::regex kStep("step ([0-9]+)");
+  std::smatch match;
+  return std::regex_search(m, match, kStep) ? std::stoll(match[1]) : -1;
+}
+
+struct Item {
+  int64_t ordinal = 0;
+  std::string record, where;
+  Json keyframes;
+};
+
+struct Checked {
+  Status status;  // fatal (the workspace is inconsistent)
+  std::string id, instruction, hash;
+  int64_t ordinal = 0, steps = 0;
+  double rate_hz = 0;
+  std::vector<Finding> findings;
+  std::vector<double> state, action;  // row-major values, for statistics and diagnostics
+  int64_t state_dims = 0, action_dims = 0;
+  std::vector<int64_t> keyframes;
+  std::optional<Json> section;  // the report's episode section (traces, thumbnails)
+};
+
+std::vector<int64_t> KeyframeSteps(const Json& kf) {
+  std::vector<int64_t> out;
+  if (!kf.is_object() || !kf.contains("keyframes")) return out;
+  for (const Json& k : kf["keyframes"]) {
+    if (k.is_object() && k.contains("index")) out.push_back(k["index"].get<int64_t>());
+  }
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+// Downsampled per-dimension traces for the report.
+Json Traces(const NamedMatrix& m, const std::vector<int64_t>& rows) {
+  Json values = Json::array();
+  for (int64_t c = 0; c < m.cols(); ++c) {
+    Json v = Json::array();
+    for (int64_t r : rows) v.push_back(m.at(r, c));
+    values.push_back(v);
+  }
+  return {{"names", m.names}, {"values", values}};
+}
+
+Json Section(const Episode& ep, int64_t ordinal, const std::vector<Finding>& findings,
+             const std::vector<int64_t>& keyframes, const ValidateOptions& o) {
+  const int64_t n = ep.num_steps();
+  std::vector<int64_t> rows;
+  const int64_t every = std::max<int64_t>(1, (n + o.trace_points - 1) / o.trace_points);
+  for (int64_t t = 0; t < n; t += every) rows.push_back(t);
+  Json s;
+  s["id"] = ep.id;
+  s["ordinal"] = ordinal;
+  s["steps"] = n;
+  s["instruction"] = ep.instruction;
+  int64_t errors = 0, warnings = 0;
+  Json fl = Json::array();
+  for (const Finding& f : findings) {
+    errors += f.severity == Severity::kError;
+    warnings += f.severity == Severity::kWarning;
+    if (fl.size() < 50) {
+      fl.push_back({{"check", f.check}, {"severity", SeverityName(f.severity)}, {"step", f.step},
+                    {"message", f.message}});
+    }
+  }
+  s["errors"] = errors;
+  s["warnings"] = warnings;
+  s["findings"] = fl;
+  Json tr;
+  tr["steps"] = rows;
+  tr["state"] = Traces(ep.state, rows);
+  if (!ep.action.empty()) tr["action"] = Traces(ep.action, rows);
+  if (!ep.gripper_open.empty()) {
+    Json g = Json::array();
+    for (int64_t r : rows) g.push_back(ep.gripper_open[r]);
+    tr["gripper_open"] = g;
+  }
+  s["traces"] = tr;
+  s["keyframes"] = keyframes;
+  // Thumbnails of the keyframes (else the first, middle and last frame) of the first camera.
+  Json thumbs = Json::array();
+  const CameraStream* cam = nullptr;
+  for (const CameraStream& c : ep.cameras) {
+    if (!c.rgb.empty()) {
+      cam = &c;
+      break;
+    }
+  }
+  if (cam != nullptr) {
+    std::vector<int64_t> steps = keyframes;
+    if (steps.empty()) steps = {0, n / 2, n - 1};
+    std::set<int64_t> unique(steps.begin(), steps.end());
+    int shown = 0;
+    for (int64_t t : unique) {
+      if (t < 0 || t >= static_cast<int64_t>(cam->rgb.size()) || shown >= 8) continue;
+      Result<cv::Mat> img = DecodeImage(cam->rgb[t], cv::IMREAD_COLOR);
+      if (!img.ok()) continue;
+      cv::Mat small;
+      const double scale = static_cast<double>(kThumbnailWidth) / std::max(img->cols, 1);
+      cv::resize(*img, small, cv::Size(), std::min(scale, 1.0), std::min(scale, 1.0),
+                 cv::INTER_AREA);
+      std::vector<uchar> jpg;
+      if (!cv::imencode(".jpg", small, jpg, {cv::IMWRITE_JPEG_QUALITY, 80})) continue;
+      thumbs.push_back({{"step", t},
+                        {"camera", cam->name},
+                        {"data_uri", "data:image/jpeg;base64," +
+                                         Base64(std::string(jpg.begin(), jpg.end()))}});
+      ++shown;
+    }
+  }
+  s["thumbnails"] = thumbs;
+  return s;
+}
+
+Checked CheckOne(Item&& it, const ValidateOptions& o, bool keyframe_policy) {
+  Checked c;
+  c.ordinal = it.ordinal;
+  Result<Episode> parsed = ParseEpisode(it.record, it.where);
+  if (!parsed.ok()) {
+    c.status = parsed.status();
+    return c;
+  }
+  const Episode& ep = *parsed;
+  c.id = ep.id;
+  c.instruction = ep.instruction;
+  c.steps = ep.num_steps();
+  c.rate_hz = ep.control_rate_hz;
+  if (!it.keyframes.is_null() && it.keyframes.value("id", std::string()) != ep.id) {
+    c.status = Internal("keyframes.jsonl is out of step with the ingest output (found '" +
+                        it.keyframes.value("id", std::string()) + "' for '" + ep.id +
+                        "'); re-run lastcot-keyframes");
+    return c;
+  }
+  c.findings = CheckEpisode(ep, keyframe_policy ? it.keyframes : Json(), o);
+  c.hash = ContentHash(ep);
+  c.state = ep.state.values;
+  c.state_dims = ep.state.cols();
+  c.action = ep.action.values;
+  c.action_dims = ep.action.cols();
+  c.keyframes = KeyframeSteps(it.keyframes);
+  const bool notable = std::any_of(c.findings.begin(), c.findings.end(), [](const Finding& f) {
+    return f.severity != Severity::kInfo;
+  });
+  if (notable || it.ordinal < o.report_episodes) {
+    c.section = Section(ep, it.ordinal, c.findings, c.keyframes, o);
+  }
+  return c;
+}
+
+// Per check: counts and the worst findings (highest value first for numeric checks; else the
+// first ones in episode order).
+struct CheckSummary {
+  int64_t findings = 0;
+  std::set<int64_t> episodes;
+  std::vector<Json> worst;
+};
+
+}  // namespace
+
+Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe) {
+  const std::string stage = "validate";
+  LASTCOT_ASSIGN_OR_RETURN(ValidateOptions opts,
+                           ValidateOptions::FromJson(recipe.value(stage, Json::object())));
+  DiagnosticsOptions dopts;
+  if (recipe.contains(stage) && recipe[stage].contains("diagnostics")) {
+    LASTCOT_ASSIGN_OR_RETURN(dopts, DiagnosticsOptions::FromJson(recipe[stage]["diagnostics"]));
+  }
+  const std::string dataset_name = recipe.value("name", std::string("dataset"));
+  const Json options = {{"validate", opts.ToJson()}, {"diagnostics", dopts.ToJson()},
+                        {"name", dataset_name}};
+  Result<Json> kf_manifest = LoadStageManifest(common.workspace, "keyframes");
+  const bool have_keyframes = kf_manifest.ok();
+  // A stride policy has no keyframes to count or space: its lines are not checked for them.
+  const bool keyframe_policy =
+      have_keyframes && (*kf_manifest)["options"].value("policy", std::string()) != "stride";
+  std::vector<std::string> upstream = {"ingest"};
+  if (have_keyframes) upstream.push_back("keyframes");
+  LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, upstream));
+  if (start.skipped) {
+    // The recorded run's gate decides again: a failing dataset keeps failing until it changes.
+    Result<Json> m = LoadStageManifest(common.workspace, stage);
+    if (m.ok()) start.skipped->gate_failed = !(*m)["gate"].value("passed", true);
+    return *start.skipped;
+  }
+  const std::string& dir = start.dir;
+
+  LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes, IngestedEpisodes::Open(common.workspace, false));
+  const Json& schema = episodes.manifest()["schema"];
+  const std::vector<std::string> state_names = schema["state_names"].get<std::vector<std::string>>();
+  const std::vector<std::string> action_names =
+      schema.value("action_names", std::vector<std::string>());
+  std::optional<JsonLines> kf_in;
+  if (have_keyframes) {
+    LASTCOT_ASSIGN_OR_RETURN(kf_in, JsonLines::Open(StageDir(common.workspace, "keyframes") +
+                                                        "/keyframes.jsonl",
+                                                    "lastcot-keyframes"));
+  }
+
+  LASTCOT_ASSIGN_OR_RETURN(auto findings_file, AtomicFile::Create(dir + "/findings.jsonl"));
+  std::map<std::string, CheckSummary> summary;
+  int64_t errors = 0, warnings = 0, infos = 0;
+  std::set<int64_t> episodes_with_errors;
+  Json quarantine = Json::array();
+  auto record = [&](const Finding& f, const std::string& id, int64_t ordinal,
+                    std::map<int64_t, std::vector<std::string>>* reasons) -> Status {
+    const Json j = FindingJson(f, id, ordinal);
+    LASTCOT_RETURN_IF_ERROR(findings_file->Write(j.dump() + "\n"));
+    CheckSummary& s = summary[f.check];
+    ++s.findings;
+    s.episodes.insert(ordinal);
+    if (static_cast<int>(s.worst.size()) < kMaxWorst) s.worst.push_back(j);
+    if (f.severity == Severity::kError) {
+      ++errors;
+      episodes_with_errors.insert(ordinal);
+      if (reasons) (*reasons)[ordinal].push_back(f.check + ": " + f.message);
+    } else if (f.severity == Severity::kWarning) {
+      ++warnings;
+    } else {
+      ++infos;
+    }
+    return Status::Ok();
+  };
+
+  // Episodes ingest could not read: findings too (their messages name file, episode and step).
+  int64_t read_failed = 0;
+  {
+    Result<std::string> failed = ReadFileToString(StageDir(common.workspace, "ingest") + "/failed.jsonl");
+    if (failed.ok()) {
+      size_t pos = 0;
+      while (pos < failed->size()) {
+        const size_t nl = failed->find('\n', pos);
+        const std::string line = failed->substr(pos, nl == std::string::npos ? std::string::npos : nl - pos);
+        pos = nl == std::string::npos ? failed->size() : nl + 1;
+        if (line.empty()) continue;
+        Json f = Json::parse(line, nullptr, false);
+        if (f.is_discarded()) return DataLoss("ingest/failed.jsonl: a line is not JSON");
+        ++read_failed;
+        if (!opts.checks.at("read_failed").enabled) continue;
+        Finding fd{"read_failed", opts.checks.at("read_failed").severity, -1, "", std::nan(""),
+                   f.value("error", std::string())};
+        fd.step = StepInMessage(fd.message);
+        // Not in the ingest output, so not ordinal-numbered there: -1 - i.
+        LASTCOT_RETURN_IF_ERROR(record(fd, f.value("id", std::string()), -read_failed, nullptr));
+      }
+    }
+  }
+
+  StatsAccumulator state_stats(std::max<int>(1, state_names.size()), state_names, dir);
+  StatsAccumulator action_stats(std::max<int>(1, action_names.size()), action_names, dir);
+  StrideDiagnostics diagnostics(static_cast<int>(state_names.size()), dopts);
+  std::map<std::string, std::string> hashes;  // content hash -> first episode id
+  std::map<std::string, int64_t> instructions;
+  std::vector<Json> sections;  // the worst report.episodes, kept sorted
+  auto worse = [](const Json& a, const Json& b) {
+    if (a["errors"] != b["errors"]) return a["errors"].get<int64_t>() > b["errors"].get<int64_t>();
+    if (a["warnings"] != b["warnings"]) return a["warnings"].get<int64_t>() > b["warnings"].get<int64_t>();
+    return a["ordinal"].get<int64_t>() < b["ordinal"].get<int64_t>();
+  };
+  int64_t checked = 0, total_steps = 0;
+  std::map<double, int64_t> rates;  // control rate -> episodes
+  Progress progress(stage, "episodes", episodes.num_episodes());
+  const int threads = common.ResolvedThreads();
+  int64_t ordinal = 0;
+  Status run = RunOrdered<Item, Checked>(
+      threads, 2 * threads,
+      [&](Item* it) -> Result<bool> {
+        LASTCOT_ASSIGN_OR_RETURN(bool more, episodes.NextRecord(&it->record));
+        if (!more) return false;
+        it->where = episodes.where();
+        it->ordinal = ordinal++;
+        if (kf_in) {
+          LASTCOT_ASSIGN_OR_RETURN(it->keyframes, kf_in->Next());
+        }
+        return true;
+      },
+      [&](Item&& it) -> Checked { return CheckOne(std::move(it), opts, keyframe_policy); },
+      [&](Checked&& c) -> Status {
+        progress.Add();
+        LASTCOT_RETURN_IF_ERROR(c.status);
+        ++checked;
+        total_steps += c.steps;
+        ++instructions[c.instruction];
+        ++rates[c.rate_hz];
+        if (opts.checks.at("duplicate_episode").enabled) {
+          auto [it, inserted] = hashes.emplace(c.hash, c.id);
+          if (!inserted) {
+            c.findings.push_back({"duplicate_episode", opts.checks.at("duplicate_episode").severity,
+                                  -1, "", std::nan(""),
+                                  "states and actions identical to episode " + it->second});
+          }
+        }
+        std::map<int64_t, std::vector<std::string>> reasons;
+        for (const Finding& f : c.findings) {
+          LASTCOT_RETURN_IF_ERROR(record(f, c.id, c.ordinal, &reasons));
+        }
+        if (!reasons.empty()) {
+          quarantine.push_back({{"episode", c.id}, {"ordinal", c.ordinal}, {"reasons", reasons[c.ordinal]}});
+        }
+        for (int64_t t = 0; t < c.steps; ++t) {
+          if (c.state_dims > 0) LASTCOT_RETURN_IF_ERROR(state_stats.Add(c.state.data() + t * c.state_dims));
+          if (c.action_dims > 0 && c.action_dims == static_cast<int64_t>(action_names.size())) {
+            LASTCOT_RETURN_IF_ERROR(action_stats.Add(c.action.data() + t * c.action_dims));
+          }
+        }
+        if (c.state_dims > 0) {
+          LASTCOT_RETURN_IF_ERROR(diagnostics.AddEpisode(c.state, c.steps, c.keyframes));
+        }
+        if (c.section) {
+          Json& s = *c.section;
+          // Findings added here (duplicates) count in the section too.
+          int64_t e = 0, w = 0;
+          for (const Finding& f : c.findings) {
+            e += f.severity == Severity::kError;
+            w += f.severity == Severity::kWarning;
+          }
+          s["errors"] = e;
+          s["warnings"] = w;
+          sections.insert(std::upper_bound(sections.begin(), sections.end(), s, worse), std::move(s));
+          if (static_cast<int64_t>(sections.size()) > opts.report_episodes) sections.pop_back();
+        }
+        return Status::Ok();
+      });
+  LASTCOT_RETURN_IF_ERROR(run);
+  LASTCOT_ASSIGN_OR_RETURN(FileInfo findings_info, findings_file->Commit());
+
+  // Histograms: a second pass over the light copy (no images), now that the ranges are known.
+  std::vector<DimStats> ss, as;
+  if (state_stats.rows() > 0) {
+    LASTCOT_ASSIGN_OR_RETURN(ss, state_stats.Finish());
+  }
+  if (action_stats.rows() > 0) {
+    LASTCOT_ASSIGN_OR_RETURN(as, action_stats.Finish());
+  }
+  std::vector<std::vector<int64_t>> state_hist(ss.size(), std::vector<int64_t>(kHistogramBins)),
+      action_hist(as.size(), std::vector<int64_t>(kHistogramBins));
+  auto bin = [](double v, const DimStats& d) {
+    if (!(d.max > d.min)) return 0;
+    const int b = static_cast<int>((v - d.min) / (d.max - d.min) * kHistogramBins);
+    return std::clamp(b, 0, kHistogramBins - 1);
+  };
+  // The same pass feeds the diagnostics' second pass (distances of standardised vectors, which
+  // need the dataset's mean and std first), with the same episodes and keyframes in order.
+  const bool diag_pass2 = diagnostics.WantsSecondPass() && !state_names.empty();
+  if (diag_pass2) LASTCOT_RETURN_IF_ERROR(diagnostics.StartSecondPass());
+  {
+    LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes light, IngestedEpisodes::Open(common.workspace, true));
+    std::optional<JsonLines> kf2;
+    if (have_keyframes) {
+      LASTCOT_ASSIGN_OR_RETURN(kf2, JsonLines::Open(StageDir(common.workspace, "keyframes") +
+                                                        "/keyframes.jsonl",
+                                                    "lastcot-keyframes"));
+    }
+    std::string rec;
+    while (true) {
+      LASTCOT_ASSIGN_OR_RETURN(bool more, light.NextRecord(&rec));
+      if (!more) break;
+      LASTCOT_ASSIGN_OR_RETURN(Episode ep, ParseEpisode(rec, light.where()));
+      Json kf;
+      if (kf2) {
+        LASTCOT_ASSIGN_OR_RETURN(kf, kf2->Next());
+      }
+      if (diag_pass2) {
+        LASTCOT_RETURN_IF_ERROR(diagnostics.AddEpisode(ep.state.values, ep.num_steps(), KeyframeSteps(kf)));
+      }
+      for (int64_t t = 0; t < ep.num_steps(); ++t) {
+        for (size_t c = 0; c < ss.size() && static_cast<int64_t>(c) < ep.state.cols(); ++c) {
+          ++state_hist[c][bin(ep.state.at(t, c), ss[c])];
+        }
+        for (size_t c = 0; c < as.size() && static_cast<int64_t>(c) < ep.action.cols(); ++c) {
+          ++action_hist[c][bin(ep.action.at(t, c), as[c])];
+        }
+      }
+    }
+  }
+  auto histograms = [&](const std::vector<DimStats>& st, const std::vector<std::vector<int64_t>>& h,
+                        const std::vector<std::string>& names) {
+    Json out = Json::array();
+    for (size_t c = 0; c < st.size(); ++c) {
+      Json edges = Json::array();
+      for (int b = 0; b <= kHistogramBins; ++b) {
+        edges.push_back(st[c].min + (st[c].max - st[c].min) * b / kHistogramBins);
+      }
+      out.push_back({{"name", names[c]}, {"edges", edges}, {"counts", h[c]}, {"q01", st[c].q01},
+                     {"q99", st[c].q99}, {"min", st[c].min}, {"max", st[c].max},
+                     {"mean", st[c].mean}, {"std", st[c].std}});
+    }
+    return out;
+  };
+
+  // Gate.
+  const int64_t total = checked + read_failed;
+  const double error_fraction =
+      total > 0 ? static_cast<double>(episodes_with_errors.size()) / total : 0.0;
+  std::string gate_reason;
+  if (opts.max_errors >= 0 && errors > opts.max_errors) {
+    gate_reason = std::to_string(errors) + " error findings > max_errors " + std::to_string(opts.max_errors);
+  } else if (opts.max_error_fraction >= 0 && error_fraction > opts.max_error_fraction) {
+    gate_reason = std::to_string(episodes_with_errors.size()) + " of " + std::to_string(total) +
+                  " episodes have errors (" + std::to_string(error_fraction) +
+                  " > max_error_fraction " + std::to_string(opts.max_error_fraction) + ")";
+  }
+  const bool gate_on = opts.max_errors >= 0 || opts.max_error_fraction >= 0;
+  const Json gate = {{"enabled", gate_on},
+                     {"max_errors", opts.max_errors},
+                     {"max_error_fraction", opts.max_error_fraction},
+                     {"errors", errors},
+                     {"episodes_with_errors", episodes_with_errors.size()},
+                     {"passed", gate_reason.empty()},
+                     {"reason", gate_reason.empty() ? (gate_on ? "within the limits" : "no gate set")
+                                                    : gate_reason}};
+
+  Json checks = Json::array();
+  for (const std::string& name : CheckNames()) {
+    const CheckConfig& cfg = opts.checks.at(name);
+    const CheckSummary& s = summary[name];
+    Json th = Json::object();
+    for (const auto& [k, v] : cfg.thresholds) th[k] = v;
+    checks.push_back({{"name", name},
+                      {"severity", SeverityName(cfg.severity)},
+                      {"enabled", cfg.enabled},
+                      {"description", CheckDescription(name)},
+                      {"threshold", th},
+                      {"findings", s.findings},
+                      {"episodes", s.episodes.size()},
+                      {"worst", s.worst}});
+  }
+  Json instr = Json::array();
+  for (const auto& [text, n] : instructions) instr.push_back({{"text", text}, {"episodes", n}});
+  Json cameras = Json::array();
+  for (const Json& c : schema["cameras"]) cameras.push_back(c["name"]);
+  LASTCOT_ASSIGN_OR_RETURN(Json diag, diagnostics.Finish());
+  diag["modality"] = "state";
+
+  // The rate most episodes have (0 = unknown), and every rate seen when they differ.
+  Json rate_json = 0.0;
+  if (!rates.empty()) {
+    auto most = std::max_element(rates.begin(), rates.end(),
+                                 [](const auto& a, const auto& b) { return a.second < b.second; });
+    rate_json = most->first;
+  }
+  Json report;
+  if (rates.size() > 1) {
+    Json all = Json::array();
+    for (const auto& [r, n] : rates) all.push_back({{"rate_hz", r}, {"episodes", n}});
+    report["control_rates"] = all;
+  }
+  report["title"] = "lastcot validation: " + dataset_name;
+  report["dataset"] = {{"name", dataset_name},
+                       {"episodes", checked},
+                       {"failed_to_read", read_failed},
+                       {"steps", total_steps},
+                       {"cameras", cameras},
+                       {"control_rate_hz", rate_json},
+                       {"instructions", instr}};
+  report["summary"] = {{"errors", errors},
+                       {"warnings", warnings},
+                       {"infos", infos},
+                       {"episodes_with_errors", episodes_with_errors.size()},
+                       {"quarantined", opts.quarantine ? quarantine.size() : 0}};
+  report["gate"] = gate;
+  report["checks"] = checks;
+  report["quarantine"] = {{"enabled", opts.quarantine}, {"episodes", quarantine}};
+  report["histograms"] = {{"state", histograms(ss, state_hist, state_names)},
+                          {"action", histograms(as, action_hist, action_names)}};
+  report["episodes"] = sections;
+  report["diagnostics"] = diag;
+
+  FileInfo report_info, html_info, quarantine_info;
+  LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(dir + "/report.json", DumpJson(report), &report_info));
+  LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(dir + "/report.html", RenderReportHtml(report), &html_info));
+  LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(
+      dir + "/quarantine.json",
+      DumpJson({{"enabled", opts.quarantine}, {"episodes", quarantine}}), &quarantine_info));
+
+  Json manifest;
+  manifest["fingerprint"] = start.fingerprint;
+  manifest["options"] = options;
+  manifest["outputs"] = Json::array({OutputEntry("findings.jsonl", findings_info),
+                                     OutputEntry("report.json", report_info),
+                                     OutputEntry("report.html", html_info),
+                                     OutputEntry("quarantine.json", quarantine_info)});
+  manifest["counts"] = {{"episodes", checked}, {"failed", read_failed}, {"errors", errors},
+                        {"warnings", warnings}, {"infos", infos},
+                        {"quarantined", opts.quarantine ? quarantine.size() : 0}};
+  manifest["gate"] = gate;
+  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage, manifest));
+  progress.Finish(std::to_string(checked) + " episodes, " + std::to_string(errors) + " errors, " +
+                  std::to_string(warnings) + " warnings, " + std::to_string(infos) +
+                  " infos; gate " + (gate_reason.empty() ? "passed" : "FAILED: " + gate_reason) +
+                  "; report " + dir + "/report.html");
+  StageOutcome out{false, checked, read_failed};
+  out.gate_failed = !gate_reason.empty();
+  if (out.gate_failed) LogError("validate: gate failed: " + gate_reason);
+  return out;
+}
+
+}  // namespace lastcot

@@ -1,0 +1,211 @@
+// lastcot-validate end to end: clean real data (the Bridge sample shipped in the repo, the shared
+// RLBench sample) gives no errors; synthetic teleop HDF5 episodes with one injected defect each
+// are named in findings.jsonl and the report with their episode and step; the gate's exit status;
+// quarantined episodes are left out of assembly and listed.
+#include "stages/validate/validate_stage.h"
+
+#include <gtest/gtest.h>
+
+#include <H5Cpp.h>
+
+#include <cmath>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <sys/wait.h>
+
+#include "formats/hdf5/hdf5_test_writer.h"
+#include "pipeline/files.h"
+
+namespace lastcot {
+namespace {
+
+namespace fs = std::filesystem;
+const std::string kRepo = LASTCOT_SOURCE_DIR;
+const std::string kRun = std::string(LASTCOT_BINARY_DIR) + "/tools/lastcot-run";
+const std::string kRlbench = std::string(LASTCOT_SHARED_DATA) + "/rlbench/reach_target";
+
+class ValidateE2e : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    if (!fs::exists(kRun)) GTEST_SKIP() << "lastcot-run not built";
+    tmp_ = fs::temp_directory_path() /
+           ("lastcot_validate_" + std::to_string(::getpid()) + "_" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(tmp_);
+    fs::create_directories(tmp_);
+  }
+  void TearDown() override { fs::remove_all(tmp_); }
+  int Run(const std::string& args) {
+    const std::string cmd = "cd " + kRepo + " && " + kRun + " " + args + " 2> " + (tmp_ / "log.txt").string();
+    const int rc = std::system(cmd.c_str());
+    return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
+  }
+  std::string Log() {
+    Result<std::string> s = ReadFileToString((tmp_ / "log.txt").string());
+    return s.ok() ? *s : std::string();
+  }
+  std::vector<Json> Findings(const std::string& ws) {
+    std::vector<Json> out;
+    std::ifstream in(ws + "/validate/findings.jsonl");
+    for (std::string line; std::getline(in, line);) out.push_back(Json::parse(line));
+    return out;
+  }
+  fs::path tmp_;
+};
+
+TEST_F(ValidateE2e, CleanBridgeSampleHasNoErrorsOrWarnings) {
+  const std::string ws = (tmp_ / "ws").string();
+  ASSERT_EQ(Run("configs/bridge.yaml --workspace " + ws + " --set validate.gate.max_errors=0"), 0)
+      << Log();
+  Json m = LoadJsonFile(ws + "/validate/manifest.json").value();
+  EXPECT_EQ(m["counts"]["episodes"], 25);
+  EXPECT_EQ(m["counts"]["errors"], 0) << DumpJson(Findings(ws));
+  EXPECT_EQ(m["counts"]["warnings"], 0) << DumpJson(Findings(ws));
+  EXPECT_TRUE(m["gate"]["passed"]);
+  Json report = LoadJsonFile(ws + "/validate/report.json").value();
+  EXPECT_EQ(report["dataset"]["steps"], 250);
+  EXPECT_EQ(report["histograms"]["state"].size(), 7u);
+  EXPECT_FALSE(report["diagnostics"]["rows"].empty());
+  const std::string html = ReadFileToString(ws + "/validate/report.html").value();
+  EXPECT_NE(html.find("<html"), std::string::npos);
+  EXPECT_EQ(html.find("http://"), std::string::npos);
+  EXPECT_EQ(html.find("https://"), std::string::npos);
+  // The assembled dataset is complete: the gate passed, nothing was quarantined.
+  Json a = LoadJsonFile(ws + "/assemble/manifest.json").value();
+  EXPECT_EQ(a["counts"]["episodes"], 25);
+}
+
+TEST_F(ValidateE2e, CleanRlbenchSampleHasNoErrors) {
+  if (!fs::exists(kRlbench)) GTEST_SKIP() << "RLBench sample not found at " << kRlbench;
+  const std::string ws = (tmp_ / "ws").string();
+  ASSERT_EQ(Run("configs/rlbench.yaml --workspace " + ws + " --input " + kRlbench +
+                " --set 'stages=[ingest, keyframes, validate]' --set validate.gate.max_errors=0"),
+            0)
+      << Log();
+  Json m = LoadJsonFile(ws + "/validate/manifest.json").value();
+  EXPECT_EQ(m["counts"]["errors"], 0) << DumpJson(Findings(ws));
+}
+
+// Teleop files (custom key map): x, y state at 10 Hz, delta actions, one 16x16 camera, times.
+struct Defects {
+  bool nan = false, black = false, jump = false, inconsistent = false, frozen = false;
+  bool static_state = false;
+  int variant = 0;  // changes the trajectory (distinct episodes)
+};
+
+void WriteEpisode(const fs::path& path, const Defects& d) {
+  using namespace h5test;
+  constexpr int kSteps = 30, kH = 16, kW = 16;
+  H5::H5File f(path.string(), H5F_ACC_TRUNC);
+  std::vector<double> state, action, t;
+  for (int i = 0; i < kSteps; ++i) {
+    const double x = d.static_state ? 0.1 : 0.2 * std::sin(0.1 * i + d.variant);
+    const double y = d.static_state ? 0.2 : 0.1 * std::cos(0.07 * i + d.variant);
+    state.push_back(x);
+    state.push_back(y);
+    t.push_back(0.1 * i + (d.jump && i >= 12 ? 0.6 : 0.0));
+  }
+  if (d.nan) state[2 * 17 + 1] = NAN;
+  for (int i = 0; i < kSteps; ++i) {
+    const int u = std::min(i + 1, kSteps - 1);
+    action.push_back(state[2 * u] - state[2 * i] + (d.inconsistent && i == 9 ? 0.05 : 0.0));
+    action.push_back(state[2 * u + 1] - state[2 * i + 1]);
+  }
+  WriteNumbers(f, "state", {kSteps, 2}, state);
+  WriteNumbers(f, "action", {kSteps, 2}, action);
+  WriteNumbers(f, "t", {kSteps}, t);
+  std::vector<uint8_t> px;
+  for (int i = 0; i < kSteps; ++i) {
+    const int frame = d.frozen && i == 20 ? 19 : i;
+    for (int y = 0; y < kH; ++y)
+      for (int x = 0; x < kW; ++x)
+        for (int c = 0; c < 3; ++c) {
+          const uint32_t h = (frame * 2654435761u) ^ (y * 40503u + x * 9973u + c * 7u + d.variant * 131u);
+          px.push_back(d.black && i == 5 ? 0 : static_cast<uint8_t>(40 + (h >> 7) % 170));
+        }
+  }
+  WriteBytes(f, "rgb", {kSteps, kH, kW, 3}, px);
+}
+
+TEST_F(ValidateE2e, InjectedDefectsAreNamedGatedAndQuarantined) {
+  const fs::path in = tmp_ / "in";
+  fs::create_directories(in);
+  WriteEpisode(in / "ep00_clean.hdf5", {.variant = 0});
+  WriteEpisode(in / "ep01_clean.hdf5", {.variant = 1});
+  WriteEpisode(in / "ep02_duplicate.hdf5", {.variant = 0});
+  WriteEpisode(in / "ep03_static.hdf5", {.static_state = true, .variant = 3});
+  WriteEpisode(in / "ep04_nan.hdf5", {.nan = true, .variant = 4});
+  WriteEpisode(in / "ep05_black.hdf5", {.black = true, .variant = 5});
+  WriteEpisode(in / "ep06_jump.hdf5", {.jump = true, .variant = 6});
+  WriteEpisode(in / "ep07_inconsistent.hdf5", {.inconsistent = true, .variant = 7});
+  WriteEpisode(in / "ep08_frozen.hdf5", {.frozen = true, .variant = 8});
+  const std::string recipe = (tmp_ / "defects.yaml").string();
+  {
+    std::ofstream r(recipe);
+    r << "name: defects\n"
+         "input:\n"
+         "  format: teleop\n"
+         "  path: " << in.string() << "\n"
+         "  state: [{key: state, names: [x, y]}]\n"
+         "  action: {key: action, names: [dx, dy]}\n"
+         "  cameras: {front: rgb}\n"
+         "  timestamps: {key: t}\n"
+         "  control_rate_hz: 10\n"
+         "  instruction: push the block\n"
+         "keyframes: {policy: stride, stride: 2, horizon: 2, padding: zeros}\n"
+         "tokenize: {state: {mode: bounds_q99}, action: {mode: bounds_q99}}\n"
+         "assemble: {modalities: [state], cameras: [front], action: {mode: source, chunk: 2}}\n"
+         "validate:\n"
+         "  action_relation: {kind: delta, state: [x, y], action: [dx, dy]}\n"
+         "  quarantine: true\n"
+         "  checks: {timestamp_gap: {severity: error}}\n"
+         "  gate: {max_errors: 0}\n";
+  }
+  const std::string ws = (tmp_ / "ws").string();
+  // Errors (the NaN episode, the timestamp jump) exceed max_errors 0: exit 3, nothing assembled.
+  EXPECT_EQ(Run(recipe + " --workspace " + ws), kExitGateFailed) << Log();
+  EXPECT_FALSE(fs::exists(ws + "/assemble/manifest.json"));
+  const std::vector<Json> findings = Findings(ws);
+  auto find = [&](const std::string& check, const std::string& episode) -> Json {
+    for (const Json& f : findings) {
+      if (f["check"] == check && f["episode"].get<std::string>().find(episode) != std::string::npos) return f;
+    }
+    return Json();
+  };
+  const Json nan = find("read_failed", "ep04_nan");
+  ASSERT_FALSE(nan.is_null()) << DumpJson(findings);
+  EXPECT_EQ(nan["step"], 17);
+  EXPECT_EQ(nan["severity"], "error");
+  EXPECT_EQ(find("duplicate_episode", "ep02_duplicate")["message"],
+            "states and actions identical to episode ep00_clean");
+  EXPECT_FALSE(find("static_episode", "ep03_static").is_null());
+  EXPECT_EQ(find("black_frame", "ep05_black")["step"], 5);
+  EXPECT_EQ(find("timestamp_gap", "ep06_jump")["step"], 12);
+  EXPECT_EQ(find("action_consistency", "ep07_inconsistent")["step"], 9);
+  EXPECT_EQ(find("duplicate_frame", "ep08_frozen")["step"], 20);
+  for (const std::string clean : {"ep00_clean", "ep01_clean"}) {
+    for (const Json& f : findings) {
+      EXPECT_EQ(f["episode"].get<std::string>().find(clean), std::string::npos) << f;
+    }
+  }
+  // The report names them too, with links to the episode sections.
+  Json report = LoadJsonFile(ws + "/validate/report.json").value();
+  EXPECT_FALSE(report["gate"]["passed"]);
+  const std::string html = ReadFileToString(ws + "/validate/report.html").value();
+  for (const char* e : {"ep03_static", "ep05_black", "ep06_jump", "ep07_inconsistent"}) {
+    EXPECT_NE(html.find(e), std::string::npos) << e;
+  }
+  // Without the gate the run goes on; assemble leaves the error episode out and lists it.
+  ASSERT_EQ(Run(recipe + " --workspace " + ws + " --set validate.gate.max_errors=-1"), 1) << Log();
+  Json a = LoadJsonFile(ws + "/assemble/manifest.json").value();
+  EXPECT_EQ(a["counts"]["quarantined"], 1);
+  EXPECT_EQ(a["counts"]["episodes"], 7);  // 9 files - the NaN one (ingest) - the quarantined one
+  ASSERT_EQ(a["quarantined"].size(), 1u);
+  EXPECT_EQ(a["quarantined"][0]["episode"], "ep06_jump");
+  EXPECT_NE(a["quarantined"][0]["reasons"][0].get<std::string>().find("timestamp_gap"),
+            std::string::npos);
+}
+
+}  // namespace
+}  // namespace lastcot
