@@ -43,7 +43,7 @@ const std::vector<CheckSpec>& Specs() {
        {{"gap_factor", 2.0}}},
       {"limits", Severity::kError, "a state or action value outside the recipe's bounds", {}},
       {"velocity_spike", Severity::kWarning,
-       "a first difference of a state dimension with robust z-score (median / 1.4826 MAD over the episode) above z",
+       "a first difference of a state dimension with robust z-score (median / 1.4826 MAD over the episode) above z; Euler / roll / pitch / yaw dimensions are unwrapped first",
        {{"z", 25.0}, {"min_abs", 1e-6}}},
       {"acceleration_spike", Severity::kWarning,
        "a second difference of a state dimension with robust z-score above z", {{"z", 25.0}, {"min_abs", 1e-6}}},
@@ -61,6 +61,7 @@ const std::vector<CheckSpec>& Specs() {
       {"blurry_frame", Severity::kInfo, "a frame whose variance of the Laplacian is below min_laplacian_var", {{"min_laplacian_var", 5.0}}},
       {"depth_nonfinite", Severity::kWarning, "NaN or inf depth values", {}},
       {"depth_validity", Severity::kWarning, "a depth frame with fewer than min_valid_fraction pixels > 0", {{"min_valid_fraction", 0.5}}},
+      {"cloud_empty", Severity::kWarning, "a point cloud left empty after cropping and cleaning (pointcloud stage)", {}},
       {"static_episode", Severity::kWarning,
        "no state dimension (grippers excluded) moves more than min_range over the episode", {{"min_range", 1e-4}}},
       {"missing_language", Severity::kWarning, "no language instruction", {}},
@@ -118,6 +119,19 @@ std::vector<double> RobustZ(const std::vector<double>& x, double* median_out) {
   for (double& d : dev) d /= mad;
   return dev;
 }
+
+// Angle dimensions (Euler angles, wrapped to a 2 pi range by the reader or the recipe): their
+// differences are taken modulo 2 pi, so a wrap from 6.28 to 0 is no spike.
+bool IsAngleName(const std::string& n) {
+  std::string l = n;
+  std::transform(l.begin(), l.end(), l.begin(), ::tolower);
+  for (const char* k : {"euler", "roll", "pitch", "yaw"}) {
+    if (l.find(k) != std::string::npos) return true;
+  }
+  return false;
+}
+
+double WrapAngle(double a) { return std::remainder(a, 2 * M_PI); }
 
 bool IsGripperName(const std::string& n) {
   std::string l = n;
@@ -216,11 +230,16 @@ void CheckNumbers(const Episode& ep, const ValidateOptions& o, Collector& c) {
     const double zmax = c.Config(check).Get("z"), min_abs = c.Config(check).Get("min_abs");
     for (int64_t col = 0; col < ep.state.cols(); ++col) {
       if (IsGripperName(ep.state.names[col])) continue;  // grippers jump by design
+      // Angles are unwrapped first (as np.unwrap), so differences never jump by 2 pi.
+      const bool angle = IsAngleName(ep.state.names[col]);
+      std::vector<double> x(n);
+      for (int64_t t = 0; t < n; ++t) {
+        x[t] = t == 0 || !angle ? ep.state.at(t, col)
+                                : x[t - 1] + WrapAngle(ep.state.at(t, col) - ep.state.at(t - 1, col));
+      }
       std::vector<double> d;
       for (int64_t t = order; t < n; ++t) {
-        d.push_back(order == 1 ? ep.state.at(t, col) - ep.state.at(t - 1, col)
-                               : ep.state.at(t, col) - 2 * ep.state.at(t - 1, col) +
-                                     ep.state.at(t - 2, col));
+        d.push_back(order == 1 ? x[t] - x[t - 1] : x[t] - 2 * x[t - 1] + x[t - 2]);
       }
       double med = 0;
       const std::vector<double> z = RobustZ(d, &med);

@@ -193,6 +193,25 @@ TEST(ChecksTest, EachInjectedDefectIsNamedWithItsStep) {
   }
 }
 
+TEST(ChecksTest, WrappedEulerAnglesAreNoSpike) {
+  // RLBench / LaST0 wrap Euler angles to [0, 2 pi): a smooth rotation through 0 jumps by 2 pi
+  // in the stored values, which is not a spike; a real jump in an angle still is.
+  Episode ep = Clean();
+  ep.state.names[1] = "euler_z";
+  for (int t = 0; t < ep.num_steps(); ++t) {
+    ep.state.at(t, 1) = std::fmod(6.2 + 0.01 * t + 2 * M_PI, 2 * M_PI);
+  }
+  ValidateOptions o = Options();
+  o.relation = ActionRelation();
+  std::vector<Finding> f = CheckEpisode(ep, Json(), o);
+  EXPECT_TRUE(Of(f, "velocity_spike").empty()) << Names(f);
+  EXPECT_TRUE(Of(f, "acceleration_spike").empty()) << Names(f);
+  ep.state.at(30, 1) += 1.0;
+  f = CheckEpisode(ep, Json(), o);
+  ASSERT_FALSE(Of(f, "velocity_spike").empty());
+  EXPECT_EQ(Of(f, "velocity_spike")[0].step, 30);
+}
+
 TEST(ChecksTest, DisabledChecksAndSeverityOverridesApply) {
   Result<ValidateOptions> o = ValidateOptions::FromJson(
       {{"checks", {{"black_frame", {{"severity", "error"}, {"max_mean", 50}}}, {"duplicate_frame", false}}}});

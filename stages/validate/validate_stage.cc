@@ -9,6 +9,7 @@
 #include <regex>
 #include <set>
 
+#include "pipeline/cloud.pb.h"
 #include "pipeline/episode_io.h"
 #include "pipeline/files.h"
 #include "pipeline/frames.h"
@@ -16,6 +17,7 @@
 #include "pipeline/ingested.h"
 #include "pipeline/log.h"
 #include "pipeline/ordered_pipeline.h"
+#include "pipeline/record_store.h"
 #include "pipeline/statistics.h"
 #include "stages/validate/checks.h"
 #include "stages/validate/diagnostics.h"
@@ -70,6 +72,7 @@ struct Item {
   int64_t ordinal = 0;
   std::string record, where;
   Json keyframes;
+  std::string clouds;  // the pointcloud stage's record, when it ran
 };
 
 struct Checked {
@@ -175,6 +178,24 @@ Json Section(const Episode& ep, int64_t ordinal, const std::vector<Finding>& fin
   return s;
 }
 
+// Top views (x, y) of the clouds at the keyframes (else the first frames), 256 points each.
+Json CloudPreviews(const pb::pointcloud::EpisodeClouds& clouds, const std::vector<int64_t>& keyframes) {
+  Json out = Json::array();
+  std::set<int64_t> wanted(keyframes.begin(), keyframes.end());
+  for (const pb::pointcloud::Frame& f : clouds.frames()) {
+    if (out.size() >= 4) break;
+    if (!f.valid() || (!wanted.empty() && !wanted.count(f.step()))) continue;
+    const int64_t n = f.num_points();
+    if (f.xyz().size() != static_cast<size_t>(n) * 12 || n == 0) continue;
+    const float* xyz = reinterpret_cast<const float*>(f.xyz().data());
+    const int64_t every = std::max<int64_t>(1, n / 256);
+    Json pts = Json::array();
+    for (int64_t i = 0; i < n; i += every) pts.push_back({xyz[3 * i], xyz[3 * i + 1]});
+    out.push_back({{"step", f.step()}, {"points", pts}, {"view", "top (x, y)"}});
+  }
+  return out;
+}
+
 Checked CheckOne(Item&& it, const ValidateOptions& o, bool keyframe_policy) {
   Checked c;
   c.ordinal = it.ordinal;
@@ -195,6 +216,22 @@ Checked CheckOne(Item&& it, const ValidateOptions& o, bool keyframe_policy) {
     return c;
   }
   c.findings = CheckEpisode(ep, keyframe_policy ? it.keyframes : Json(), o);
+  pb::pointcloud::EpisodeClouds clouds;
+  const bool have_clouds = !it.clouds.empty();
+  if (have_clouds) {
+    if (!clouds.ParseFromString(it.clouds) || clouds.id() != ep.id) {
+      c.status = Internal("the pointcloud output is out of step with the ingest output; re-run "
+                          "lastcot-pointcloud");
+      return c;
+    }
+    const CheckConfig& empty = o.checks.at("cloud_empty");
+    for (const pb::pointcloud::Frame& f : clouds.frames()) {
+      if (empty.enabled && !f.valid()) {
+        c.findings.push_back({"cloud_empty", empty.severity, f.step(), "", 0.0,
+                              "point cloud left empty: " + f.reason()});
+      }
+    }
+  }
   c.hash = ContentHash(ep);
   c.state = ep.state.values;
   c.state_dims = ep.state.cols();
@@ -206,6 +243,7 @@ Checked CheckOne(Item&& it, const ValidateOptions& o, bool keyframe_policy) {
   });
   if (notable || it.ordinal < o.report_episodes) {
     c.section = Section(ep, it.ordinal, c.findings, c.keyframes, o);
+    if (have_clouds) (*c.section)["clouds"] = CloudPreviews(clouds, c.keyframes);
   }
   return c;
 }
@@ -238,6 +276,9 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
       have_keyframes && (*kf_manifest)["options"].value("policy", std::string()) != "stride";
   std::vector<std::string> upstream = {"ingest"};
   if (have_keyframes) upstream.push_back("keyframes");
+  Result<Json> pc_manifest = LoadStageManifest(common.workspace, "pointcloud");
+  const bool have_clouds = pc_manifest.ok();
+  if (have_clouds) upstream.push_back("pointcloud");
   LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, upstream));
   if (start.skipped) {
     // The recorded run's gate decides again: a failing dataset keeps failing until it changes.
@@ -257,6 +298,15 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
     LASTCOT_ASSIGN_OR_RETURN(kf_in, JsonLines::Open(StageDir(common.workspace, "keyframes") +
                                                         "/keyframes.jsonl",
                                                     "lastcot-keyframes"));
+  }
+
+  // Clouds of the pointcloud stage, when it has run (an earlier lastcot-run, or lastcot-validate
+  // run again after it): empty clouds are findings, the report shows top views.
+  std::unique_ptr<ShardedRecordReader> clouds_in;
+  if (have_clouds) {
+    std::vector<std::string> files;
+    for (const Json& sh : (*pc_manifest)["shards"]) files.push_back(sh["file"].get<std::string>());
+    clouds_in = std::make_unique<ShardedRecordReader>(StageDir(common.workspace, "pointcloud"), files);
   }
 
   LASTCOT_ASSIGN_OR_RETURN(auto findings_file, AtomicFile::Create(dir + "/findings.jsonl"));
@@ -333,6 +383,13 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
         it->ordinal = ordinal++;
         if (kf_in) {
           LASTCOT_ASSIGN_OR_RETURN(it->keyframes, kf_in->Next());
+        }
+        if (clouds_in) {
+          LASTCOT_ASSIGN_OR_RETURN(bool has, clouds_in->Next(&it->clouds));
+          if (!has) {
+            return InvalidData("the pointcloud stage has fewer records than ingest has episodes "
+                               "(re-run lastcot-pointcloud)");
+          }
         }
         return true;
       },

@@ -76,15 +76,34 @@ TEST_F(ValidateE2e, CleanBridgeSampleHasNoErrorsOrWarnings) {
   EXPECT_EQ(a["counts"]["episodes"], 25);
 }
 
-TEST_F(ValidateE2e, CleanRlbenchSampleHasNoErrors) {
+TEST_F(ValidateE2e, CleanRlbenchSampleHasNoErrorsAndCloudPreviews) {
   if (!fs::exists(kRlbench)) GTEST_SKIP() << "RLBench sample not found at " << kRlbench;
   const std::string ws = (tmp_ / "ws").string();
   ASSERT_EQ(Run("configs/rlbench.yaml --workspace " + ws + " --input " + kRlbench +
-                " --set 'stages=[ingest, keyframes, validate]' --set validate.gate.max_errors=0"),
+                " --set 'stages=[ingest, keyframes, pointcloud, validate]'"
+                " --set validate.gate.max_errors=0"),
             0)
       << Log();
   Json m = LoadJsonFile(ws + "/validate/manifest.json").value();
   EXPECT_EQ(m["counts"]["errors"], 0) << DumpJson(Findings(ws));
+  EXPECT_EQ(m["counts"]["warnings"], 0) << DumpJson(Findings(ws));
+  Json report = LoadJsonFile(ws + "/validate/report.json").value();
+  ASSERT_FALSE(report["episodes"].empty());
+  const Json& clouds = report["episodes"][0]["clouds"];
+  ASSERT_FALSE(clouds.empty());
+  EXPECT_EQ(clouds[0]["step"], 69);  // the keyframe
+  EXPECT_GT(clouds[0]["points"].size(), 100u);
+  // A crop box away from the scene leaves every cloud empty: named per step.
+  ASSERT_EQ(Run("configs/rlbench.yaml --workspace " + ws + " --input " + kRlbench +
+                " --set 'stages=[ingest, keyframes, pointcloud, validate]'"
+                " --set 'pointcloud.crop.min=[5, 5, 5]' --set 'pointcloud.crop.max=[6, 6, 6]'"),
+            0)
+      << Log();
+  bool found = false;
+  for (const Json& f : Findings(ws)) {
+    if (f["check"] == "cloud_empty" && f["step"] == 69) found = true;
+  }
+  EXPECT_TRUE(found) << DumpJson(Findings(ws));
 }
 
 // Teleop files (custom key map): x, y state at 10 Hz, delta actions, one 16x16 camera, times.
