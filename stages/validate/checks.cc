@@ -107,8 +107,9 @@ double Median(std::vector<double> v) {
   return 0.5 * (lo + hi);
 }
 
-// Robust z-scores |x - median| / (1.4826 MAD); empty when the MAD is 0 (a constant signal has
-// no scale to judge a jump by).
+// Robust z-scores |x - median| / (1.4826 MAD); empty when the MAD is 0: when most differences
+// are identical (a dimension held still most of the episode) there is no scale to judge a jump
+// by, and flagging every move would be noise on real data.
 std::vector<double> RobustZ(const std::vector<double>& x, double* median_out) {
   const double med = Median(x);
   std::vector<double> dev(x.size());

@@ -199,7 +199,7 @@ TEST(ChecksTest, WrappedEulerAnglesAreNoSpike) {
   Episode ep = Clean();
   ep.state.names[1] = "euler_z";
   for (int t = 0; t < ep.num_steps(); ++t) {
-    ep.state.at(t, 1) = std::fmod(6.2 + 0.01 * t + 2 * M_PI, 2 * M_PI);
+    ep.state.at(t, 1) = std::fmod(6.2 + 0.01 * t + 0.02 * std::sin(0.3 * t) + 2 * M_PI, 2 * M_PI);
   }
   ValidateOptions o = Options();
   o.relation = ActionRelation();
