@@ -587,15 +587,20 @@ void RenderHistograms(const Json& report, std::string& out) {
   out += "</section>";
 }
 
-void RenderDiagnostics(const Json& report, std::string& out) {
-  const Json& d = Field(report, "diagnostics");
-  out += "<section id=\"diagnostics\"><h2>Stride / keyframe diagnostics</h2>";
+// One diagnostics block (the states', or one latent modality's).
+void RenderOneDiagnostics(const Json& d, const std::string& id, const std::string& heading,
+                          std::string& out) {
+  out += "<section id=\"" + id + "\"><h2>" + heading + "</h2>";
   if (!d.is_object()) {
     out += "<p>" + std::string(kNone) + "</p></section>";
     return;
   }
   out += "<p>modality: " + EscText(Field(d, "modality")) +
          ", horizon: " + EscText(Field(d, "horizon")) + "</p>";
+  if (Field(d, "skipped_because").is_string()) {
+    out += "<p>" + EscText(Field(d, "episodes_skipped")) + " episode(s) skipped: " +
+           EscText(Field(d, "skipped_because")) + "</p>";
+  }
   const Json& rows = Items(d, "rows");
   size_t ks = 0;
   for (const Json& r : rows) ks = std::max(ks, Items(r, "mean_distance").size());
@@ -621,7 +626,10 @@ void RenderDiagnostics(const Json& report, std::string& out) {
           s.y.push_back(AsDouble(md[k]));
         }
       }
-      out += "<td>" + EscText(Field(r, "samples")) + "</td></tr>";
+      const Json& pairs = Items(r, "pairs");
+      out += "<td>" + (Field(r, "samples").is_null() && !pairs.empty() ? EscText(pairs[0])
+                                                                       : EscText(Field(r, "samples"))) +
+             "</td></tr>";
       series.push_back(std::move(s));
     }
     out += "</table>";
@@ -642,6 +650,18 @@ void RenderDiagnostics(const Json& report, std::string& out) {
     out += "<p>PCA: " + std::string(kNone) + "</p>";
   }
   out += "</section>";
+}
+
+void RenderDiagnostics(const Json& report, std::string& out) {
+  RenderOneDiagnostics(Field(report, "diagnostics"), "diagnostics",
+                       "Stride / keyframe diagnostics", out);
+  const Json& latents = Items(report, "latent_diagnostics");
+  for (size_t i = 0; i < latents.size(); ++i) {
+    RenderOneDiagnostics(latents[i], "diagnostics-" + std::to_string(i),
+                         "Stride / keyframe diagnostics: " + Text(Field(latents[i], "modality")) +
+                             " latents",
+                         out);
+  }
 }
 
 // One chart per dimension of traces[group] ({"names": [...], "values": [[dim0...], ...]}).

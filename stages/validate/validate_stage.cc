@@ -15,6 +15,7 @@
 #include "pipeline/frames.h"
 #include "pipeline/image.h"
 #include "pipeline/ingested.h"
+#include "pipeline/latents.pb.h"
 #include "pipeline/log.h"
 #include "pipeline/ordered_pipeline.h"
 #include "pipeline/record_store.h"
@@ -29,6 +30,9 @@ namespace {
 constexpr int kHistogramBins = 30;
 constexpr int kThumbnailWidth = 96;
 constexpr int kMaxWorst = 10;  // worst findings listed per check
+// Latent diagnostics use the first episodes only: the covariance update costs dims^2 per vector
+// (2048-d SigLIP latents: ~1,500 vectors/s), so a whole large dataset would take hours.
+constexpr int64_t kMaxLatentEpisodes = 500;
 
 std::string Base64(const std::string& in) {
   static const char* kTable = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
@@ -73,6 +77,13 @@ struct Item {
   std::string record, where;
   Json keyframes;
   std::string clouds;  // the pointcloud stage's record, when it ran
+  Json latents;        // the episode's line of DIR/encode/latents.jsonl, when encode ran
+};
+
+// A latent modality for the diagnostics, from the encode stage's manifest.
+struct LatentSource {
+  std::string modality, camera, key;
+  int64_t dims = 0;  // tokens_per_modality x dim (the pooled latent, flattened)
 };
 
 struct Checked {
@@ -85,6 +96,10 @@ struct Checked {
   int64_t state_dims = 0, action_dims = 0;
   std::vector<int64_t> keyframes;
   std::optional<Json> section;  // the report's episode section (traces, thumbnails)
+  // Per latent modality: steps x dims latents when every step of the episode has one; empty
+  // (with `latent_gap` set) otherwise.
+  std::vector<std::vector<double>> latents;
+  std::vector<std::string> latent_gap;
 };
 
 std::vector<int64_t> KeyframeSteps(const Json& kf) {
@@ -196,7 +211,44 @@ Json CloudPreviews(const pb::pointcloud::EpisodeClouds& clouds, const std::vecto
   return out;
 }
 
-Checked CheckOne(Item&& it, const ValidateOptions& o, bool keyframe_policy) {
+// The episode's latents of `src` as a dense steps x dims matrix, or why not (a step without a
+// latent: the encode stage ran on keyframes only).
+Result<std::vector<double>> DenseLatents(const Json& line, const LatentSource& src,
+                                         const std::string& encode_dir, int64_t steps,
+                                         std::string* gap) {
+  if (!line.contains(src.modality)) {
+    *gap = "no " + src.modality + " latents for this episode";
+    return std::vector<double>();
+  }
+  const std::string path = encode_dir + "/" + line[src.modality]["file"].get<std::string>();
+  LASTCOT_ASSIGN_OR_RETURN(std::string bytes, ReadFileToString(path));
+  pb::encode::EpisodeLatents rec;
+  if (!rec.ParseFromString(bytes) || rec.encoder_key() != src.key) {
+    return DataLoss(path + " is not a latent cache of encoder " + src.key);
+  }
+  std::vector<double> out(static_cast<size_t>(steps) * src.dims, 0.0);
+  std::vector<char> seen(steps, 0);
+  for (const pb::encode::FrameLatent& f : rec.frames()) {
+    if (f.camera() != src.camera || f.step() < 0 || f.step() >= steps) continue;
+    if (f.latent().size() != static_cast<size_t>(src.dims) * 4) {
+      return DataLoss(path + ": step " + std::to_string(f.step()) + ": latent size " +
+                      std::to_string(f.latent().size() / 4) + ", expected " + std::to_string(src.dims));
+    }
+    const float* v = reinterpret_cast<const float*>(f.latent().data());
+    std::copy(v, v + src.dims, out.begin() + f.step() * src.dims);
+    seen[f.step()] = 1;
+  }
+  const int64_t have = std::count(seen.begin(), seen.end(), 1);
+  if (have != steps) {
+    *gap = std::to_string(have) + " of " + std::to_string(steps) + " steps have " + src.modality +
+           " latents";
+    return std::vector<double>();
+  }
+  return out;
+}
+
+Checked CheckOne(Item&& it, const ValidateOptions& o, bool keyframe_policy,
+                 const std::vector<LatentSource>& latent_sources, const std::string& encode_dir) {
   Checked c;
   c.ordinal = it.ordinal;
   Result<Episode> parsed = ParseEpisode(it.record, it.where);
@@ -241,6 +293,26 @@ Checked CheckOne(Item&& it, const ValidateOptions& o, bool keyframe_policy) {
   const bool notable = std::any_of(c.findings.begin(), c.findings.end(), [](const Finding& f) {
     return f.severity != Severity::kInfo;
   });
+  for (const LatentSource& src : latent_sources) {
+    std::string gap;
+    if (it.latents.is_null()) {
+      c.latents.emplace_back();
+      c.latent_gap.push_back("not read");
+      continue;
+    }
+    if (it.latents.value("id", std::string()) != ep.id) {
+      c.status = Internal("encode latents.jsonl is out of step with the ingest output; re-run "
+                          "lastcot-encode");
+      return c;
+    }
+    Result<std::vector<double>> z = DenseLatents(it.latents, src, encode_dir, c.steps, &gap);
+    if (!z.ok()) {
+      c.status = z.status().WithContext("episode " + ep.id);
+      return c;
+    }
+    c.latents.push_back(std::move(z).value());
+    c.latent_gap.push_back(gap);
+  }
   if (notable || it.ordinal < o.report_episodes) {
     c.section = Section(ep, it.ordinal, c.findings, c.keyframes, o);
     if (have_clouds) (*c.section)["clouds"] = CloudPreviews(clouds, c.keyframes);
@@ -279,6 +351,9 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
   Result<Json> pc_manifest = LoadStageManifest(common.workspace, "pointcloud");
   const bool have_clouds = pc_manifest.ok();
   if (have_clouds) upstream.push_back("pointcloud");
+  Result<Json> enc_manifest = LoadStageManifest(common.workspace, "encode");
+  const bool have_encode = enc_manifest.ok();
+  if (have_encode) upstream.push_back("encode");
   LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, upstream));
   if (start.skipped) {
     // The recorded run's gate decides again: a failing dataset keeps failing until it changes.
@@ -307,6 +382,45 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
     std::vector<std::string> files;
     for (const Json& sh : (*pc_manifest)["shards"]) files.push_back(sh["file"].get<std::string>());
     clouds_in = std::make_unique<ShardedRecordReader>(StageDir(common.workspace, "pointcloud"), files);
+  }
+
+  // Latent diagnostics, when the encode stage has run (lastcot-validate again after encode):
+  // each latent modality's pooled latents, compared in their own units (standardize off: one
+  // feature space, and a single pass over the cache files).
+  std::vector<LatentSource> latent_sources;
+  std::vector<std::unique_ptr<StrideDiagnostics>> latent_diag;
+  std::vector<int64_t> latent_episodes, latent_skipped;
+  std::vector<std::string> latent_first_gap;
+  std::optional<JsonLines> latents_in;
+  const std::string encode_dir = StageDir(common.workspace, "encode");
+  if (have_encode) {
+    const Json& encoders = (*enc_manifest)["encoders"];
+    for (const char* m : {"visual", "geometric"}) {
+      if (!encoders.contains(m)) continue;
+      const Json& eo = (*enc_manifest)["options"][m];
+      if (eo.value("pooling", std::string()) != "mean") continue;
+      LatentSource src;
+      src.modality = m;
+      src.key = encoders[m]["key"].get<std::string>();
+      src.dims = eo["dim"].get<int64_t>() * eo["tokens_per_modality"].get<int64_t>();
+      if (src.modality == "geometric") {
+        src.camera = "cloud";
+      } else {
+        const std::vector<std::string> cams = eo["cameras"].get<std::vector<std::string>>();
+        if (cams.empty()) continue;  // every camera: which one to compare is ambiguous
+        src.camera = cams[0];
+      }
+      DiagnosticsOptions lo = dopts;
+      lo.standardize = false;
+      latent_diag.push_back(std::make_unique<StrideDiagnostics>(static_cast<int>(src.dims), lo));
+      latent_sources.push_back(src);
+    }
+    latent_episodes.assign(latent_sources.size(), 0);
+    latent_skipped.assign(latent_sources.size(), 0);
+    latent_first_gap.assign(latent_sources.size(), "");
+    if (!latent_sources.empty()) {
+      LASTCOT_ASSIGN_OR_RETURN(latents_in, JsonLines::Open(encode_dir + "/latents.jsonl", "lastcot-encode"));
+    }
   }
 
   LASTCOT_ASSIGN_OR_RETURN(auto findings_file, AtomicFile::Create(dir + "/findings.jsonl"));
@@ -391,9 +505,15 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
                                "(re-run lastcot-pointcloud)");
           }
         }
+        if (latents_in) {
+          LASTCOT_ASSIGN_OR_RETURN(Json line, latents_in->Next());
+          if (it->ordinal < kMaxLatentEpisodes) it->latents = std::move(line);
+        }
         return true;
       },
-      [&](Item&& it) -> Checked { return CheckOne(std::move(it), opts, keyframe_policy); },
+      [&](Item&& it) -> Checked {
+        return CheckOne(std::move(it), opts, keyframe_policy, latent_sources, encode_dir);
+      },
       [&](Checked&& c) -> Status {
         progress.Add();
         LASTCOT_RETURN_IF_ERROR(c.status);
@@ -424,6 +544,16 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
         }
         if (c.state_dims > 0) {
           LASTCOT_RETURN_IF_ERROR(diagnostics.AddEpisode(c.state, c.steps, c.keyframes));
+        }
+        for (size_t m = 0; m < c.latents.size(); ++m) {
+          if (c.latent_gap[m] == "not read") continue;
+          if (c.latents[m].empty()) {
+            ++latent_skipped[m];
+            if (latent_first_gap[m].empty()) latent_first_gap[m] = c.id + ": " + c.latent_gap[m];
+            continue;
+          }
+          LASTCOT_RETURN_IF_ERROR(latent_diag[m]->AddEpisode(c.latents[m], c.steps, c.keyframes));
+          ++latent_episodes[m];
         }
         if (c.section) {
           Json& s = *c.section;
@@ -584,6 +714,24 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
                           {"action", histograms(as, action_hist, action_names)}};
   report["episodes"] = sections;
   report["diagnostics"] = diag;
+  Json latent_reports = Json::array();
+  for (size_t m = 0; m < latent_sources.size(); ++m) {
+    Json d;
+    if (latent_episodes[m] > 0) {
+      LASTCOT_ASSIGN_OR_RETURN(d, latent_diag[m]->Finish());
+    }
+    d["modality"] = latent_sources[m].modality;
+    d["camera"] = latent_sources[m].camera;
+    d["episodes"] = latent_episodes[m];
+    d["episodes_skipped"] = latent_skipped[m];
+    if (latent_skipped[m] > 0) {
+      d["skipped_because"] = latent_first_gap[m] + " (stride distances need a latent for every "
+                             "step: run lastcot-encode with encode.frames: all)";
+    }
+    latent_reports.push_back(d);
+  }
+  // The states' diagnostics first (the report shows report["diagnostics"]), then each latent.
+  report["latent_diagnostics"] = latent_reports;
 
   FileInfo report_info, html_info, quarantine_info;
   LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(dir + "/report.json", DumpJson(report), &report_info));

@@ -76,6 +76,36 @@ TEST_F(ValidateE2e, CleanBridgeSampleHasNoErrorsOrWarnings) {
   EXPECT_EQ(a["counts"]["episodes"], 25);
 }
 
+// Validate again after the encode stage: stride / keyframe diagnostics of the visual latents
+// (the random-weight fixture here) beside the states'.
+TEST_F(ValidateE2e, LatentDiagnosticsAfterEncode) {
+  if (!fs::exists(std::string(LASTCOT_BINARY_DIR) + "/tools/lastcot-encode")) {
+    GTEST_SKIP() << "lastcot-encode not built";
+  }
+  const std::string ws = (tmp_ / "ws").string();
+  const std::string flags =
+      " --set encode.visual.model=" + kRepo + "/tests/data/encoders/tiny_random_siglip_aligner.pt" +
+      " --set encode.visual.dim=128 --set encode.visual.cameras=[primary]"
+      " --set assemble.modalities=[visual,state] --set validate.quarantine=false";
+  ASSERT_EQ(Run("configs/bridge.yaml --workspace " + ws + flags), 0) << Log();
+  // The first run validated before encode existed; lastcot-validate now sees its latents.
+  const std::string validate = std::string(LASTCOT_BINARY_DIR) + "/tools/lastcot-validate";
+  ASSERT_EQ(std::system(("cd " + kRepo + " && " + validate + " -q --workspace " + ws).c_str()), 0);
+  Json report = LoadJsonFile(ws + "/validate/report.json").value();
+  ASSERT_EQ(report["latent_diagnostics"].size(), 1u);
+  const Json& d = report["latent_diagnostics"][0];
+  EXPECT_EQ(d["modality"], "visual");
+  EXPECT_EQ(d["camera"], "primary");
+  EXPECT_EQ(d["episodes"], 25);  // the Bridge recipe's stride policy needs every frame
+  EXPECT_EQ(d["dims"], 128);
+  EXPECT_FALSE(d["standardized"]);
+  ASSERT_FALSE(d["rows"].empty());
+  EXPECT_EQ(d["rows"][0]["policy"], "stride 1");
+  EXPECT_GT(d["rows"][0]["mean_distance"][0].get<double>(), 0.0);
+  const std::string html = ReadFileToString(ws + "/validate/report.html").value();
+  EXPECT_NE(html.find("visual latents"), std::string::npos);
+}
+
 TEST_F(ValidateE2e, CleanRlbenchSampleHasNoErrorsAndCloudPreviews) {
   if (!fs::exists(kRlbench)) GTEST_SKIP() << "RLBench sample not found at " << kRlbench;
   const std::string ws = (tmp_ / "ws").string();
