@@ -286,25 +286,19 @@ void CheckNumbers(const Episode& ep, const ValidateOptions& o, Collector& c) {
 void CheckConsistency(const Episode& ep, const ValidateOptions& o, Collector& c) {
   const ActionRelation& rel = o.relation;
   if (!c.On("action_consistency") || rel.kind.empty() || ep.action.empty()) return;
-  const int64_t n = ep.num_steps();
   const double zmax = c.Config("action_consistency").Get("z");
   const double min_abs = c.Config("action_consistency").Get("min_abs");
+  const std::vector<std::vector<double>> residuals = ActionResiduals(ep, rel);
   for (size_t i = 0; i < rel.state.size(); ++i) {
-    auto sc = std::find(ep.state.names.begin(), ep.state.names.end(), rel.state[i]);
     auto ac = std::find(ep.action.names.begin(), ep.action.names.end(), rel.action[i]);
-    if (sc == ep.state.names.end() || ac == ep.action.names.end()) {
+    const std::vector<double>& r = residuals[i];
+    if (r.empty() && ep.num_steps() > 1) {
       c.Add("action_consistency", -1, std::nan(""),
             "validate.action_relation pairs state " + rel.state[i] + " with action " +
                 rel.action[i] + ", which this episode lacks");
       continue;
     }
-    const int64_t s = sc - ep.state.names.begin(), a = ac - ep.action.names.begin();
-    std::vector<double> r;
-    for (int64_t t = 0; t + 1 < n; ++t) {
-      const double target = rel.kind == "delta" ? ep.state.at(t + 1, s) - ep.state.at(t, s)
-                                                : ep.state.at(t + 1, s);
-      r.push_back(ep.action.at(t, a) - target);
-    }
+    const int64_t a = ac - ep.action.names.begin();
     double med = 0;
     std::vector<double> z = RobustZ(r, &med);
     for (size_t t = 0; t < r.size(); ++t) {
@@ -590,6 +584,24 @@ std::vector<Finding> CheckEpisode(const Episode& ep, const Json& keyframes,
   CheckImages(ep, o, c);
   CheckKeyframes(keyframes, c);
   c.Finish();
+  return out;
+}
+
+std::vector<std::vector<double>> ActionResiduals(const Episode& ep, const ActionRelation& rel) {
+  std::vector<std::vector<double>> out(rel.state.size());
+  if (rel.kind.empty() || ep.action.empty()) return out;
+  const int64_t n = ep.num_steps();
+  for (size_t i = 0; i < rel.state.size(); ++i) {
+    auto sc = std::find(ep.state.names.begin(), ep.state.names.end(), rel.state[i]);
+    auto ac = std::find(ep.action.names.begin(), ep.action.names.end(), rel.action[i]);
+    if (sc == ep.state.names.end() || ac == ep.action.names.end()) continue;
+    const int64_t s = sc - ep.state.names.begin(), a = ac - ep.action.names.begin();
+    for (int64_t t = 0; t + 1 < n; ++t) {
+      const double target = rel.kind == "delta" ? ep.state.at(t + 1, s) - ep.state.at(t, s)
+                                                : ep.state.at(t + 1, s);
+      out[i].push_back(ep.action.at(t, a) - target);
+    }
+  }
   return out;
 }
 

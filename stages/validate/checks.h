@@ -79,6 +79,10 @@ std::string CheckDescription(const std::string& name);
 std::vector<Finding> CheckEpisode(const Episode& ep, const Json& keyframes,
                                   const ValidateOptions& o);
 
+// Per pair of validate.action_relation: action[t] - (state[t+1] - state[t]) (delta) or
+// action[t] - state[t+1] (absolute) for t < steps - 1; empty for a pair the episode lacks.
+std::vector<std::vector<double>> ActionResiduals(const Episode& ep, const ActionRelation& rel);
+
 // sha256 of the episode's states and actions (names and values): equal contents, equal hash.
 std::string ContentHash(const Episode& ep);
 

@@ -652,7 +652,27 @@ void RenderOneDiagnostics(const Json& d, const std::string& id, const std::strin
   out += "</section>";
 }
 
+// The distribution of the action-consistency residuals per declared (state, action) pair.
+void RenderConsistency(const Json& report, std::string& out) {
+  const Json& c = Field(report, "consistency");
+  if (!c.is_object()) return;
+  out += "<section id=\"consistency\"><h2>Action consistency</h2><p>relation: " +
+         EscText(Field(c, "kind")) +
+         " (residual = action - observed state change, or - next state)</p><table><tr>"
+         "<th>state</th><th>action</th><th>rows</th><th>mean</th><th>std</th><th>min</th>"
+         "<th>q01</th><th>q99</th><th>max</th></tr>";
+  for (const Json& p : Items(c, "pairs")) {
+    out += "<tr>";
+    for (const char* k : {"state", "action", "rows", "mean", "std", "min", "q01", "q99", "max"}) {
+      out += "<td>" + EscText(Field(p, k)) + "</td>";
+    }
+    out += "</tr>";
+  }
+  out += "</table></section>";
+}
+
 void RenderDiagnostics(const Json& report, std::string& out) {
+  RenderConsistency(report, out);
   RenderOneDiagnostics(Field(report, "diagnostics"), "diagnostics",
                        "Stride / keyframe diagnostics", out);
   const Json& latents = Items(report, "latent_diagnostics");

@@ -100,6 +100,7 @@ struct Checked {
   // (with `latent_gap` set) otherwise.
   std::vector<std::vector<double>> latents;
   std::vector<std::string> latent_gap;
+  std::vector<std::vector<double>> residuals;  // per validate.action_relation pair
 };
 
 std::vector<int64_t> KeyframeSteps(const Json& kf) {
@@ -285,6 +286,7 @@ Checked CheckOne(Item&& it, const ValidateOptions& o, bool keyframe_policy,
     }
   }
   c.hash = ContentHash(ep);
+  c.residuals = ActionResiduals(ep, o.relation);
   c.state = ep.state.values;
   c.state_dims = ep.state.cols();
   c.action = ep.action.values;
@@ -485,6 +487,12 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
   };
   int64_t checked = 0, total_steps = 0;
   std::map<double, int64_t> rates;  // control rate -> episodes
+  // The action-consistency residuals' distribution per declared pair (exact quantiles).
+  std::vector<std::unique_ptr<StatsAccumulator>> residual_stats;
+  for (size_t i = 0; i < opts.relation.state.size(); ++i) {
+    residual_stats.push_back(std::make_unique<StatsAccumulator>(
+        1, std::vector<std::string>{opts.relation.action[i]}, dir));
+  }
   Progress progress(stage, "episodes", episodes.num_episodes());
   const int threads = common.ResolvedThreads();
   int64_t ordinal = 0;
@@ -544,6 +552,9 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
         }
         if (c.state_dims > 0) {
           LASTCOT_RETURN_IF_ERROR(diagnostics.AddEpisode(c.state, c.steps, c.keyframes));
+        }
+        for (size_t i = 0; i < c.residuals.size() && i < residual_stats.size(); ++i) {
+          for (double r : c.residuals[i]) LASTCOT_RETURN_IF_ERROR(residual_stats[i]->Add(&r));
         }
         for (size_t m = 0; m < c.latents.size(); ++m) {
           if (c.latent_gap[m] == "not read") continue;
@@ -732,6 +743,24 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
   }
   // The states' diagnostics first (the report shows report["diagnostics"]), then each latent.
   report["latent_diagnostics"] = latent_reports;
+  if (!opts.relation.kind.empty()) {
+    Json pairs = Json::array();
+    for (size_t i = 0; i < residual_stats.size(); ++i) {
+      Json p = {{"state", opts.relation.state[i]}, {"action", opts.relation.action[i]},
+                {"rows", residual_stats[i]->rows()}};
+      if (residual_stats[i]->rows() > 0) {
+        LASTCOT_ASSIGN_OR_RETURN(std::vector<DimStats> st, residual_stats[i]->Finish());
+        p["mean"] = st[0].mean;
+        p["std"] = st[0].std;
+        p["min"] = st[0].min;
+        p["q01"] = st[0].q01;
+        p["q99"] = st[0].q99;
+        p["max"] = st[0].max;
+      }
+      pairs.push_back(p);
+    }
+    report["consistency"] = {{"kind", opts.relation.kind}, {"pairs", pairs}};
+  }
 
   FileInfo report_info, html_info, quarantine_info;
   LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(dir + "/report.json", DumpJson(report), &report_info));

@@ -241,6 +241,13 @@ TEST_F(ValidateE2e, InjectedDefectsAreNamedGatedAndQuarantined) {
   // The report names them too, with links to the episode sections.
   Json report = LoadJsonFile(ws + "/validate/report.json").value();
   EXPECT_FALSE(report["gate"]["passed"]);
+  // The residual distribution per declared pair: 8 readable episodes x 29 transitions.
+  const Json& pairs = report["consistency"]["pairs"];
+  ASSERT_EQ(pairs.size(), 2u);
+  EXPECT_EQ(pairs[0]["action"], "dx");
+  EXPECT_EQ(pairs[0]["rows"], 8 * 29);
+  EXPECT_NEAR(pairs[0]["max"].get<double>(), 0.05, 1e-9);  // the injected inconsistency
+  EXPECT_NEAR(pairs[1]["max"].get<double>(), 0.0, 1e-12);
   const std::string html = ReadFileToString(ws + "/validate/report.html").value();
   for (const char* e : {"ep03_static", "ep05_black", "ep06_jump", "ep07_inconsistent"}) {
     EXPECT_NE(html.find(e), std::string::npos) << e;
