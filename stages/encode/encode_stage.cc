@@ -332,13 +332,15 @@ struct Pending {
 // `parallel` batches run at once on the thread pool: OpenBLAS's multi-threaded GEMM does not give
 // the same bits as its single-threaded one, while a batch's results do not depend on the batch
 // size (encode_test checks both), so this is what makes latents byte-identical for any --threads
-// and any batch_size. On CUDA one batch at a time uses the device.
+// and any batch_size. On CUDA one batch at a time uses the device (`serialize_forward`), while
+// the other batches in flight decode and preprocess on the CPU threads: that is the overlap of
+// preprocessing and inference.
 class Batcher {
  public:
   Batcher(const EncodeOptions& opts, const std::vector<Encoder*>& enc, std::string dir,
-          AtomicFile* latents, AtomicFile* failed, int parallel)
+          AtomicFile* latents, AtomicFile* failed, int parallel, bool serialize_forward)
       : opts_(opts), dir_(std::move(dir)), latents_(latents), failed_(failed),
-        parallel_(std::max(parallel, 1)) {
+        parallel_(std::max(parallel, 1)), serialize_forward_(serialize_forward) {
     for (Encoder* e : enc) enc_[e->modality] = e;
   }
   // An early error return leaves batches running: they must end before their inputs go.
@@ -492,8 +494,11 @@ class Batcher {
     }
     const std::string first = Context(e, batch[0].episode->id, batch[0].frame->step,
                                       batch[0].frame->camera);
+    std::unique_lock<std::mutex> device(forward_mu_, std::defer_lock);
+    if (serialize_forward_) device.lock();
     const auto t0 = std::chrono::steady_clock::now();
     Result<torch::Tensor> out = e.module->Forward(inputs);
+    if (device.owns_lock()) device.unlock();
     inference_us[m] += std::chrono::duration_cast<std::chrono::microseconds>(
                            std::chrono::steady_clock::now() - t0).count();
     ++batches[m];
@@ -597,6 +602,8 @@ class Batcher {
   AtomicFile* latents_;
   AtomicFile* failed_;
   const int parallel_;
+  const bool serialize_forward_;
+  std::mutex forward_mu_;  // the device, with serialize_forward_
   int in_flight_ = 0;
   tbb::task_group tasks_;
   std::mutex mu_;
@@ -741,7 +748,9 @@ Result<StageOutcome> RunEncode(const CommonOptions& common, const Json& recipe) 
   LASTCOT_ASSIGN_OR_RETURN(auto failed_file, AtomicFile::Create(dir + "/failed.jsonl"));
 
   Progress progress(stage, "episodes", episodes.num_episodes());
-  Batcher batcher(opts, enc, dir, latents_file.get(), failed_file.get(), cuda ? 1 : threads);
+  // CUDA: at least two batches in flight, so one preprocesses while the other uses the device.
+  Batcher batcher(opts, enc, dir, latents_file.get(), failed_file.get(),
+                  cuda ? std::max(2, threads) : threads, /*serialize_forward=*/cuda);
   int64_t ordinal = 0;
   const auto t0 = std::chrono::steady_clock::now();
   Status run = RunOrdered<Item, Prepared>(
