@@ -3,6 +3,8 @@
 #include <cmath>
 #include <string>
 
+#include "pipeline/json_util.h"
+
 namespace lastcot {
 namespace {
 
@@ -44,6 +46,24 @@ Status Episode::Validate() const {
         return InvalidData("step " + std::to_string(i) + ": timestamp " +
                            std::to_string(timestamps_s[i]) + " is not finite or goes backwards");
       }
+    }
+    // Text goes into JSON manifests and sample metadata, which hold UTF-8 only.
+    auto utf8 = [](const std::string& text, const std::string& what) -> Status {
+      const size_t at = InvalidUtf8At(text);
+      if (at == std::string::npos) return Status::Ok();
+      return InvalidData(what + " is not valid UTF-8 (byte " + std::to_string(at) + ")");
+    };
+    LASTCOT_RETURN_IF_ERROR(utf8(id, "the episode id"));
+    LASTCOT_RETURN_IF_ERROR(utf8(dataset, "the dataset name"));
+    LASTCOT_RETURN_IF_ERROR(utf8(instruction, "the instruction"));
+    for (const NamedMatrix* m : {&state, &action, &joint_velocities}) {
+      for (const std::string& name : m->names) {
+        LASTCOT_RETURN_IF_ERROR(utf8(name, "a dimension name"));
+      }
+    }
+    for (const CameraStream& cam : cameras) {
+      LASTCOT_RETURN_IF_ERROR(utf8(cam.name, "a camera name"));
+      LASTCOT_RETURN_IF_ERROR(utf8(cam.source_key, "camera " + cam.name + "'s source key"));
     }
     if (state.empty()) return InvalidData("episode has no proprio state");
     LASTCOT_RETURN_IF_ERROR(CheckRows(state, n, "state"));

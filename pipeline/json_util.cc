@@ -54,12 +54,76 @@ Json NodeToJson(const YAML::Node& n) {
 
 }  // namespace
 
+size_t InvalidUtf8At(std::string_view s) {
+  size_t i = 0;
+  while (i < s.size()) {
+    const uint8_t c = static_cast<uint8_t>(s[i]);
+    size_t n = 0;
+    uint32_t cp = 0;
+    if (c < 0x80) {
+      ++i;
+      continue;
+    } else if ((c & 0xE0) == 0xC0) {
+      n = 1;
+      cp = c & 0x1F;
+    } else if ((c & 0xF0) == 0xE0) {
+      n = 2;
+      cp = c & 0x0F;
+    } else if ((c & 0xF8) == 0xF0) {
+      n = 3;
+      cp = c & 0x07;
+    } else {
+      return i;
+    }
+    if (s.size() - i <= n) return i;
+    for (size_t k = 1; k <= n; ++k) {
+      const uint8_t cc = static_cast<uint8_t>(s[i + k]);
+      if ((cc & 0xC0) != 0x80) return i;
+      cp = (cp << 6) | (cc & 0x3F);
+    }
+    static const uint32_t kMin[4] = {0, 0x80, 0x800, 0x10000};
+    if (cp < kMin[n] || cp > 0x10FFFF || (cp >= 0xD800 && cp <= 0xDFFF)) return i;
+    i += n + 1;
+  }
+  return std::string::npos;
+}
+
+namespace {
+// The first string (key or value) that is not UTF-8, as "path: byte N".
+std::string FirstNonUtf8(const Json& j, const std::string& path) {
+  if (j.is_string()) {
+    const size_t at = InvalidUtf8At(j.get_ref<const std::string&>());
+    return at == std::string::npos ? "" : (path.empty() ? "a value" : path) + ": byte " + std::to_string(at);
+  }
+  if (j.is_object()) {
+    for (const auto& [k, v] : j.items()) {
+      const std::string p = path.empty() ? k : path + "." + k;
+      if (InvalidUtf8At(k) != std::string::npos) return "a key under '" + path + "'";
+      std::string bad = FirstNonUtf8(v, p);
+      if (!bad.empty()) return bad;
+    }
+  }
+  if (j.is_array()) {
+    for (size_t i = 0; i < j.size(); ++i) {
+      std::string bad = FirstNonUtf8(j[i], path + "[" + std::to_string(i) + "]");
+      if (!bad.empty()) return bad;
+    }
+  }
+  return "";
+}
+}  // namespace
+
 Result<Json> ParseYaml(const std::string& text, const std::string& what) {
+  Json j;
   try {
-    return NodeToJson(YAML::Load(text));
+    j = NodeToJson(YAML::Load(text));
   } catch (const YAML::Exception& e) {
     return InvalidArgument(what + ": YAML error: " + e.what());
   }
+  // yaml-cpp passes bytes through unchecked; JSON (and every manifest) needs UTF-8.
+  const std::string bad = FirstNonUtf8(j, "");
+  if (!bad.empty()) return InvalidArgument(what + ": text that is not valid UTF-8 at " + bad);
+  return j;
 }
 
 Result<Json> LoadYamlFile(const std::string& path) {
@@ -76,7 +140,13 @@ Result<Json> LoadJsonFile(const std::string& path) {
   }
 }
 
-std::string DumpJson(const Json& j) { return j.dump(2) + "\n"; }
+std::string DumpLine(const Json& j) {
+  return j.dump(-1, ' ', false, Json::error_handler_t::replace);
+}
+
+std::string DumpJson(const Json& j) {
+  return j.dump(2, ' ', false, Json::error_handler_t::replace) + "\n";
+}
 
 Status ApplyOverride(Json* j, const std::string& assignment) {
   const size_t eq = assignment.find('=');

@@ -4,6 +4,7 @@
 #pragma once
 
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include <nlohmann/json.hpp>
@@ -14,12 +15,22 @@ namespace lastcot {
 
 using Json = nlohmann::json;
 
-// Parses YAML text (or JSON, a YAML subset) into JSON. Scalars that YAML would resolve as
+// Offset of the first byte that does not belong to well-formed UTF-8 (overlong forms, surrogates
+// and code points past U+10FFFF included), or std::string::npos when `s` is valid. JSON can only
+// hold UTF-8: nlohmann::json::dump throws on anything else, so text from recipes and datasets is
+// checked where it comes in.
+size_t InvalidUtf8At(std::string_view s);
+
+// Parses YAML text (or JSON, a YAML subset) into JSON. Strings (keys and values) must be UTF-8:
+// an error names the key path and the byte otherwise. Scalars that YAML would resolve as
 // booleans, integers or floats become those JSON types; everything else stays a string.
 Result<Json> ParseYaml(const std::string& text, const std::string& what);
 Result<Json> LoadYamlFile(const std::string& path);
 Result<Json> LoadJsonFile(const std::string& path);
-// Pretty JSON with a trailing newline, deterministic.
+// Compact JSON, one line, deterministic. Strings that are not UTF-8 (an error message quoting
+// bad input) come out with U+FFFD for the bad bytes instead of an exception.
+std::string DumpLine(const Json& j);
+// Pretty JSON with a trailing newline, deterministic; bad UTF-8 as in DumpLine.
 std::string DumpJson(const Json& j);
 // Applies "a.b.c=value" (value parsed as YAML) to j, creating objects on the way.
 Status ApplyOverride(Json* j, const std::string& assignment);

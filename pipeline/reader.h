@@ -52,6 +52,22 @@ class ItemCursor {
   virtual int64_t expected_items() const { return 0; }
 };
 
+// A cursor over items listed up front (the demos of a few HDF5 files, a folder's episode files):
+// the readers whose Open() can afford to list everything share it.
+class ListCursor : public ItemCursor {
+ public:
+  explicit ListCursor(std::vector<RawItem> items) : items_(std::move(items)) {}
+  Result<std::optional<RawItem>> Next() override {
+    if (next_ >= items_.size()) return std::optional<RawItem>();
+    return std::optional<RawItem>(items_[next_++]);
+  }
+  int64_t expected_items() const override { return static_cast<int64_t>(items_.size()); }
+
+ private:
+  std::vector<RawItem> items_;
+  size_t next_ = 0;
+};
+
 class EpisodeReader {
  public:
   virtual ~EpisodeReader() = default;

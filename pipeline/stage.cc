@@ -80,7 +80,7 @@ Result<std::string> StageFingerprint(const std::string& workspace, const std::st
     }
     f["upstream"][up] = *h;
   }
-  return Sha256Hex(f.dump());
+  return Sha256Hex(DumpLine(f));
 }
 
 bool StageUpToDate(const std::string& workspace, const std::string& stage,

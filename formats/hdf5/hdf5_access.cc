@@ -561,6 +561,37 @@ Result<int64_t> Width(const std::string& key, const Array& a, int64_t steps) {
   return a.dims.size() == 1 ? 1 : static_cast<int64_t>(a.dims[1]);
 }
 
+Result<GripperOpen> ParseGripperOpen(const Json& g, const std::string& gw) {
+  LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(g, {"key", "index", "threshold", "open_above"}, gw));
+  GripperOpen o;
+  LASTCOT_RETURN_IF_ERROR(GetOptional(g, "key", &o.key, gw));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(g, "index", &o.index, gw));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(g, "threshold", &o.threshold, gw));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(g, "open_above", &o.open_above, gw));
+  if (o.key.empty()) return InvalidArgument(gw + ".key: required");
+  if (o.index < 0) return InvalidArgument(gw + ".index: must be >= 0");
+  if (!std::isfinite(o.threshold)) return InvalidArgument(gw + ".threshold: must be finite");
+  return o;
+}
+
+Json GripperOpenJson(const GripperOpen& g) {
+  return {{"key", g.key}, {"index", g.index}, {"threshold", g.threshold}, {"open_above", g.open_above}};
+}
+
+Result<std::vector<double>> GripperOpenSignal(const GripperOpen& g, const Array& a, int64_t steps) {
+  LASTCOT_ASSIGN_OR_RETURN(int64_t w, Width(g.key, a, steps));
+  if (g.index >= w) {
+    return InvalidData(g.key + ": gripper_open.index " + std::to_string(g.index) +
+                       " is out of range for " + std::to_string(w) + " values per step");
+  }
+  std::vector<double> out(steps);
+  for (int64_t t = 0; t < steps; ++t) {
+    const double x = a.values[t * w + g.index];
+    out[t] = (g.open_above ? x > g.threshold : x < g.threshold) ? 1.0 : 0.0;
+  }
+  return out;
+}
+
 Result<NamedMatrix> ConcatColumns(const std::vector<const Key*>& keys,
                                   const std::vector<const Array*>& arrays, int64_t steps) {
   std::vector<std::string> names;

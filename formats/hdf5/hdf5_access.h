@@ -149,6 +149,20 @@ Result<Key> ParseKey(const nlohmann::json& v, const std::string& where);
 nlohmann::json KeyJson(const Key& k);
 std::string LastPart(const std::string& key);
 
+// Episode::gripper_open from a dataset: 1 when element `index` of the (flattened) per-step value
+// is > threshold (open_above) or < threshold (!open_above). Recipe form:
+// {key, index: 0, threshold: 0.0, open_above: false} (LIBERO / robosuite: {key: actions, index: 6}).
+struct GripperOpen {
+  std::string key;
+  int64_t index = 0;
+  double threshold = 0.0;
+  bool open_above = false;
+};
+Result<GripperOpen> ParseGripperOpen(const nlohmann::json& j, const std::string& where);
+nlohmann::json GripperOpenJson(const GripperOpen& g);
+// The per-step signal; errors name the dataset (wrong rank / rows, index out of range).
+Result<std::vector<double>> GripperOpenSignal(const GripperOpen& g, const Array& a, int64_t steps);
+
 // Values per step of a (T) or (T, D) array (1 or D); checks rank and that it has `steps` rows.
 Result<int64_t> Width(const std::string& key, const Array& a, int64_t steps);
 

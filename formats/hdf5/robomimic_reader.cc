@@ -158,7 +158,7 @@ class RobomimicReader : public EpisodeReader {
       }
     }
     if (items.empty()) return NotFound(input + ": no data/demo_<N> groups");
-    return std::unique_ptr<ItemCursor>(new Cursor(std::move(items)));
+    return std::unique_ptr<ItemCursor>(new ListCursor(std::move(items)));
   }
 
   Result<Episode> Decode(const RawItem& item) const override {
@@ -180,20 +180,6 @@ class RobomimicReader : public EpisodeReader {
   }
 
  private:
-  class Cursor : public ItemCursor {
-   public:
-    explicit Cursor(std::vector<RawItem> items) : items_(std::move(items)) {}
-    Result<std::optional<RawItem>> Next() override {
-      if (next_ >= items_.size()) return std::optional<RawItem>();
-      return std::optional<RawItem>(items_[next_++]);
-    }
-    int64_t expected_items() const override { return static_cast<int64_t>(items_.size()); }
-
-   private:
-    std::vector<RawItem> items_;
-    size_t next_ = 0;
-  };
-
   // The numeric keys a demo needs, deduplicated.
   std::vector<std::string> NumericKeys() const {
     std::vector<std::string> keys;
@@ -301,18 +287,9 @@ class RobomimicReader : public EpisodeReader {
       LASTCOT_ASSIGN_OR_RETURN(ep.joint_velocities, matrix({&options_.joint_velocities}));
     }
     if (options_.gripper_open) {
-      const RobomimicGripperOptions& g = *options_.gripper_open;
-      const Array& a = raw.arrays.at(g.key);
-      LASTCOT_ASSIGN_OR_RETURN(int64_t w, hdf5::Width(g.key, a, steps));
-      if (g.index >= w) {
-        return InvalidData(g.key + ": gripper_open.index " + std::to_string(g.index) +
-                           " is out of range for " + std::to_string(w) + " values per step");
-      }
-      ep.gripper_open.resize(steps);
-      for (int64_t t = 0; t < steps; ++t) {
-        const double x = a.values[t * w + g.index];
-        ep.gripper_open[t] = (g.open_above ? x > g.threshold : x < g.threshold) ? 1.0 : 0.0;
-      }
+      LASTCOT_ASSIGN_OR_RETURN(ep.gripper_open,
+                               hdf5::GripperOpenSignal(*options_.gripper_open,
+                                                       raw.arrays.at(options_.gripper_open->key), steps));
     }
     for (const auto& [cam, im] : raw.images) {
       if (static_cast<int64_t>(im.dims[0]) != steps) {
@@ -466,17 +443,7 @@ Result<RobomimicOptions> RobomimicOptions::FromJson(const nlohmann::json& j) {
                              hdf5::ParseKey(j["joint_velocities"], w + ".joint_velocities"));
   }
   if (j.contains("gripper_open") && !j["gripper_open"].is_null()) {
-    const Json& g = j["gripper_open"];
-    const std::string gw = w + ".gripper_open";
-    LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(g, {"key", "index", "threshold", "open_above"}, gw));
-    RobomimicGripperOptions& go = o.gripper_open.emplace();
-    LASTCOT_RETURN_IF_ERROR(GetOptional(g, "key", &go.key, gw));
-    LASTCOT_RETURN_IF_ERROR(GetOptional(g, "index", &go.index, gw));
-    LASTCOT_RETURN_IF_ERROR(GetOptional(g, "threshold", &go.threshold, gw));
-    LASTCOT_RETURN_IF_ERROR(GetOptional(g, "open_above", &go.open_above, gw));
-    if (go.key.empty()) return InvalidArgument(gw + ".key: required");
-    if (go.index < 0) return InvalidArgument(gw + ".index: must be >= 0");
-    if (!std::isfinite(go.threshold)) return InvalidArgument(gw + ".threshold: must be finite");
+    LASTCOT_ASSIGN_OR_RETURN(o.gripper_open, hdf5::ParseGripperOpen(j["gripper_open"], w + ".gripper_open"));
   }
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "control_rate_hz", &o.control_rate_hz, w));
   if (!std::isfinite(o.control_rate_hz) || o.control_rate_hz < 0) {
@@ -514,14 +481,7 @@ nlohmann::json RobomimicOptions::ToJson() const {
   j["action"] = hdf5::KeyJson(action);
   j["joint_velocities"] = hdf5::KeyJson(joint_velocities);
   j["instruction"] = instruction ? Json(*instruction) : Json(nullptr);
-  if (gripper_open) {
-    j["gripper_open"] = {{"key", gripper_open->key},
-                         {"index", gripper_open->index},
-                         {"threshold", gripper_open->threshold},
-                         {"open_above", gripper_open->open_above}};
-  } else {
-    j["gripper_open"] = Json(nullptr);
-  }
+  j["gripper_open"] = gripper_open ? hdf5::GripperOpenJson(*gripper_open) : Json(nullptr);
   j["control_rate_hz"] = control_rate_hz;
   j["noop_filter"] = noop_filter ? Json{{"threshold", noop_threshold}} : Json(false);
   return j;

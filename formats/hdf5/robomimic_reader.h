@@ -79,12 +79,8 @@ namespace lastcot {
 // A dataset path relative to the demo group ("" = not read) and optional column names.
 using RobomimicKey = hdf5::Key;
 
-struct RobomimicGripperOptions {
-  std::string key;
-  int64_t index = 0;
-  double threshold = 0.0;
-  bool open_above = false;
-};
+using RobomimicGripperOptions = hdf5::GripperOpen;
+
 
 struct RobomimicOptions {
   std::optional<std::string> dataset;         // nullopt = file stem

@@ -162,7 +162,7 @@ class TeleopReader : public EpisodeReader {
       items.push_back(std::move(item));
     }
     dataset_default_ = single ? root.parent_path().filename().string() : root.filename().string();
-    return std::unique_ptr<ItemCursor>(new Cursor(std::move(items)));
+    return std::unique_ptr<ItemCursor>(new ListCursor(std::move(items)));
   }
 
   Result<Episode> Decode(const RawItem& item) const override {
@@ -177,20 +177,6 @@ class TeleopReader : public EpisodeReader {
   }
 
  private:
-  class Cursor : public ItemCursor {
-   public:
-    explicit Cursor(std::vector<RawItem> items) : items_(std::move(items)) {}
-    Result<std::optional<RawItem>> Next() override {
-      if (next_ >= items_.size()) return std::optional<RawItem>();
-      return std::optional<RawItem>(items_[next_++]);
-    }
-    int64_t expected_items() const override { return static_cast<int64_t>(items_.size()); }
-
-   private:
-    std::vector<RawItem> items_;
-    size_t next_ = 0;
-  };
-
   std::vector<std::string> NumericKeys() const {
     std::vector<std::string> keys;
     auto add = [&](const std::string& k) {
@@ -199,7 +185,7 @@ class TeleopReader : public EpisodeReader {
     add(options_.action.key);
     for (const Key& s : options_.state) add(s.key);
     add(options_.joint_velocities.key);
-    if (options_.gripper_key) add(options_.gripper_key->key);
+    if (options_.gripper_open) add(options_.gripper_open->key);
     add(options_.timestamps_key);
     for (const auto& [name, cam] : options_.cameras) add(cam.lengths_key);
     if (options_.kinematics) {
@@ -367,21 +353,10 @@ class TeleopReader : public EpisodeReader {
     if (!options_.joint_velocities.key.empty()) {
       LASTCOT_ASSIGN_OR_RETURN(ep.joint_velocities, matrix({&options_.joint_velocities}));
     }
-    if (options_.gripper_key) {
-      const Array& a = raw.arrays.at(options_.gripper_key->key);
-      LASTCOT_ASSIGN_OR_RETURN(int64_t w, hdf5::Width(options_.gripper_key->key, a, steps));
-      if (options_.gripper_index >= w) {
-        return InvalidData(options_.gripper_key->key + ": gripper_open.index " +
-                           std::to_string(options_.gripper_index) + " is out of range for " +
-                           std::to_string(w) + " values per step");
-      }
-      ep.gripper_open.resize(steps);
-      for (int64_t t = 0; t < steps; ++t) {
-        const double x = a.values[t * w + options_.gripper_index];
-        const bool open = options_.gripper_open_above ? x > options_.gripper_threshold
-                                                      : x < options_.gripper_threshold;
-        ep.gripper_open[t] = open ? 1.0 : 0.0;
-      }
+    if (options_.gripper_open) {
+      LASTCOT_ASSIGN_OR_RETURN(ep.gripper_open,
+                               hdf5::GripperOpenSignal(*options_.gripper_open,
+                                                       raw.arrays.at(options_.gripper_open->key), steps));
     }
 
     // Time.
@@ -884,18 +859,7 @@ Result<TeleopOptions> TeleopOptions::FromJson(const nlohmann::json& j_in) {
     LASTCOT_ASSIGN_OR_RETURN(o.joint_velocities, hdf5::ParseKey(a, w + ".joint_velocities"));
   }
   if (j.contains("gripper_open") && !j["gripper_open"].is_null()) {
-    const Json& g = j["gripper_open"];
-    const std::string gw = w + ".gripper_open";
-    LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(g, {"key", "index", "threshold", "open_above"}, gw));
-    Key k;
-    LASTCOT_RETURN_IF_ERROR(GetOptional(g, "key", &k.key, gw));
-    LASTCOT_RETURN_IF_ERROR(GetOptional(g, "index", &o.gripper_index, gw));
-    LASTCOT_RETURN_IF_ERROR(GetOptional(g, "threshold", &o.gripper_threshold, gw));
-    LASTCOT_RETURN_IF_ERROR(GetOptional(g, "open_above", &o.gripper_open_above, gw));
-    if (k.key.empty()) return InvalidArgument(gw + ".key: required");
-    if (o.gripper_index < 0) return InvalidArgument(gw + ".index: must be >= 0");
-    if (!std::isfinite(o.gripper_threshold)) return InvalidArgument(gw + ".threshold: must be finite");
-    o.gripper_key = k;
+    LASTCOT_ASSIGN_OR_RETURN(o.gripper_open, hdf5::ParseGripperOpen(j["gripper_open"], w + ".gripper_open"));
   }
   if (j.contains("instruction") && !j["instruction"].is_null()) {
     std::string s;
@@ -944,11 +908,7 @@ nlohmann::json TeleopOptions::ToJson() const {
   j["state"] = s;
   j["action"] = hdf5::KeyJson(action);
   j["joint_velocities"] = hdf5::KeyJson(joint_velocities);
-  j["gripper_open"] = gripper_key ? Json{{"key", gripper_key->key},
-                                         {"index", gripper_index},
-                                         {"threshold", gripper_threshold},
-                                         {"open_above", gripper_open_above}}
-                                  : Json(nullptr);
+  j["gripper_open"] = gripper_open ? hdf5::GripperOpenJson(*gripper_open) : Json(nullptr);
   j["instruction"] = instruction ? Json(*instruction) : Json(nullptr);
   j["instruction_key"] = instruction_key;
   j["timestamps"] = timestamps_key.empty()

@@ -125,10 +125,7 @@ struct TeleopOptions {
   std::vector<hdf5::Key> state;
   hdf5::Key action;
   hdf5::Key joint_velocities;
-  std::optional<hdf5::Key> gripper_key;  // gripper_open's dataset, with:
-  int64_t gripper_index = 0;
-  double gripper_threshold = 0.0;
-  bool gripper_open_above = false;
+  std::optional<hdf5::GripperOpen> gripper_open;
   std::optional<std::string> instruction;
   std::string instruction_key;
   std::string timestamps_key;

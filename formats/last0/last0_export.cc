@@ -282,7 +282,7 @@ Result<Last0EpisodeOut> BuildLast0Episode(const Last0EpisodeIn& in, const Last0E
       j["state_slow"] = state_row(anchor.step);
       for (int64_t c = 0; c < d; ++c) out.state_rows.push_back(static_cast<float>(ep.state.at(s.step, c)));
       for (const auto& [m, path] : latent_paths[a]) j["output_latent_" + m] = path;
-      out.lines[ri].push_back(j.dump());
+      out.lines[ri].push_back(DumpLine(j));
     }
   }
   return out;

@@ -31,7 +31,7 @@ Result<int64_t> ParseDim(const Json& d) {
     } catch (const std::exception&) {
     }
   }
-  return InvalidData("bad shape dimension " + d.dump());
+  return InvalidData("bad shape dimension " + DumpLine(d));
 }
 
 Result<std::vector<int64_t>> ParseShape(const Json& tensor) {

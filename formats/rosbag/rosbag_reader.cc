@@ -115,7 +115,7 @@ class Wire {
     const uint32_t n = U32();
     if (!Need(static_cast<size_t>(n) * 8)) return {};
     std::vector<double> v(n);
-    std::memcpy(v.data(), p_, static_cast<size_t>(n) * 8);
+    if (n > 0) std::memcpy(v.data(), p_, static_cast<size_t>(n) * 8);  // data() may be null at 0
     p_ += static_cast<size_t>(n) * 8;
     return v;
   }
@@ -355,6 +355,73 @@ std::mutex& BagLifetimeMutex() {
   return mu;
 }
 
+// Header fields: (uint32 length, "name=value") until the end; every length within the header.
+Status CheckHeaderFields(const std::string& h, uint64_t at, const char* what, uint8_t* op) {
+  for (size_t i = 0; i < h.size();) {
+    if (h.size() - i < 4) return DataLoss(std::string("corrupt ") + what + " at byte " + std::to_string(at));
+    uint32_t n = 0;
+    std::memcpy(&n, h.data() + i, 4);
+    i += 4;
+    if (n > h.size() - i || std::memchr(h.data() + i, '=', n) == nullptr) {
+      return DataLoss(std::string("corrupt ") + what + " at byte " + std::to_string(at) +
+                      ": a field of " + std::to_string(n) + " bytes in a header of " +
+                      std::to_string(h.size()));
+    }
+    if (op != nullptr && n == 4 && h.compare(i, 3, "op=") == 0) *op = static_cast<uint8_t>(h[i + 3]);
+    i += n;
+  }
+  return Status::Ok();
+}
+
+// Walks every top-level record (chunks, index data, connections, chunk infos) before rosbag
+// opens the file: rosbag trusts their lengths, and a corrupt length made it read past its
+// buffer or allocate 4 GB (both found by fuzz/fuzz_rosbag.cc; regressions in fuzz/regressions).
+// Connection records' data is itself a header (the connection header) and is checked too.
+Status CheckBagRecords(std::ifstream& in, uint64_t size) {
+  constexpr uint32_t kMaxHeader = 1u << 20;     // record headers are a few hundred bytes
+  constexpr uint32_t kMaxConnection = 1u << 24;  // a connection header holds the msg definition
+  constexpr uint8_t kConnection = 0x07;
+  uint64_t pos = 13;
+  while (pos < size) {
+    auto read_u32 = [&](uint64_t at, uint32_t* v) {
+      in.clear();
+      in.seekg(static_cast<std::streamoff>(at));
+      in.read(reinterpret_cast<char*>(v), 4);
+      return static_cast<bool>(in);
+    };
+    uint32_t header_len = 0, data_len = 0;
+    if (size - pos < 8 || !read_u32(pos, &header_len) || header_len > kMaxHeader ||
+        header_len > size - pos - 8) {
+      return DataLoss("truncated or corrupt: the record at byte " + std::to_string(pos) +
+                      " has a header length of " + std::to_string(header_len) + " (file " +
+                      std::to_string(size) + " bytes)");
+    }
+    std::string header(header_len, '\0');
+    in.read(header.data(), header_len);
+    if (!in) return DataLoss("truncated: the record header at byte " + std::to_string(pos));
+    uint8_t op = 0;
+    LASTCOT_RETURN_IF_ERROR(CheckHeaderFields(header, pos, "record header", &op));
+    const uint64_t data_at = pos + 4 + header_len;
+    if (!read_u32(data_at, &data_len) || data_len > size - data_at - 4) {
+      return DataLoss("truncated or corrupt: the record at byte " + std::to_string(pos) +
+                      " has " + std::to_string(data_len) + " bytes of data, beyond the end of "
+                      "the file");
+    }
+    if (op == kConnection) {
+      if (data_len > kMaxConnection) {
+        return DataLoss("corrupt connection record at byte " + std::to_string(pos) + ": " +
+                        std::to_string(data_len) + " bytes");
+      }
+      std::string data(data_len, '\0');
+      in.read(data.data(), data_len);
+      if (!in) return DataLoss("truncated: the connection record at byte " + std::to_string(pos));
+      LASTCOT_RETURN_IF_ERROR(CheckHeaderFields(data, pos, "connection header", nullptr));
+    }
+    pos = data_at + 4 + data_len;
+  }
+  return Status::Ok();
+}
+
 // Reads the version line and the bag header record: catches truncated copies and unindexed bags
 // (a recording that was not closed) with a clear message before rosbag throws a terse one.
 Status CheckBagFile(const std::string& path) {
@@ -402,7 +469,7 @@ Status CheckBagFile(const std::string& path) {
                     std::to_string(*index_pos) + " but the file has " + std::to_string(size) +
                     " bytes");
   }
-  return Status::Ok();
+  return CheckBagRecords(in, size);
 }
 
 struct TopicInfo {

@@ -1042,5 +1042,23 @@ TEST_F(TempDir, FolderSniffAndRegistryInterface) {
   EXPECT_FALSE((*reader)->Open((dir_ / "empty").string()).ok());
 }
 
+// Inputs fuzz/fuzz_rosbag.cc found: a corrupt connection record made rosbag_storage read past
+// its buffer or allocate 4 GB, an empty CameraInfo D array tripped UBSan. Each now reads or fails
+// with a message naming the byte, in bounded memory.
+TEST(RosbagFuzzRegressions, CorruptRecordsAreErrorsNotCrashes) {
+  const fs::path dir = fs::path(LASTCOT_SOURCE_DIR) / "fuzz/regressions/fuzz_rosbag";
+  int seen = 0;
+  for (const auto& e : fs::directory_iterator(dir)) {
+    ++seen;
+    Result<Episode> ep = Read(e.path().string(), {{"state", "timestamp"}, {"color_topic", ""}});
+    const std::string name = e.path().filename().string();
+    if (name.rfind("rosbag_", 0) == 0) {
+      ASSERT_FALSE(ep.ok()) << name;
+      EXPECT_NE(ep.status().ToString().find("at byte"), std::string::npos) << ep.status().ToString();
+    }
+  }
+  EXPECT_GE(seen, 4);
+}
+
 }  // namespace
 }  // namespace lastcot

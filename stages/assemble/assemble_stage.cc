@@ -368,7 +368,7 @@ Built BuildEpisode(const Item& it, const AssembleOptions& opt, int horizon,
     meta["images"] = images;
 
     Files files;
-    files.emplace_back("meta.json", meta.dump());
+    files.emplace_back("meta.json", DumpLine(meta));
     for (const CameraStream* c : cams) {
       files.emplace_back(c->name + "." + ImageExtension(c->rgb_encoding), c->rgb[t]);
     }
@@ -717,7 +717,7 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
         }
         total_samples += b.num_samples;
         ++ok;
-        return index_file->Write(line.dump() + "\n");
+        return index_file->Write(DumpLine(line) + "\n");
       });
   LASTCOT_RETURN_IF_ERROR(run);
   LASTCOT_RETURN_IF_ERROR(close_shard());

@@ -550,8 +550,8 @@ class Batcher {
       LogWarn("encode: episode failed, skipped: " + p.error);
       line["error"] = p.error;
       if (failed_preview.size() < 100) failed_preview.push_back(line);
-      LASTCOT_RETURN_IF_ERROR(failed_->Write(line.dump() + "\n"));
-      return latents_->Write(line.dump() + "\n");
+      LASTCOT_RETURN_IF_ERROR(failed_->Write(DumpLine(line) + "\n"));
+      return latents_->Write(DumpLine(line) + "\n");
     }
     for (int m = 0; m < 2; ++m) {
       ModalityWork& w = p.work[m];
@@ -593,7 +593,7 @@ class Batcher {
                             {"reused", w.reused}};
     }
     ++ok;
-    return latents_->Write(line.dump() + "\n");
+    return latents_->Write(DumpLine(line) + "\n");
   }
 
   const EncodeOptions& opts_;
@@ -689,7 +689,7 @@ Result<StageOutcome> RunEncode(const CommonOptions& common, const Json& recipe) 
                          " has sha256 " + e->model_sha256 + " but the recipe expects " + eo.sha256);
     }
     e->identity = Identity(m, opts, e->model_sha256);
-    e->key = Sha256Hex(e->identity.dump()).substr(0, 16);
+    e->key = Sha256Hex(DumpLine(e->identity)).substr(0, 16);
     e->cache_rel = std::string("cache/") + kModality[m] + "-" + e->key;
     extra[kModality[m]] = {{"model_sha256", e->model_sha256}, {"key", e->key}};
     enc.push_back(e.get());

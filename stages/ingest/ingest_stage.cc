@@ -168,7 +168,7 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
             schema = d.schema;
           } else if (schema != d.schema) {
             st = InvalidData("episode " + d.id + ": layout (state/action names, cameras) " +
-                             d.schema.dump() + " differs from the dataset's " + schema.dump());
+                             DumpLine(d.schema) + " differs from the dataset's " + DumpLine(schema));
           }
         }
         if (!st.ok()) {
@@ -179,7 +179,7 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
                     {"record_index", d.record_index},
                     {"error", st.message()}};
           if (failed_preview.size() < 100) failed_preview.push_back(f);
-          return failed_file->Write(f.dump() + "\n");
+          return failed_file->Write(DumpLine(f) + "\n");
         }
         int64_t shard = 0, index = 0;
         LASTCOT_RETURN_IF_ERROR(full_writer.Add(d.full, &shard, &index));
@@ -190,7 +190,7 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
                      {"index", index},   {"steps", d.steps},
                      {"sha256", d.sha256}, {"source_file", d.source_file},
                      {"record_index", d.record_index}};
-        return index_file->Write(line.dump() + "\n");
+        return index_file->Write(DumpLine(line) + "\n");
       });
   if (!run.ok()) return run.WithContext("ingest of " + input);
 

@@ -1,5 +1,7 @@
 #include "stages/keyframes/keyframes.h"
 
+#include "pipeline/json_util.h"
+
 #include <algorithm>
 #include <cmath>
 #include <set>
@@ -193,7 +195,7 @@ Result<Options> Options::FromJson(const nlohmann::json& j) {
   }
   auto type_error = [](const std::string& key, const char* want, const nlohmann::json& v) {
     return InvalidArgument("keyframes options: " + key + ": expected " + want + ", got " +
-                           v.type_name() + " " + v.dump());
+                           v.type_name() + " " + DumpLine(v));
   };
   Options o;
   auto get_double = [&](const char* key, double* out) -> Status {

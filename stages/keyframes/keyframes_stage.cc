@@ -58,7 +58,7 @@ Result<StageOutcome> RunKeyframes(const CommonOptions& common, const Json& recip
           keyframe_count += line["keyframes"].size();
           fallback += line.value("used_velocity_fallback", false) ? 1 : 0;
         }
-        return out->Write(line.dump() + "\n");
+        return out->Write(DumpLine(line) + "\n");
       });
   LASTCOT_RETURN_IF_ERROR(run);
   LASTCOT_ASSIGN_OR_RETURN(FileInfo info, out->Commit());

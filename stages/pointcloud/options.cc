@@ -44,7 +44,7 @@ class Reader {
   Status Known(const std::vector<std::string>& keys) const {
     if (!j_.is_object()) {
       return InvalidArgument(where_ + ": expected a mapping, got " + j_.type_name() + " " +
-                             j_.dump());
+                             DumpLine(j_));
     }
     return CheckKnownKeys(j_, keys, where_);
   }
@@ -105,7 +105,7 @@ class Reader {
 
   Status TypeError(const char* key, const char* want, const Json& v) const {
     return InvalidArgument(Path(key) + ": expected " + want + ", got " + v.type_name() + " " +
-                           v.dump());
+                           DumpLine(v));
   }
 
  private:

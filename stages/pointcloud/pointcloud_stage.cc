@@ -283,7 +283,7 @@ Result<StageOutcome> RunPointcloud(const CommonOptions& common, const Json& reci
           LogWarn("pointcloud: episode failed, skipped: " + o.error);
           const Json line = {{"id", o.id}, {"error", o.error}};
           if (failed_preview.size() < 100) failed_preview.push_back(line);
-          LASTCOT_RETURN_IF_ERROR(failed_file->Write(line.dump() + "\n"));
+          LASTCOT_RETURN_IF_ERROR(failed_file->Write(DumpLine(line) + "\n"));
           if (o.bytes.empty()) {  // not even parsed: still one record per ingested episode
             pb::pointcloud::EpisodeClouds rec;
             rec.set_id(o.id);

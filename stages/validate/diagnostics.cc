@@ -83,7 +83,7 @@ Result<DiagnosticsOptions> DiagnosticsOptions::FromJson(const Json& j) {
       j, {"strides", "horizon", "standardize", "pca_components", "max_pca_points"}, where));
   auto type_error = [&](const std::string& key, const char* want, const Json& v) {
     return InvalidArgument(where + ": " + key + ": expected " + want + ", got " + v.type_name() +
-                           " " + v.dump());
+                           " " + DumpLine(v));
   };
   auto to_int = [&](const std::string& key, const Json& v, int* out) -> Status {
     if (!v.is_number_integer()) return type_error(key, "an integer", v);

@@ -433,7 +433,7 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
   auto record = [&](const Finding& f, const std::string& id, int64_t ordinal,
                     std::map<int64_t, std::vector<std::string>>* reasons) -> Status {
     const Json j = FindingJson(f, id, ordinal);
-    LASTCOT_RETURN_IF_ERROR(findings_file->Write(j.dump() + "\n"));
+    LASTCOT_RETURN_IF_ERROR(findings_file->Write(DumpLine(j) + "\n"));
     CheckSummary& s = summary[f.check];
     ++s.findings;
     s.episodes.insert(ordinal);

@@ -1,0 +1,40 @@
+# RLBench demos exported in the layout LaST0's own training code reads (buaaplay/last0
+# scripts/train.py, SftDataset): DIR/assemble/last0/last0_rlbench_train.json + PNGs + .npy clouds
+# + last0_rlbench_train_statistics.json. As LaST0's released RLBench pipeline: LIFT3D's keyframe
+# variant, front camera for the slow and the fast image, LIFT3D's crop and FPS to 1,024 points,
+# 7-d state (xyz, Euler xyz wrapped to [0, 2 pi), gripper_open) and 7-d keyframe actions (delta
+# xyz, absolute Euler, gripper); futures past the end are a black PNG, a zero cloud, a zero state.
+# Train with: --data_path DIR/assemble/last0/last0_rlbench_train.json (README, "Train LaST0 on
+# your own data").
+name: last0_rlbench
+input:
+  format: rlbench
+  path: ../shared/data/rlbench/reach_target
+  cameras: [front]
+  depth: true
+  state: last0
+keyframes:
+  policy: lift3d
+  horizon: 4
+  padding: zeros
+tokenize:
+  state: {mode: bounds_q99}
+  action: {mode: bounds_q99}
+pointcloud:
+  cameras: [front]
+  frames: keyframes
+  crop: {min: [-1.5, -1.5, 0.76], max: [1.5, 1.5, 3.0], bounds: open}
+  num_points: 1024
+  padding: zeros
+assemble:
+  # LaST0 computes its latent targets online from the exported images and clouds; add an encode:
+  # section, visual/geometric here and last0.latents: true to export precomputed ones too.
+  modalities: [state]
+  cameras: [front]
+  action: {mode: keyframe_delta, chunk: 1, delta_dims: [0, 1, 2]}
+  writers: [last0]
+  last0:
+    slow_camera: front
+    fast_camera: front
+    ratios: [1, 2, 4]
+    pointclouds: required
