@@ -1,5 +1,7 @@
 #include "pipeline/episode.h"
 
+#include <algorithm>
+#include <cctype>
 #include <cmath>
 #include <string>
 
@@ -63,6 +65,18 @@ Status Episode::Validate() const {
     }
     for (const CameraStream& cam : cameras) {
       LASTCOT_RETURN_IF_ERROR(utf8(cam.name, "a camera name"));
+      // Camera names become parts of file names (WebDataset extensions, LaST0's
+      // images/<ordinal>/<camera>_<step>.png): plain names only, so no recipe or dataset can make
+      // a writer leave its folder.
+      const bool plain =
+          !cam.name.empty() && cam.name != "." && cam.name != ".." &&
+          std::all_of(cam.name.begin(), cam.name.end(), [](char ch) {
+            return std::isalnum(static_cast<unsigned char>(ch)) || ch == '_' || ch == '-';
+          });
+      if (!plain) {
+        return InvalidData("camera name '" + cam.name +
+                           "' is not a plain name (letters, digits, '_' and '-' only)");
+      }
       LASTCOT_RETURN_IF_ERROR(utf8(cam.source_key, "camera " + cam.name + "'s source key"));
     }
     if (state.empty()) return InvalidData("episode has no proprio state");

@@ -65,5 +65,24 @@ TEST(Utf8Test, EpisodesWithNonUtf8TextFailValidation) {
       << s.ToString();
 }
 
+// Camera names end up in file names: "../x" or "a/b" from a recipe or a dataset must never make
+// a writer leave its folder.
+TEST(EpisodeNamesTest, CameraNamesMustBePlain) {
+  Episode ep;
+  ep.id = "e";
+  ep.timestamps_s = {0};
+  ep.state = NamedMatrix({"x"}, 1);
+  CameraStream cam;
+  cam.name = "wrist_left-2";
+  ep.cameras = {cam};
+  EXPECT_TRUE(ep.Validate().ok());
+  for (const char* bad : {"../../etc", "a/b", "/abs", "..", "front.jpg", "cam era", ""}) {
+    ep.cameras[0].name = bad;
+    Status s = ep.Validate();
+    ASSERT_FALSE(s.ok()) << bad;
+    EXPECT_NE(s.ToString().find("is not a plain name"), std::string::npos) << s.ToString();
+  }
+}
+
 }  // namespace
 }  // namespace lastcot
