@@ -342,24 +342,78 @@ void CheckGripper(const Episode& ep, Collector& c) {
   }
 }
 
+// Which frames get the pixel checks. Decoding is the one cost validate has that ingest has not
+// (ingest keeps the source's PNG/JPEG bytes), and on small frames it is mostly entropy decoding,
+// which no reduced-size decode avoids. So every frame gets the checks that need no decoding (the
+// header and trailer, byte-identical repeats), and the pixel checks run on every image_every-th
+// frame and every frame whose encoded size is below small_frame_fraction of the
+// camera's median in the episode: black, saturated, featureless and blurred frames carry little
+// detail and compress to a fraction of their neighbours' size. image_every: 1 decodes every frame.
+// Mean and standard deviation (population, as cv::meanStdDev) of a one-channel image, with
+// exact integer sums: on the small frames robot datasets record, cv::meanStdDev's per-call
+// overhead was most of its cost.
+template <typename T>
+std::pair<double, double> MeanStd(const cv::Mat& img) {
+  int64_t sum = 0, sum_sq = 0;
+  for (int y = 0; y < img.rows; ++y) {
+    const T* row = img.ptr<T>(y);
+    int64_t rs = 0, rq = 0;  // per row: int64 without overflow for any row length
+    for (int x = 0; x < img.cols; ++x) {
+      const int64_t v = row[x];
+      rs += v;
+      rq += v * v;
+    }
+    sum += rs;
+    sum_sq += rq;
+  }
+  const int64_t n = static_cast<int64_t>(img.total());
+  if (n == 0) return {0.0, 0.0};
+  // n * sum_sq - sum^2 = n^2 * variance, exactly (no cancellation on near-constant frames).
+  const __int128 scaled = static_cast<__int128>(n) * sum_sq - static_cast<__int128>(sum) * sum;
+  const double nd = static_cast<double>(n);
+  return {static_cast<double>(sum) / nd, std::sqrt(static_cast<double>(scaled)) / nd};
+}
+
+std::vector<bool> FramesToDecode(const CameraStream& cam, const ValidateOptions& o) {
+  const size_t n = cam.rgb.size();
+  std::vector<bool> decode(n, false);
+  if (n == 0) return decode;
+  std::vector<size_t> sizes(n);
+  for (size_t t = 0; t < n; ++t) sizes[t] = cam.rgb[t].size();
+  std::vector<size_t> sorted = sizes;
+  std::nth_element(sorted.begin(), sorted.begin() + n / 2, sorted.end());
+  const double small = o.small_frame_fraction * static_cast<double>(sorted[n / 2]);
+  for (size_t t = 0; t < n; ++t) {
+    decode[t] = static_cast<int64_t>(t) % o.image_every == 0 || static_cast<double>(sizes[t]) < small;
+  }
+  return decode;
+}
+
 void CheckImages(const Episode& ep, const ValidateOptions& o, Collector& c) {
   for (const CameraStream& cam : ep.cameras) {
+    const std::vector<bool> decode = FramesToDecode(cam, o);
     for (size_t t = 0; t < cam.rgb.size(); ++t) {
       if (c.On("duplicate_frame") && t > 0 && cam.rgb[t] == cam.rgb[t - 1]) {
         c.Add("duplicate_frame", static_cast<int64_t>(t), 0.0,
               "camera " + cam.name + ": frame byte-identical to step " + std::to_string(t - 1),
               cam.name);
       }
-      if (static_cast<int64_t>(t) % o.image_every != 0) continue;
+      // Header, trailer and size, on every frame: a truncated or foreign file is caught here
+      // whether or not the frame is decoded.
+      Result<EncodedImageInfo> info = InspectEncodedImage(cam.rgb[t]);
+      if (!info.ok()) {
+        c.Add("decode_failed", static_cast<int64_t>(t), std::nan(""),
+              "camera " + cam.name + ": " + info.status().message(), cam.name);
+        continue;
+      }
+      if (!decode[t]) continue;
       Result<cv::Mat> img = DecodeImage(cam.rgb[t], cv::IMREAD_GRAYSCALE);
       if (!img.ok()) {
         c.Add("decode_failed", static_cast<int64_t>(t), std::nan(""),
               "camera " + cam.name + ": " + img.status().message(), cam.name);
         continue;
       }
-      cv::Scalar mean, stddev;
-      cv::meanStdDev(*img, mean, stddev);
-      const double m = mean[0], s = stddev[0];
+      const auto [m, s] = MeanStd<uint8_t>(*img);
       if (c.On("black_frame") && m < c.Config("black_frame").Get("max_mean")) {
         c.Add("black_frame", static_cast<int64_t>(t), m,
               "camera " + cam.name + ": mean intensity " + Fmt(m) + " (black frame)", cam.name);
@@ -370,11 +424,11 @@ void CheckImages(const Episode& ep, const ValidateOptions& o, Collector& c) {
         c.Add("low_variance_frame", static_cast<int64_t>(t), s,
               "camera " + cam.name + ": intensity std " + Fmt(s) + " (featureless frame)", cam.name);
       } else if (c.On("blurry_frame")) {
+        // 16-bit output holds the 3x3 Laplacian of 8-bit pixels exactly (|v| <= 1020).
         cv::Mat lap;
-        cv::Laplacian(*img, lap, CV_64F);
-        cv::Scalar lm, ls;
-        cv::meanStdDev(lap, lm, ls);
-        const double var = ls[0] * ls[0];
+        cv::Laplacian(*img, lap, CV_16S);
+        const double sd = MeanStd<int16_t>(lap).second;
+        const double var = sd * sd;
         if (var < c.Config("blurry_frame").Get("min_laplacian_var")) {
           c.Add("blurry_frame", static_cast<int64_t>(t), var,
                 "camera " + cam.name + ": variance of the Laplacian " + Fmt(var) + " (blurry)",
@@ -453,6 +507,9 @@ std::string CheckDescription(const std::string& name) {
 
 Status ValidateOptions::Validate() const {
   if (image_every < 1) return InvalidArgument("validate.image_every must be >= 1");
+  if (!(small_frame_fraction >= 0 && small_frame_fraction <= 1)) {
+    return InvalidArgument("validate.small_frame_fraction must be in [0, 1]");
+  }
   if (!relation.kind.empty() && relation.kind != "delta" && relation.kind != "absolute") {
     return InvalidArgument("validate.action_relation.kind must be delta or absolute");
   }
@@ -486,6 +543,7 @@ Json ValidateOptions::ToJson() const {
                                          {"state", relation.state},
                                          {"action", relation.action}}},
           {"image_every", image_every},
+          {"small_frame_fraction", small_frame_fraction},
           {"quarantine", quarantine},
           {"gate", {{"max_errors", max_errors}, {"max_error_fraction", max_error_fraction}}},
           {"report", {{"episodes", report_episodes}, {"trace_points", trace_points}}}};
@@ -495,7 +553,7 @@ Result<ValidateOptions> ValidateOptions::FromJson(const Json& j_in) {
   const std::string w = "validate";
   const Json j = j_in.is_object() ? j_in : Json::object();
   LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(j,
-                                         {"checks", "limits", "action_relation", "image_every",
+                                         {"checks", "limits", "action_relation", "image_every", "small_frame_fraction",
                                           "quarantine", "gate", "report", "diagnostics"},
                                          w));
   ValidateOptions o;
@@ -549,6 +607,7 @@ Result<ValidateOptions> ValidateOptions::FromJson(const Json& j_in) {
     if (o.relation.kind.empty()) return InvalidArgument(rw + ".kind: required (delta or absolute)");
   }
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "image_every", &o.image_every, w));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(j, "small_frame_fraction", &o.small_frame_fraction, w));
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "quarantine", &o.quarantine, w));
   if (j.contains("gate") && !j["gate"].is_null()) {
     LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(j["gate"], {"max_errors", "max_error_fraction"}, w + ".gate"));

@@ -58,7 +58,12 @@ struct ValidateOptions {
   // Per-dimension bounds: {state: {x: [lo, hi]}, action: {...}}; empty = no limits check.
   std::map<std::string, std::pair<double, double>> state_limits, action_limits;
   ActionRelation relation;
-  int64_t image_every = 1;     // decode every n-th frame of each camera for the image checks
+  // The pixel checks (black, saturated, low variance, blur, decoding) run on every
+  // image_every-th frame of each camera and every frame smaller than
+  // small_frame_fraction of the camera's median encoded size in the episode (see CheckImages).
+  // Every frame gets the header/trailer check and the byte-identical repeat check.
+  int64_t image_every = 4;
+  double small_frame_fraction = 0.5;
   bool quarantine = false;     // error findings exclude the episode from assembly
   int64_t max_errors = -1;     // gate: exit non-zero when error findings > this (-1 = no gate)
   double max_error_fraction = -1;  // gate on episodes with errors / episodes (-1 = no gate)

@@ -145,6 +145,30 @@ TEST(ChecksTest, EachInjectedDefectIsNamedWithItsStep) {
     ASSERT_EQ(Of(f, "decode_failed").size(), 1u);
     EXPECT_EQ(Of(f, "decode_failed")[0].step, 33);
   }
+  {  // which frames are decoded. With the default image_every (4), defect frames at unsampled
+     // steps are still found: they compress to a fraction of their neighbours' size. A frame of
+     // normal size whose compressed data is damaged (header and trailer intact) is found only
+     // when its step is decoded: at a sampled step, or at every step with image_every: 1.
+    ASSERT_EQ(o.image_every, 4);
+    Episode ep = Clean();
+    ep.cameras[0].rgb[9] = Png(cv::Mat(32, 32, CV_8UC3, cv::Scalar::all(2)));
+    cv::Mat flat(32, 32, CV_8UC3);
+    cv::randu(flat, cv::Scalar::all(120), cv::Scalar::all(122));
+    ep.cameras[0].rgb[13] = Png(flat);
+    std::string& damaged = ep.cameras[0].rgb[17];
+    for (size_t i = damaged.size() / 2; i < damaged.size() / 2 + 16; ++i) damaged[i] ^= 0x5a;
+    std::vector<Finding> f = CheckEpisode(ep, Json(), o);
+    ASSERT_EQ(Of(f, "black_frame").size(), 1u) << Names(f);
+    EXPECT_EQ(Of(f, "black_frame")[0].step, 9);
+    ASSERT_EQ(Of(f, "low_variance_frame").size(), 1u) << Names(f);
+    EXPECT_EQ(Of(f, "low_variance_frame")[0].step, 13);
+    EXPECT_TRUE(Of(f, "decode_failed").empty()) << Names(f);
+    ValidateOptions every = o;
+    every.image_every = 1;
+    f = CheckEpisode(ep, Json(), every);
+    ASSERT_EQ(Of(f, "decode_failed").size(), 1u) << Names(f);
+    EXPECT_EQ(Of(f, "decode_failed")[0].step, 17);
+  }
   {  // a static episode without an instruction; a value outside the limits
     Episode ep = Clean();
     for (int t = 0; t < ep.num_steps(); ++t) {
