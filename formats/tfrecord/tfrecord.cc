@@ -8,9 +8,10 @@
 namespace lastcot {
 namespace {
 
-// Slicing-by-8 tables for the reflected Castagnoli polynomial: 8 bytes per step instead of 1,
-// which matters because every byte of every shard passes through here (~4x the bytewise speed).
-// Hardware CRC (SSE4.2) would be faster still but ties the build to one ISA.
+// Slicing-by-8 tables for the reflected Castagnoli polynomial: 8 bytes per step instead of 1
+// (~4x the bytewise speed). Crc32c uses the SSE4.2 crc32 instruction instead when the CPU has
+// it (chosen at run time, so the binary still runs on any x86-64): every byte of every shard
+// passes through here, and the table version was 16 % of ingest's time.
 using CrcTables = std::array<std::array<uint32_t, 256>, 8>;
 
 constexpr CrcTables MakeCrcTables() {
@@ -59,9 +60,34 @@ std::string Hex32(uint32_t v) {
   return buf;
 }
 
+#if defined(__x86_64__)
+__attribute__((target("sse4.2"))) uint32_t Crc32cSse42(std::string_view data, uint32_t init) {
+  const auto* p = reinterpret_cast<const unsigned char*>(data.data());
+  size_t n = data.size();
+  uint64_t c = ~init;
+  for (; n >= 8; p += 8, n -= 8) {
+    uint64_t v;
+    std::memcpy(&v, p, 8);  // unaligned, little-endian like the table version's LoadLe32
+    c = __builtin_ia32_crc32di(c, v);
+  }
+  uint32_t c32 = static_cast<uint32_t>(c);
+  for (; n > 0; ++p, --n) c32 = __builtin_ia32_crc32qi(c32, *p);
+  return ~c32;
+}
+
+const bool kHaveSse42 = __builtin_cpu_supports("sse4.2");
+#endif
+
 }  // namespace
 
 uint32_t Crc32c(std::string_view data, uint32_t init) {
+#if defined(__x86_64__)
+  if (kHaveSse42) return Crc32cSse42(data, init);
+#endif
+  return Crc32cPortable(data, init);
+}
+
+uint32_t Crc32cPortable(std::string_view data, uint32_t init) {
   const auto& t = kCrcTables;
   const auto* p = reinterpret_cast<const unsigned char*>(data.data());
   size_t n = data.size();

@@ -24,7 +24,10 @@
 
 namespace lastcot {
 
+// CRC-32C (Castagnoli) of data, continuing from `init` (the CRC of what came before).
 uint32_t Crc32c(std::string_view data, uint32_t init = 0);
+// The table implementation Crc32c falls back to without SSE4.2 (tests compare the two).
+uint32_t Crc32cPortable(std::string_view data, uint32_t init = 0);
 uint32_t MaskCrc(uint32_t crc);
 uint32_t UnmaskCrc(uint32_t masked);
 

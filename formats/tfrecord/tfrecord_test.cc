@@ -107,6 +107,22 @@ TEST(Crc32cTest, ChainsAcrossPiecesAndAllAlignments) {
   }
 }
 
+TEST(Crc32cTest, HardwareAndTableVersionsAgree) {
+  std::string data(4099, '\0');
+  uint32_t x = 12345;
+  for (char& ch : data) {
+    x = x * 1103515245u + 12345u;
+    ch = static_cast<char>(x >> 24);
+  }
+  EXPECT_EQ(Crc32cPortable("123456789"), 0xE3069283u);
+  for (size_t start : {0, 1, 3, 7}) {
+    for (size_t len : {0, 1, 7, 8, 9, 63, 64, 65, 1000, 4092}) {
+      const std::string_view piece = std::string_view(data).substr(start, len);
+      EXPECT_EQ(Crc32c(piece, 0x1234u), Crc32cPortable(piece, 0x1234u)) << start << " " << len;
+    }
+  }
+}
+
 TEST(Crc32cTest, MaskRoundTrips) {
   for (uint32_t v : {0u, 1u, 0xE3069283u, 0xffffffffu, 0x12345678u}) {
     EXPECT_EQ(UnmaskCrc(MaskCrc(v)), v);
