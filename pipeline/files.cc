@@ -121,6 +121,23 @@ Status MakeDirs(const std::string& dir) {
   return Status::Ok();
 }
 
+Status AppendFileTo(const std::string& path, AtomicFile* out) {
+  std::FILE* f = std::fopen(path.c_str(), "rb");
+  if (f == nullptr) return IoError("cannot open " + path + ": " + std::strerror(errno));
+  std::string buf(size_t{1} << 20, '\0');
+  Status st = Status::Ok();
+  while (st.ok()) {
+    const size_t n = std::fread(buf.data(), 1, buf.size(), f);
+    if (n > 0) st = out->Write(std::string_view(buf.data(), n));
+    if (n < buf.size()) {
+      if (std::ferror(f)) st = IoError("cannot read " + path + ": " + std::strerror(errno));
+      break;
+    }
+  }
+  std::fclose(f);
+  return st;
+}
+
 Status RemoveStaleTemporaries(const std::string& dir) {
   std::error_code ec;
   if (!fs::is_directory(dir, ec)) return Status::Ok();

@@ -68,6 +68,8 @@ class AtomicFile {
 };
 
 Status WriteFileAtomic(const std::string& path, std::string_view data, FileInfo* info = nullptr);
+// Copies the file at `path` to the end of `out` in 1 MiB pieces (merging shard parts).
+Status AppendFileTo(const std::string& path, AtomicFile* out);
 Result<std::string> ReadFileToString(const std::string& path);
 Status MakeDirs(const std::string& dir);
 // Removes "*.tmp.*" files left in `dir` by a killed run (not recursive).

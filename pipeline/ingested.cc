@@ -22,7 +22,28 @@ Result<IngestedEpisodes> IngestedEpisodes::Open(const std::string& workspace, bo
   return e;
 }
 
+Status IngestedEpisodes::Restrict(int64_t first, int64_t last) {
+  if (first < 0 || last < first || last > num_episodes_ || next_ != 0) {
+    return InvalidArgument("episode range [" + std::to_string(first) + ", " +
+                           std::to_string(last) + ") of " + std::to_string(num_episodes_));
+  }
+  size_t file = 0;
+  int64_t skip = first;
+  while (file < files_.size() && skip >= counts_[file]) skip -= counts_[file++];
+  reader_ = std::make_shared<ShardedRecordReader>(
+      dir_, std::vector<std::string>(files_.begin() + file, files_.end()));
+  next_ = first - skip;
+  std::string scratch;
+  while (skip-- > 0) {
+    LASTCOT_ASSIGN_OR_RETURN(bool more, NextRecord(&scratch));
+    if (!more) return DataLoss(where() + ": fewer records than the ingest manifest lists");
+  }
+  end_ = last;
+  return Status::Ok();
+}
+
 Result<bool> IngestedEpisodes::NextRecord(std::string* record) {
+  if (end_ >= 0 && next_ >= end_) return false;
   LASTCOT_ASSIGN_OR_RETURN(bool more, reader_->Next(record));
   if (more) ++next_;
   return more;

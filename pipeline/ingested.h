@@ -23,6 +23,9 @@ class IngestedEpisodes {
   // lowdim: read the light copy without colour and depth bytes.
   static Result<IngestedEpisodes> Open(const std::string& workspace, bool lowdim);
   Result<bool> NextRecord(std::string* record);
+  // Reads only episodes [first, last) of the manifest order (a shard's range; call before the
+  // first NextRecord): files wholly before `first` are not opened.
+  Status Restrict(int64_t first, int64_t last);
   int64_t num_episodes() const { return num_episodes_; }
   // "DIR/ingest/episodes-00000.tfrecord record 3" of the last record, for error messages.
   std::string where() const;
@@ -34,7 +37,7 @@ class IngestedEpisodes {
   std::vector<std::string> files_;
   std::vector<int64_t> counts_;
   std::shared_ptr<ShardedRecordReader> reader_;
-  int64_t num_episodes_ = 0, next_ = 0;
+  int64_t num_episodes_ = 0, next_ = 0, end_ = -1;  // end_ < 0: read to the end
 };
 
 }  // namespace lastcot

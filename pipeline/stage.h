@@ -23,6 +23,7 @@
 
 #include "pipeline/files.h"
 #include "pipeline/json_util.h"
+#include "pipeline/shard.h"
 #include "pipeline/status.h"
 
 namespace CLI {
@@ -44,6 +45,7 @@ struct CommonOptions {
   int threads = 0;                    // --threads N; 0 = all hardware threads
   bool force = false;                 // --force: run even when up to date
   bool quiet = false;                 // --quiet: warnings and errors only
+  ShardSpec shard;                    // --shard-index / --num-shards / --reduce (pipeline/shard.h)
   int ResolvedThreads() const;
 };
 

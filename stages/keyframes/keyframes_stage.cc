@@ -1,5 +1,7 @@
 #include "stages/keyframes/keyframes_stage.h"
 
+#include <filesystem>
+
 #include "pipeline/episode_io.h"
 #include "pipeline/files.h"
 #include "pipeline/ingested.h"
@@ -8,24 +10,62 @@
 #include "stages/keyframes/keyframes.h"
 
 namespace lastcot {
+namespace {
 
-Result<StageOutcome> RunKeyframes(const CommonOptions& common, const Json& recipe) {
-  const std::string stage = "keyframes";
-  LASTCOT_ASSIGN_OR_RETURN(keyframes::Options opts,
-                           keyframes::Options::FromJson(recipe.value(stage, Json::object())));
-  const Json options = opts.ToJson();
-  LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, {"ingest"}));
-  if (start.skipped) return *start.skipped;
-  const std::string& dir = start.dir;
+constexpr int kFailedPreview = 100;  // failed episodes listed in the manifest (the first ones)
+
+// What a run over some episodes counts; shards' counts add up to the single run's.
+struct Counts {
+  int64_t ok = 0, failed = 0, samples = 0, keyframes = 0, fallback = 0;
+  Json failed_preview = Json::array();
+
+  Json ToJson() const {
+    return {{"episodes", ok},
+            {"failed", failed},
+            {"samples", samples},
+            {"keyframes", keyframes},
+            {"episodes_using_velocity_fallback", fallback}};
+  }
+  void Merge(const Json& counts, const Json& preview) {
+    ok += counts.at("episodes").get<int64_t>();
+    failed += counts.at("failed").get<int64_t>();
+    samples += counts.at("samples").get<int64_t>();
+    keyframes += counts.at("keyframes").get<int64_t>();
+    fallback += counts.at("episodes_using_velocity_fallback").get<int64_t>();
+    for (const Json& f : preview) {
+      if (failed_preview.size() < kFailedPreview) failed_preview.push_back(f);
+    }
+  }
+};
+
+Json Manifest(const std::string& fingerprint, const Json& options, const FileInfo& info,
+              const Counts& c) {
+  Json manifest;
+  manifest["fingerprint"] = fingerprint;
+  manifest["options"] = options;
+  manifest["outputs"] = Json::array({OutputEntry("keyframes.jsonl", info)});
+  manifest["counts"] = c.ToJson();
+  manifest["failed_preview"] = c.failed_preview;
+  return manifest;
+}
+
+// The policy over episodes [first, last) of ingest's order, one line each into dir/keyframes.jsonl.
+Result<std::pair<FileInfo, Counts>> ComputeRange(const CommonOptions& common,
+                                                 const keyframes::Options& opts,
+                                                 const std::string& dir, bool whole,
+                                                 const std::string& label) {
   LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes, IngestedEpisodes::Open(common.workspace, true));
+  int64_t first = 0, last = episodes.num_episodes();
+  if (!whole) {
+    std::tie(first, last) = ShardRange(episodes.num_episodes(), common.shard.index, common.shard.count);
+    LASTCOT_RETURN_IF_ERROR(episodes.Restrict(first, last));
+  }
   LASTCOT_ASSIGN_OR_RETURN(auto out, AtomicFile::Create(dir + "/keyframes.jsonl"));
-
   struct Item {
     std::string record, where;
   };
-  Progress progress(stage, "episodes", episodes.num_episodes());
-  int64_t ok = 0, failed = 0, samples = 0, keyframe_count = 0, fallback = 0;
-  Json failed_preview = Json::array();
+  Progress progress(label, "episodes", last - first);
+  Counts c;
   const int threads = common.ResolvedThreads();
   Status run = RunOrdered<Item, Json>(
       threads, 2 * threads,
@@ -49,33 +89,87 @@ Result<StageOutcome> RunKeyframes(const CommonOptions& common, const Json& recip
       [&](Json&& line) -> Status {
         progress.Add();
         if (line.contains("error")) {
-          ++failed;
+          ++c.failed;
           LogWarn("keyframes: episode failed, skipped: " + line["error"].get<std::string>());
-          if (failed_preview.size() < 100) failed_preview.push_back(line);
+          if (c.failed_preview.size() < kFailedPreview) c.failed_preview.push_back(line);
         } else {
-          ++ok;
-          samples += line["samples"].size();
-          keyframe_count += line["keyframes"].size();
-          fallback += line.value("used_velocity_fallback", false) ? 1 : 0;
+          ++c.ok;
+          c.samples += line["samples"].size();
+          c.keyframes += line["keyframes"].size();
+          c.fallback += line.value("used_velocity_fallback", false) ? 1 : 0;
         }
         return out->Write(DumpLine(line) + "\n");
       });
   LASTCOT_RETURN_IF_ERROR(run);
   LASTCOT_ASSIGN_OR_RETURN(FileInfo info, out->Commit());
-  Json manifest;
-  manifest["fingerprint"] = start.fingerprint;
-  manifest["options"] = options;
-  manifest["outputs"] = Json::array({OutputEntry("keyframes.jsonl", info)});
-  manifest["counts"] = {{"episodes", ok},
-                        {"failed", failed},
-                        {"samples", samples},
-                        {"keyframes", keyframe_count},
-                        {"episodes_using_velocity_fallback", fallback}};
-  manifest["failed_preview"] = failed_preview;
-  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage, manifest));
-  progress.Finish(std::to_string(ok) + " episodes, " + std::to_string(samples) + " samples, " +
-                  std::to_string(failed) + " failed");
-  return StageOutcome{false, ok, failed};
+  progress.Finish(std::to_string(c.ok) + " episodes, " + std::to_string(c.samples) + " samples, " +
+                  std::to_string(c.failed) + " failed");
+  return std::make_pair(info, std::move(c));
+}
+
+std::string PartStage(const ShardSpec& s, int64_t i) { return "keyframes/shards/" + s.PartName(i); }
+Json PartExtra(const ShardSpec& s, int64_t i) { return {{"shard", s.PartName(i)}}; }
+
+// Merges the parts into keyframes.jsonl: their lines in shard order are the single run's lines.
+Result<StageOutcome> Reduce(const CommonOptions& common, const Json& options) {
+  const std::string stage = "keyframes";
+  const ShardSpec& shard = common.shard;
+  LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, {"ingest"}));
+  if (start.skipped) return *start.skipped;
+  LASTCOT_ASSIGN_OR_RETURN(auto out, AtomicFile::Create(start.dir + "/keyframes.jsonl"));
+  Counts c;
+  for (int64_t i = 0; i < shard.count; ++i) {
+    const std::string part = PartStage(shard, i);
+    LASTCOT_ASSIGN_OR_RETURN(std::string fp, StageFingerprint(common.workspace, part, options,
+                                                              {"ingest"}, PartExtra(shard, i)));
+    if (!StageUpToDate(common.workspace, part, fp, nullptr)) {
+      return NotFound("keyframes: shard " + shard.PartName(i) + " is missing, incomplete or from "
+                      "other options (run lastcot-keyframes --shard-index " + std::to_string(i) +
+                      " --num-shards " + std::to_string(shard.count) + " first)");
+    }
+    LASTCOT_ASSIGN_OR_RETURN(Json m, LoadStageManifest(common.workspace, part));
+    c.Merge(m.at("counts"), m.value("failed_preview", Json::array()));
+    LASTCOT_RETURN_IF_ERROR(
+        AppendFileTo(StageDir(common.workspace, part) + "/keyframes.jsonl", out.get()));
+  }
+  LASTCOT_ASSIGN_OR_RETURN(FileInfo info, out->Commit());
+  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage,
+                                             Manifest(start.fingerprint, options, info, c)));
+  // The parts are merged; without them the stage still reads as complete (its manifest).
+  std::error_code ec;
+  std::filesystem::remove_all(start.dir + "/shards", ec);
+  LogInfo("keyframes: merged " + std::to_string(shard.count) + " shards, " + std::to_string(c.ok) +
+          " episodes, " + std::to_string(c.failed) + " failed");
+  return StageOutcome{false, c.ok, c.failed};
+}
+
+}  // namespace
+
+Result<StageOutcome> RunKeyframes(const CommonOptions& common, const Json& recipe) {
+  const std::string stage = "keyframes";
+  LASTCOT_ASSIGN_OR_RETURN(keyframes::Options opts,
+                           keyframes::Options::FromJson(recipe.value(stage, Json::object())));
+  const Json options = opts.ToJson();
+  if (common.shard.reduce) return Reduce(common, options);
+  if (common.shard.sharded()) {
+    const std::string part = PartStage(common.shard, common.shard.index);
+    LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, part, options, {"ingest"},
+                                                          PartExtra(common.shard, common.shard.index)));
+    if (start.skipped) return *start.skipped;
+    LASTCOT_ASSIGN_OR_RETURN(auto r, ComputeRange(common, opts, start.dir, false, part));
+    LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, part,
+                                               Manifest(start.fingerprint, options, r.first, r.second)));
+    return StageOutcome{false, r.second.ok, r.second.failed};
+  }
+  LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, {"ingest"}));
+  if (start.skipped) return *start.skipped;
+  LASTCOT_ASSIGN_OR_RETURN(auto r, ComputeRange(common, opts, start.dir, true, stage));
+  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage,
+                                             Manifest(start.fingerprint, options, r.first, r.second)));
+  // Parts a sharded attempt left behind are stale now.
+  std::error_code ec;
+  std::filesystem::remove_all(start.dir + "/shards", ec);
+  return StageOutcome{false, r.second.ok, r.second.failed};
 }
 
 }  // namespace lastcot
