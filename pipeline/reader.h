@@ -16,6 +16,7 @@
 //   }
 #pragma once
 
+#include <algorithm>
 #include <functional>
 #include <memory>
 #include <optional>
@@ -50,6 +51,17 @@ class ItemCursor {
   // How many items Next() will yield, when the format says so cheaply (TFDS shard lengths, a
   // folder listing); 0 when unknown. Only used for progress and ETA.
   virtual int64_t expected_items() const { return 0; }
+  // Passes over the next n items as Next() would count them, without decoding (a shard starts
+  // at its first item); returns how many there were (fewer at the end). Readers override it
+  // where they can skip without reading the items' bytes.
+  virtual Result<int64_t> Skip(int64_t n) {
+    int64_t done = 0;
+    for (; done < n; ++done) {
+      LASTCOT_ASSIGN_OR_RETURN(std::optional<RawItem> item, Next());
+      if (!item) break;
+    }
+    return done;
+  }
 };
 
 // A cursor over items listed up front (the demos of a few HDF5 files, a folder's episode files):

@@ -12,8 +12,10 @@
 // from SLURM_ARRAY_TASK_ID - SLURM_ARRAY_TASK_MIN and SLURM_ARRAY_TASK_COUNT.
 #pragma once
 
+#include <array>
 #include <cstdint>
 #include <string>
+#include <string_view>
 #include <utility>
 
 #include "pipeline/status.h"
@@ -23,6 +25,18 @@ class App;
 }
 
 namespace lastcot {
+
+// The stages that run sharded (the flags below, Slurm job arrays, the reduce). The ONE list: the
+// stage executables (tools/stage_main.cc) take the shard flags exactly for these, and
+// `lastcot-run --slurm` submits exactly these as job arrays plus a reduce job; every other stage
+// refuses a sharded invocation (RequireUnsharded). A stage that learns to shard is added here.
+inline constexpr std::array<std::string_view, 2> kShardableStages = {"ingest", "keyframes"};
+constexpr bool StageIsShardable(std::string_view stage) {
+  for (std::string_view s : kShardableStages) {
+    if (s == stage) return true;
+  }
+  return false;
+}
 
 struct ShardSpec {
   int64_t index = 0;    // --shard-index I, 0 <= I < count

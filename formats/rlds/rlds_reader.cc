@@ -676,6 +676,27 @@ class RldsCursor : public ItemCursor {
     }
   }
 
+  // Seeks over records (TfRecordReader::Skip), counting them exactly as Next() does, so a
+  // shard deep into the dataset does not read the episodes before it.
+  Result<int64_t> Skip(int64_t n) override {
+    int64_t done = 0;
+    while (done < n) {
+      if (reader_ == nullptr) {
+        if (next_shard_ >= shards_.size()) break;
+        LASTCOT_ASSIGN_OR_RETURN(reader_, TfRecordReader::Open(shards_[next_shard_++]));
+      }
+      Result<bool> more = reader_->Skip();
+      if (more.ok() && !*more) {
+        reader_.reset();
+        continue;
+      }
+      if (!more.ok() && !reader_->can_continue()) reader_.reset();
+      ++ordinal_;
+      ++done;
+    }
+    return done;
+  }
+
  private:
   std::shared_ptr<const Layout> layout_;
   std::vector<std::string> shards_;

@@ -5,6 +5,8 @@
 #include <cerrno>
 #include <cstring>
 
+#include <sys/stat.h>
+
 namespace lastcot {
 namespace {
 
@@ -188,6 +190,40 @@ Result<bool> TfRecordReader::Next(std::string* payload) {
     return DataLoss(where + ": payload CRC mismatch (stored " + Hex32(stored_crc) + ", computed " +
                     Hex32(crc) + ")");
   }
+  return true;
+}
+
+Result<bool> TfRecordReader::Skip() {
+  const std::string where = "file " + path_ + ": record " + std::to_string(index_) + " at offset " +
+                            std::to_string(offset_);
+  if (!can_continue_) {
+    return DataLoss(where + ": cannot read on after an earlier framing error in this file");
+  }
+  can_continue_ = false;
+  unsigned char header[kHeaderBytes];
+  const size_t got = std::fread(header, 1, kHeaderBytes, file_);
+  if (got == 0 && std::feof(file_)) {
+    can_continue_ = true;
+    return false;
+  }
+  if (std::ferror(file_)) return IoError(where + ": read failed: " + std::strerror(errno));
+  if (got < kHeaderBytes) return DataLoss(where + ": truncated header");
+  if (UnmaskCrc(LoadLe32(header + 8)) !=
+      Crc32c(std::string_view(reinterpret_cast<char*>(header), 8))) {
+    return DataLoss(where + ": length CRC mismatch");
+  }
+  const uint64_t length = LoadLe64(header);
+  if (length > kMaxTfRecordBytes) return DataLoss(where + ": record length exceeds the limit");
+  struct stat st {};
+  if (::fstat(::fileno(file_), &st) != 0) return IoError(where + ": " + std::strerror(errno));
+  const uint64_t end = offset_ + kHeaderBytes + length + kFooterBytes;
+  if (end > static_cast<uint64_t>(st.st_size)) return DataLoss(where + ": truncated payload");
+  if (::fseeko(file_, static_cast<off_t>(length + kFooterBytes), SEEK_CUR) != 0) {
+    return IoError(where + ": seek failed: " + std::strerror(errno));
+  }
+  can_continue_ = true;
+  ++index_;
+  offset_ = end;
   return true;
 }
 

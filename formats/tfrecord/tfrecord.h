@@ -44,6 +44,10 @@ class TfRecordReader {
   // After a payload-CRC error the stream position is still valid (the length was trusted), so the
   // caller may continue with the next record; after a length-CRC error or truncation it may not.
   Result<bool> Next(std::string* payload);
+  // Steps over the next record without reading its payload (a seek): the header and its length
+  // CRC are checked, the payload CRC is not. It fails where Next() would leave the stream unusable
+  // (bad header, truncated record), so Skip() and Next() count the same records.
+  Result<bool> Skip();
   // True when the last error left the stream at a valid record boundary.
   bool can_continue() const { return can_continue_; }
   int64_t records_read() const { return index_; }

@@ -291,3 +291,35 @@ TEST_F(TfRecordTest, RandomMutationsNeverCrash) {
 
 }  // namespace
 }  // namespace lastcot
+
+namespace lastcot {
+namespace {
+
+// Skip() counts the records Next() yields, errors included, and stops where Next() must.
+TEST(TfRecordSkipTest, SkipCountsWhatNextReads) {
+  const std::string dir = ::testing::TempDir();
+  std::string good = FrameTfRecord("alpha") + FrameTfRecord(std::string(5000, 'b'));
+  std::string bad_payload = FrameTfRecord("charlie");
+  bad_payload[12 + 2] ^= 0x01;
+  const std::string truncated = FrameTfRecord("delta-delta").substr(0, 17);
+  for (const std::string& bytes : {good, good + bad_payload + good, good + truncated}) {
+    const std::string path = dir + "/skip.tfrecord";
+    std::ofstream(path, std::ios::binary | std::ios::trunc) << bytes;
+    auto count = [&](bool skip) {
+      auto r = TfRecordReader::Open(path).value();
+      int items = 0;
+      std::string payload;
+      while (true) {
+        Result<bool> more = skip ? r->Skip() : r->Next(&payload);
+        if (more.ok() && !*more) break;
+        ++items;
+        if (!more.ok() && !r->can_continue()) break;
+      }
+      return items;
+    };
+    EXPECT_EQ(count(true), count(false)) << bytes.size();
+  }
+}
+
+}  // namespace
+}  // namespace lastcot

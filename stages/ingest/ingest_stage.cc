@@ -3,6 +3,7 @@
 #include <sys/stat.h>
 
 #include <filesystem>
+#include <fstream>
 
 #include "pipeline/episode_io.h"
 #include "pipeline/files.h"
@@ -69,6 +70,150 @@ Json SchemaOf(const Episode& ep) {
           {"cameras", cams}};
 }
 
+constexpr size_t kFailedPreview = 100;  // failed episodes listed in the manifest (the first)
+
+Json IndexLine(const std::string& id, int64_t shard, int64_t index, int64_t steps,
+               const std::string& sha256, const std::string& source_file, int64_t record_index) {
+  return {{"id", id},         {"shard", shard},   {"index", index},
+          {"steps", steps},   {"sha256", sha256}, {"source_file", source_file},
+          {"record_index", record_index}};
+}
+
+Json IngestManifest(const std::string& fingerprint, const Json& options, const Json& input_files,
+                    const std::vector<ShardFile>& full_shards,
+                    const std::vector<ShardFile>& lowdim_shards, const FileInfo& index_info,
+                    const FileInfo& failed_info, const Json& counts, const Json& schema,
+                    const Json& failed_preview) {
+  Json outputs = Json::array();
+  auto shard_list = [&](const std::vector<ShardFile>& shards) {
+    Json a = Json::array();
+    for (const ShardFile& s : shards) {
+      a.push_back({{"file", s.file}, {"records", s.num_records}, {"sha256", s.info.sha256}});
+      outputs.push_back(OutputEntry(s.file, s.info));
+    }
+    return a;
+  };
+  Json manifest;
+  manifest["fingerprint"] = fingerprint;
+  manifest["options"] = options;
+  manifest["inputs"] = {{"files", input_files}};
+  manifest["shards"] = {{"episodes", shard_list(full_shards)}, {"lowdim", shard_list(lowdim_shards)}};
+  outputs.push_back(OutputEntry("episodes.jsonl", index_info));
+  outputs.push_back(OutputEntry("failed.jsonl", failed_info));
+  manifest["outputs"] = outputs;
+  manifest["counts"] = counts;
+  manifest["schema"] = schema;
+  manifest["failed_preview"] = failed_preview;
+  manifest["conventions"] = {{"camera_pose", "world_from_camera, 4x4 row-major"},
+                             {"intrinsics", "3x3 row-major K as stored by the source"},
+                             {"depth", "metres, float32, 0 = no measurement"},
+                             {"rgb", "the source's encoded bytes, never re-encoded; sources with raw or TIFF pixels (ROS bags, PCL grabber) store lossless PNG"}};
+  return manifest;
+}
+
+std::string ShardStage(const ShardSpec& s, int64_t i) { return "ingest/shards/" + s.PartName(i); }
+Json ShardExtra(const Json& input_files, const ShardSpec& s, int64_t i) {
+  return {{"input_files", input_files}, {"shard", s.PartName(i)}};
+}
+
+// Reader counts are sums (EpisodeReader::Counts), so the parts' add up to the single run's.
+void AddCounts(Json* into, const Json& add) {
+  if (add.is_object()) {
+    if (!into->is_object()) *into = Json::object();
+    for (const auto& [k, v] : add.items()) AddCounts(&(*into)[k], v);
+  } else if (add.is_number_integer()) {
+    *into = (into->is_number_integer() ? into->get<int64_t>() : 0) + add.get<int64_t>();
+  } else if (add.is_number()) {
+    *into = (into->is_number() ? into->get<double>() : 0.0) + add.get<double>();
+  } else if (into->is_null()) {
+    *into = add;
+  }
+}
+
+// Merges the parts in shard order through the same writers a single run uses, so the shard
+// files, the index and the manifest are the single run's, byte for byte. The episode records
+// are copied once (the parts' files are written under their own names and limits).
+Result<StageOutcome> ReduceIngest(const CommonOptions& common, const Json& options,
+                                  const Json& input_files, const StageStart& start,
+                                  const std::string& stamp_path, const std::string& stamp_text,
+                                  const IngestOptions& opts) {
+  const ShardSpec& shard = common.shard;
+  const std::string& dir = start.dir;
+  const ShardLimits limits{opts.episodes_per_shard, opts.shard_max_bytes};
+  ShardedRecordWriter full_writer(dir, "episodes", limits);
+  ShardedRecordWriter lowdim_writer(dir, "lowdim", limits);
+  LASTCOT_ASSIGN_OR_RETURN(auto index_file, AtomicFile::Create(dir + "/episodes.jsonl"));
+  LASTCOT_ASSIGN_OR_RETURN(auto failed_file, AtomicFile::Create(dir + "/failed.jsonl"));
+  Json counts = {{"episodes", 0}, {"failed", 0}, {"steps", 0}, {"reader", Json::object()}};
+  Json schema, failed_preview = Json::array();
+  for (int64_t i = 0; i < shard.count; ++i) {
+    const std::string part = ShardStage(shard, i);
+    const std::string part_dir = StageDir(common.workspace, part);
+    LASTCOT_ASSIGN_OR_RETURN(std::string fp, StageFingerprint(common.workspace, part, options, {},
+                                                              ShardExtra(input_files, shard, i)));
+    Result<std::string> part_stamp = ReadFileToString(part_dir + "/.stamp.json");
+    if (!StageUpToDate(common.workspace, part, fp, nullptr) || !part_stamp.ok() ||
+        *part_stamp != stamp_text) {
+      return NotFound("ingest: shard " + shard.PartName(i) + " is missing, incomplete or from "
+                      "other options or inputs (run lastcot-ingest --shard-index " +
+                      std::to_string(i) + " --num-shards " + std::to_string(shard.count) + ")");
+    }
+    LASTCOT_ASSIGN_OR_RETURN(Json m, LoadStageManifest(common.workspace, part));
+    const Json& part_schema = m["schema"];
+    if (schema.is_null()) {
+      schema = part_schema;
+    } else if (!part_schema.is_null() && part_schema != schema) {
+      // A single run would fail the episodes whose layout differs from the first one's; a shard
+      // compared them with its own first episode. Mixed layouts cannot be merged faithfully.
+      return InvalidData("ingest: shard " + shard.PartName(i) + " has the episode layout " +
+                         DumpLine(part_schema) + ", shard 0.. had " + DumpLine(schema) +
+                         ": a dataset with mixed layouts must be ingested as one task");
+    }
+    for (const char* k : {"episodes", "failed", "steps"}) {
+      counts[k] = counts[k].get<int64_t>() + m["counts"][k].get<int64_t>();
+    }
+    AddCounts(&counts["reader"], m["counts"].value("reader", Json::object()));
+    for (const Json& f : m.value("failed_preview", Json::array())) {
+      if (failed_preview.size() < kFailedPreview) failed_preview.push_back(f);
+    }
+    std::vector<std::string> full_files, lowdim_files;
+    for (const Json& f : m["shards"]["episodes"]) full_files.push_back(f["file"].get<std::string>());
+    for (const Json& f : m["shards"]["lowdim"]) lowdim_files.push_back(f["file"].get<std::string>());
+    ShardedRecordReader full(part_dir, full_files), lowdim(part_dir, lowdim_files);
+    std::ifstream index(part_dir + "/episodes.jsonl");
+    std::string line, record;
+    while (std::getline(index, line)) {
+      Json j = Json::parse(line);
+      LASTCOT_ASSIGN_OR_RETURN(bool more, full.Next(&record));
+      if (!more) return DataLoss(part_dir + ": fewer episode records than index lines");
+      int64_t s = 0, at = 0;
+      LASTCOT_RETURN_IF_ERROR(full_writer.Add(record, &s, &at));
+      LASTCOT_ASSIGN_OR_RETURN(more, lowdim.Next(&record));
+      if (!more) return DataLoss(part_dir + ": fewer lowdim records than index lines");
+      LASTCOT_RETURN_IF_ERROR(lowdim_writer.Add(record));
+      j["shard"] = s;
+      j["index"] = at;
+      LASTCOT_RETURN_IF_ERROR(index_file->Write(DumpLine(j) + "\n"));
+    }
+    LASTCOT_RETURN_IF_ERROR(AppendFileTo(part_dir + "/failed.jsonl", failed_file.get()));
+  }
+  LASTCOT_ASSIGN_OR_RETURN(std::vector<ShardFile> full_shards, full_writer.Finish());
+  LASTCOT_ASSIGN_OR_RETURN(std::vector<ShardFile> lowdim_shards, lowdim_writer.Finish());
+  LASTCOT_ASSIGN_OR_RETURN(FileInfo index_info, index_file->Commit());
+  LASTCOT_ASSIGN_OR_RETURN(FileInfo failed_info, failed_file->Commit());
+  const Json manifest = IngestManifest(start.fingerprint, options, input_files, full_shards,
+                                       lowdim_shards, index_info, failed_info, counts, schema,
+                                       failed_preview);
+  LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(stamp_path, stamp_text));
+  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, "ingest", manifest));
+  std::error_code ec;
+  fs::remove_all(dir + "/shards", ec);
+  const int64_t ok = counts["episodes"].get<int64_t>(), failed = counts["failed"].get<int64_t>();
+  LogInfo("ingest: merged " + std::to_string(shard.count) + " shards, " + std::to_string(ok) +
+          " episodes, " + std::to_string(failed) + " failed");
+  return StageOutcome{false, ok, failed};
+}
+
 }  // namespace
 
 Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
@@ -105,27 +250,50 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
   const Json options = {{"format", format},
                         {"reader", reader->EffectiveOptions()},
                         {"ingest", opts.ToJson()}};
-  const std::string dir = StageDir(common.workspace, stage);
-  const std::string stamp_path = dir + "/.stamp.json";
+  // A shard is a stage of its own under ingest/shards/ (pipeline/shard.h).
+  const std::string stage_name = common.shard.sharded() ? ShardStage(common.shard, common.shard.index) : stage;
+  const std::string label = stage_name;
+  const std::string stamp_path = StageDir(common.workspace, stage_name) + "/.stamp.json";
   const std::string stamp_text = DumpJson({{"input", input}, {"files", stamp}});
+  const Json extra = common.shard.sharded() ? ShardExtra(input_files, common.shard, common.shard.index)
+                                            : input_files;
   LASTCOT_ASSIGN_OR_RETURN(
-      StageStart start, BeginStage(common, stage, options, {}, input_files, [&] {
+      StageStart start, BeginStage(common, stage_name, options, {}, extra, [&] {
         Result<std::string> old = ReadFileToString(stamp_path);
         return old.ok() && *old == stamp_text;
       }));
   if (start.skipped) return *start.skipped;
-  LogInfo("ingest: " + format + " from " + input + " with " +
+  const std::string& out_dir = start.dir;
+  if (common.shard.reduce) {
+    return ReduceIngest(common, options, input_files, start, stamp_path, stamp_text, opts);
+  }
+  LogInfo(label + ": " + format + " from " + input + " with " +
           std::to_string(common.ResolvedThreads()) + " threads");
   LASTCOT_ASSIGN_OR_RETURN(auto cursor, reader->Open(input));
+  // A shard takes the items [first, last) of the cursor's order; the last shard takes whatever
+  // follows its first item, so a wrong count in the source's metadata costs balance, never data.
+  int64_t first = 0, last = -1;
+  if (common.shard.sharded()) {
+    const int64_t n = cursor->expected_items();
+    if (n <= 0) {
+      return InvalidArgument("ingest: the " + format + " reader cannot say how many episodes " +
+                             input + " has before reading it, so it cannot be split into shards");
+    }
+    std::tie(first, last) = ShardRange(n, common.shard.index, common.shard.count);
+    if (common.shard.index + 1 == common.shard.count) last = -1;
+    LASTCOT_ASSIGN_OR_RETURN(int64_t skipped, cursor->Skip(first));
+    if (skipped < first) last = first;  // the input has fewer items than it said: none left
+  }
+  const int64_t expected = last >= 0 ? last - first : cursor->expected_items() - first;
 
   const ShardLimits limits{opts.episodes_per_shard, opts.shard_max_bytes};
-  ShardedRecordWriter full_writer(dir, "episodes", limits);
-  ShardedRecordWriter lowdim_writer(dir, "lowdim", limits);
-  LASTCOT_ASSIGN_OR_RETURN(auto index_file, AtomicFile::Create(dir + "/episodes.jsonl"));
-  LASTCOT_ASSIGN_OR_RETURN(auto failed_file, AtomicFile::Create(dir + "/failed.jsonl"));
+  ShardedRecordWriter full_writer(out_dir, "episodes", limits);
+  ShardedRecordWriter lowdim_writer(out_dir, "lowdim", limits);
+  LASTCOT_ASSIGN_OR_RETURN(auto index_file, AtomicFile::Create(out_dir + "/episodes.jsonl"));
+  LASTCOT_ASSIGN_OR_RETURN(auto failed_file, AtomicFile::Create(out_dir + "/failed.jsonl"));
 
-  Progress progress(stage, "episodes", cursor->expected_items());
-  int64_t ok_count = 0, failed_count = 0, steps = 0;
+  Progress progress(label, "episodes", std::max<int64_t>(expected, 0));
+  int64_t ok_count = 0, failed_count = 0, steps = 0, taken = 0;
   Json schema;
   Json failed_preview = Json::array();
 
@@ -133,9 +301,11 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
   Status run = RunOrdered<RawItem, Decoded>(
       threads, 2 * threads,
       [&](RawItem* item) -> Result<bool> {
+        if (last >= 0 && first + taken >= last) return false;
         LASTCOT_ASSIGN_OR_RETURN(std::optional<RawItem> next, cursor->Next());
         if (!next) return false;
         *item = std::move(*next);
+        ++taken;
         return true;
       },
       [&](RawItem&& item) -> Decoded {
@@ -147,6 +317,13 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
         Result<Episode> ep = reader->Decode(item);
         if (!ep.ok()) {
           d.status = ep.status();
+          return d;
+        }
+        // Every reader validates its episodes; checked again here so that no reader can store
+        // an episode whose names (camera names become parts of file names downstream) or text
+        // the later stages rely on were not checked.
+        if (Status v = ep->Validate(); !v.ok()) {
+          d.status = std::move(v).WithContext("episode " + ep->id);
           return d;
         }
         ep->provenance.source_file = d.source_file;
@@ -178,7 +355,7 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
                     {"source_file", d.source_file},
                     {"record_index", d.record_index},
                     {"error", st.message()}};
-          if (failed_preview.size() < 100) failed_preview.push_back(f);
+          if (failed_preview.size() < kFailedPreview) failed_preview.push_back(f);
           return failed_file->Write(DumpLine(f) + "\n");
         }
         int64_t shard = 0, index = 0;
@@ -186,11 +363,8 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
         LASTCOT_RETURN_IF_ERROR(lowdim_writer.Add(d.lowdim));
         ++ok_count;
         steps += d.steps;
-        Json line = {{"id", d.id},       {"shard", shard},
-                     {"index", index},   {"steps", d.steps},
-                     {"sha256", d.sha256}, {"source_file", d.source_file},
-                     {"record_index", d.record_index}};
-        return index_file->Write(DumpLine(line) + "\n");
+        return index_file->Write(DumpLine(IndexLine(d.id, shard, index, d.steps, d.sha256,
+                                                    d.source_file, d.record_index)) + "\n");
       });
   if (!run.ok()) return run.WithContext("ingest of " + input);
 
@@ -198,34 +372,19 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
   LASTCOT_ASSIGN_OR_RETURN(std::vector<ShardFile> lowdim_shards, lowdim_writer.Finish());
   LASTCOT_ASSIGN_OR_RETURN(FileInfo index_info, index_file->Commit());
   LASTCOT_ASSIGN_OR_RETURN(FileInfo failed_info, failed_file->Commit());
-
-  Json outputs = Json::array();
-  auto shard_list = [&](const std::vector<ShardFile>& shards) {
-    Json a = Json::array();
-    for (const ShardFile& s : shards) {
-      a.push_back({{"file", s.file}, {"records", s.num_records}, {"sha256", s.info.sha256}});
-      outputs.push_back(OutputEntry(s.file, s.info));
-    }
-    return a;
-  };
-  Json manifest;
-  manifest["fingerprint"] = start.fingerprint;
-  manifest["options"] = options;
-  manifest["inputs"] = {{"files", input_files}};
-  manifest["shards"] = {{"episodes", shard_list(full_shards)}, {"lowdim", shard_list(lowdim_shards)}};
-  outputs.push_back(OutputEntry("episodes.jsonl", index_info));
-  outputs.push_back(OutputEntry("failed.jsonl", failed_info));
-  manifest["outputs"] = outputs;
-  manifest["counts"] = {{"episodes", ok_count}, {"failed", failed_count}, {"steps", steps},
-                        {"reader", reader->Counts()}};
-  manifest["schema"] = schema;
-  manifest["failed_preview"] = failed_preview;
-  manifest["conventions"] = {{"camera_pose", "world_from_camera, 4x4 row-major"},
-                             {"intrinsics", "3x3 row-major K as stored by the source"},
-                             {"depth", "metres, float32, 0 = no measurement"},
-                             {"rgb", "the source's encoded bytes, never re-encoded; sources with raw or TIFF pixels (ROS bags, PCL grabber) store lossless PNG"}};
-  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage, manifest));
+  const Json counts = {{"episodes", ok_count}, {"failed", failed_count}, {"steps", steps},
+                       {"reader", reader->Counts()}};
+  const Json manifest = IngestManifest(start.fingerprint, options, input_files, full_shards,
+                                       lowdim_shards, index_info, failed_info, counts, schema,
+                                       failed_preview);
+  // The stamp first: the stage is complete once its manifest exists, and a run killed between
+  // the two writes must not leave a complete manifest without its stamp (ingest would run again).
   LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(stamp_path, stamp_text));
+  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage_name, manifest));
+  if (!common.shard.sharded()) {
+    std::error_code ec;
+    fs::remove_all(out_dir + "/shards", ec);  // parts of an earlier sharded attempt are stale
+  }
   progress.Finish(std::to_string(ok_count) + " episodes, " + std::to_string(steps) + " steps, " +
                   std::to_string(failed_count) + " failed");
   return StageOutcome{false, ok_count, failed_count};

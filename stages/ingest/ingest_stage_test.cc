@@ -110,3 +110,85 @@ TEST_F(IngestStageTest, MissingInputIsNotFound) {
 
 }  // namespace
 }  // namespace lastcot
+
+namespace lastcot {
+namespace {
+
+// The Bridge sample split into three TFRecord files (9, 8, 8 episodes, dataset_info's
+// shardLengths to match), with one record's payload damaged in the second file: a failed
+// episode that a shard seeks over (TfRecordReader::Skip) without reading it.
+std::string SplitBridge(const fs::path& root) {
+  const fs::path dir = root / "bridge3" / "1.0.0";
+  fs::create_directories(dir);
+  fs::copy_file(fs::path(kBridge) / "features.json", dir / "features.json");
+  Json info = LoadJsonFile(kBridge + "/dataset_info.json").value();
+  for (Json& split : info["splits"]) split["shardLengths"] = {"9", "8", "8"};
+  EXPECT_TRUE(WriteFileAtomic((dir / "dataset_info.json").string(), DumpJson(info)).ok());
+  auto reader = TfRecordReader::Open(kBridge + "/bridge_dataset-train.tfrecord-00000-of-00001").value();
+  std::string record, files[3];
+  for (int i = 0; reader->Next(&record).value(); ++i) {
+    std::string framed = FrameTfRecord(record);
+    if (i == 10) framed[12 + record.size() / 2] ^= 0x55;  // after framing: a payload CRC mismatch
+    files[i < 9 ? 0 : i < 17 ? 1 : 2] += framed;
+  }
+  for (int f = 0; f < 3; ++f) {
+    const std::string name = "bridge_dataset-train.tfrecord-0000" + std::to_string(f) + "-of-00003";
+    EXPECT_TRUE(WriteFileAtomic((dir / name).string(), files[f]).ok());
+  }
+  return dir.string();
+}
+
+TEST_F(IngestStageTest, ShardsThenReduceEqualTheSingleRun) {
+  const std::string input = SplitBridge(ws_);
+  recipe_["ingest"]["episodes_per_shard"] = 4;  // output files cut across the shards' ranges
+  CommonOptions single = common_;
+  single.workspace = ws_ + "/single";
+  Result<StageOutcome> r = RunIngest(single, recipe_, input);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ(r->processed, 24);
+  EXPECT_EQ(r->failed, 1);
+
+  CommonOptions part = common_;
+  part.workspace = ws_ + "/sharded";
+  part.threads = 1;
+  part.shard.count = 4;
+  for (int64_t i : {3, 1, 0}) {
+    part.shard.index = i;
+    r = RunIngest(part, recipe_, input);
+    ASSERT_TRUE(r.ok()) << i << ": " << r.status().ToString();
+  }
+  CommonOptions reduce = common_;
+  reduce.workspace = part.workspace;
+  reduce.shard = {.count = 4, .reduce = true};
+  r = RunIngest(reduce, recipe_, input);
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("shard 00002-of-00004 is missing"), std::string::npos)
+      << r.status().message();
+  part.shard.index = 2;
+  ASSERT_TRUE(RunIngest(part, recipe_, input).ok());
+  r = RunIngest(part, recipe_, input);  // a finished shard is not redone
+  ASSERT_TRUE(r.ok());
+  EXPECT_TRUE(r->skipped);
+  r = RunIngest(reduce, recipe_, input);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ(r->processed, 24);
+  EXPECT_EQ(r->failed, 1);
+
+  const fs::path a = single.workspace + "/ingest", b = part.workspace + "/ingest";
+  int compared = 0;
+  for (const auto& e : fs::directory_iterator(a)) {
+    const std::string name = e.path().filename().string();
+    EXPECT_EQ(ReadFileToString(e.path().string()).value(),
+              ReadFileToString((b / name).string()).value())
+        << name;
+    ++compared;
+  }
+  EXPECT_GE(compared, 2 * 6 + 4);  // 6 episode files, 6 lowdim files, index, failed, manifest, stamp
+  EXPECT_FALSE(fs::exists(b / "shards"));
+  const Json m = LoadJsonFile((b / "manifest.json").string()).value();
+  EXPECT_EQ(m["failed_preview"].size(), 1u);
+  EXPECT_NE(m["failed_preview"][0]["error"].get<std::string>().find("payload CRC"), std::string::npos);
+}
+
+}  // namespace
+}  // namespace lastcot
