@@ -82,6 +82,28 @@ Status RequireUnsharded(const ShardFlags& flags, EnvLookup env, const std::strin
   return Status::Ok();
 }
 
+void AddCounts(Json* into, const Json& add) {
+  if (add.is_object()) {
+    if (!into->is_object()) *into = Json::object();
+    for (const auto& [k, v] : add.items()) AddCounts(&(*into)[k], v);
+  } else if (add.is_number_integer()) {
+    *into = (into->is_number_integer() ? into->get<int64_t>() : 0) + add.get<int64_t>();
+  } else if (add.is_number()) {
+    *into = (into->is_number() ? into->get<double>() : 0.0) + add.get<double>();
+  } else if (into->is_null()) {
+    *into = add;
+  }
+}
+
+void AppendPreview(Json* into, const Json& add, size_t max) {
+  if (!into->is_array()) *into = Json::array();
+  if (!add.is_array()) return;
+  for (const Json& e : add) {
+    if (into->size() >= max) return;
+    into->push_back(e);
+  }
+}
+
 std::pair<int64_t, int64_t> ShardRange(int64_t n, int64_t index, int64_t count) {
   // __int128: n * index overflows int64 only for absurd n, but costs nothing to rule out.
   const auto at = [&](int64_t i) {

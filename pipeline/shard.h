@@ -18,6 +18,7 @@
 #include <string_view>
 #include <utility>
 
+#include "pipeline/json_util.h"
 #include "pipeline/status.h"
 
 namespace CLI {
@@ -30,7 +31,7 @@ namespace lastcot {
 // stage executables (tools/stage_main.cc) take the shard flags exactly for these, and
 // `lastcot-run --slurm` submits exactly these as job arrays plus a reduce job; every other stage
 // refuses a sharded invocation (RequireUnsharded). A stage that learns to shard is added here.
-inline constexpr std::array<std::string_view, 2> kShardableStages = {"ingest", "keyframes"};
+inline constexpr std::array<std::string_view, 3> kShardableStages = {"ingest", "keyframes", "pointcloud"};
 constexpr bool StageIsShardable(std::string_view stage) {
   for (std::string_view s : kShardableStages) {
     if (s == stage) return true;
@@ -64,6 +65,12 @@ Result<ShardSpec> ResolveShardSpec(const ShardFlags& flags, EnvLookup env);
 // For stages that cannot run sharded yet: an error when the flags or a Slurm array ask for it
 // (N array tasks each running the whole stage into the same folder would clobber each other).
 Status RequireUnsharded(const ShardFlags& flags, EnvLookup env, const std::string& stage);
+
+// Reduce helpers. Stage counts are sums, so the parts' add up to the single run's: integers
+// add, nested objects merge key by key.
+void AddCounts(Json* into, const Json& add);
+// Appends add's entries to *into until it holds `max` (the single run keeps the first `max`).
+void AppendPreview(Json* into, const Json& add, size_t max);
 
 // Episodes [first, last) of shard `index` out of `count` over n episodes: contiguous blocks that
 // differ in size by at most one, so the shards in order are the episodes in order.

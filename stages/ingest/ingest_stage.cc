@@ -116,20 +116,6 @@ Json ShardExtra(const Json& input_files, const ShardSpec& s, int64_t i) {
   return {{"input_files", input_files}, {"shard", s.PartName(i)}};
 }
 
-// Reader counts are sums (EpisodeReader::Counts), so the parts' add up to the single run's.
-void AddCounts(Json* into, const Json& add) {
-  if (add.is_object()) {
-    if (!into->is_object()) *into = Json::object();
-    for (const auto& [k, v] : add.items()) AddCounts(&(*into)[k], v);
-  } else if (add.is_number_integer()) {
-    *into = (into->is_number_integer() ? into->get<int64_t>() : 0) + add.get<int64_t>();
-  } else if (add.is_number()) {
-    *into = (into->is_number() ? into->get<double>() : 0.0) + add.get<double>();
-  } else if (into->is_null()) {
-    *into = add;
-  }
-}
-
 // Merges the parts in shard order through the same writers a single run uses, so the shard
 // files, the index and the manifest are the single run's, byte for byte. The episode records
 // are copied once (the parts' files are written under their own names and limits).
@@ -173,9 +159,7 @@ Result<StageOutcome> ReduceIngest(const CommonOptions& common, const Json& optio
       counts[k] = counts[k].get<int64_t>() + m["counts"][k].get<int64_t>();
     }
     AddCounts(&counts["reader"], m["counts"].value("reader", Json::object()));
-    for (const Json& f : m.value("failed_preview", Json::array())) {
-      if (failed_preview.size() < kFailedPreview) failed_preview.push_back(f);
-    }
+    AppendPreview(&failed_preview, m.value("failed_preview", Json::array()), kFailedPreview);
     std::vector<std::string> full_files, lowdim_files;
     for (const Json& f : m["shards"]["episodes"]) full_files.push_back(f["file"].get<std::string>());
     for (const Json& f : m["shards"]["lowdim"]) lowdim_files.push_back(f["file"].get<std::string>());

@@ -26,6 +26,7 @@ namespace lastcot {
 namespace {
 
 namespace fs = std::filesystem;
+constexpr size_t kPreview = 100;  // failed episodes and warnings listed in the manifest
 using pointcloud::FrameCloud;
 using pointcloud::FrameCounts;
 using pointcloud::Options;
@@ -221,29 +222,24 @@ Out ProcessEpisode(Item&& it, const Options& opts, const std::string& stage_dir)
   return o;
 }
 
-}  // namespace
 
-Result<StageOutcome> RunPointcloud(const CommonOptions& common, const Json& recipe) {
-  const std::string stage = "pointcloud";
-  LASTCOT_ASSIGN_OR_RETURN(Options opts, Options::FromJson(recipe.value(stage, Json())));
-  const Json options = opts.ToJson();
-  const bool use_keyframes = opts.frames == pointcloud::FrameSelection::kKeyframes;
-  // frames: all does not depend on the keyframes stage, so a keyframe change leaves it up to date.
-  const std::vector<std::string> upstream =
-      use_keyframes ? std::vector<std::string>{"ingest", "keyframes"}
-                    : std::vector<std::string>{"ingest"};
-  LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, upstream));
-  if (start.skipped) return *start.skipped;
-  const std::string& dir = start.dir;
-
+// The stage's work over episodes [first, last) of ingest's order (last < 0: to the end) into
+// `dir`: clouds-NNNNN.tfrecord, failed.jsonl, inspect/. Returns the manifest without its
+// fingerprint and options; a shard's part manifest and the single run's have the same fields.
+Result<Json> ComputeRange(const CommonOptions& common, const Options& opts, const std::string& dir,
+                          bool use_keyframes, int64_t first, int64_t last,
+                          const std::string& label) {
   LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes,
                            IngestedEpisodes::Open(common.workspace, /*lowdim=*/false));
+  if (last < 0) last = episodes.num_episodes();
+  LASTCOT_RETURN_IF_ERROR(episodes.Restrict(first, last));
   std::optional<JsonLines> keyframes;
   if (use_keyframes) {
     LASTCOT_ASSIGN_OR_RETURN(keyframes,
                              JsonLines::Open(StageDir(common.workspace, "keyframes") +
                                                  "/keyframes.jsonl",
                                              "lastcot-keyframes, or set pointcloud.frames: all"));
+    for (int64_t i = 0; i < first; ++i) LASTCOT_RETURN_IF_ERROR(keyframes->Next().status());
   }
   const Json& ingest_shards = episodes.manifest()["shards"]["episodes"];
   ShardedRecordWriter writer(
@@ -251,8 +247,8 @@ Result<StageOutcome> RunPointcloud(const CommonOptions& common, const Json& reci
       {ingest_shards.empty() ? 256 : ingest_shards[0]["records"].get<int64_t>(), int64_t{1} << 30});
   LASTCOT_ASSIGN_OR_RETURN(auto failed_file, AtomicFile::Create(dir + "/failed.jsonl"));
 
-  Progress progress(stage, "episodes", episodes.num_episodes());
-  int64_t ok = 0, failed = 0, frames = 0, valid = 0, padded = 0, ordinal = 0, logged = 0;
+  Progress progress(label, "episodes", last - first);
+  int64_t ok = 0, failed = 0, frames = 0, valid = 0, padded = 0, ordinal = first, logged = 0;
   int64_t nonfinite_frames = 0;
   int64_t warning_count = 0;
   FrameCounts totals;
@@ -282,7 +278,7 @@ Result<StageOutcome> RunPointcloud(const CommonOptions& common, const Json& reci
           ++failed;
           LogWarn("pointcloud: episode failed, skipped: " + o.error);
           const Json line = {{"id", o.id}, {"error", o.error}};
-          if (failed_preview.size() < 100) failed_preview.push_back(line);
+          if (failed_preview.size() < kPreview) failed_preview.push_back(line);
           LASTCOT_RETURN_IF_ERROR(failed_file->Write(DumpLine(line) + "\n"));
           if (o.bytes.empty()) {  // not even parsed: still one record per ingested episode
             pb::pointcloud::EpisodeClouds rec;
@@ -305,7 +301,7 @@ Result<StageOutcome> RunPointcloud(const CommonOptions& common, const Json& reci
           if (++logged == kMaxLogged + 1) {
             LogWarn("pointcloud: further per-frame warnings are counted in the manifest only");
           }
-          if (warnings_preview.size() < 100) warnings_preview.push_back(w);
+          if (warnings_preview.size() < kPreview) warnings_preview.push_back(w);
         }
         for (const InspectFile& f : o.inspect) {
           const std::string path = dir + "/" + f.rel;
@@ -332,26 +328,11 @@ Result<StageOutcome> RunPointcloud(const CommonOptions& common, const Json& reci
   }
   outputs.push_back(OutputEntry("failed.jsonl", failed_info));
   for (const Json& e : inspect_outputs) outputs.push_back(e);
-
-  Json manifest;
-  manifest["fingerprint"] = start.fingerprint;
-  manifest["options"] = options;
-  manifest["outputs"] = outputs;
-  manifest["shards"] = shard_list;
-  manifest["format"] = {
-      {"record", "lastcot.pb.pointcloud.EpisodeClouds (pipeline/cloud.proto)"},
-      {"per_frame", "xyz float32 N x 3 world metres; rgb uint8 N x 3; mask uint8 N (1 real); "
-                    "little-endian, row-major"},
-      {"frame", "world_from_camera of the canonical episode (robot base)"},
-      {"pixel_convention", "pixel (u, v) = (column, row), no +0.5: world = R K^-1 [u d, v d, d] + C "
-                           "(RLBench / PyRep pointcloud_from_depth_and_camera_params)"},
-      {"sampling", "farthest point sampling from index 0 of the cleaned cloud, float64 squared "
-                   "distances, ties to the lowest index; clouds of at most N points are kept in "
-                   "cleaned order and padded"},
-      {"num_points", opts.num_points},
-      {"padding", pointcloud::PaddingName(opts.padding)}};
   Json reasons = Json::object();
   for (const auto& [reason, n] : invalid_by_reason) reasons[reason] = n;
+  Json manifest;
+  manifest["outputs"] = outputs;
+  manifest["shards"] = shard_list;
   manifest["counts"] = {{"episodes", ok},
                         {"failed", failed},
                         {"frames", frames},
@@ -365,10 +346,159 @@ Result<StageOutcome> RunPointcloud(const CommonOptions& common, const Json& reci
                         {"inspect_files", inspect_outputs.size()}};
   manifest["warnings_preview"] = warnings_preview;
   manifest["failed_preview"] = failed_preview;
-  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage, manifest));
   progress.Finish(std::to_string(ok) + " episodes, " + std::to_string(frames) + " frames (" +
                   std::to_string(frames - valid) + " invalid, " + std::to_string(padded) +
                   " padded), " + std::to_string(failed) + " failed");
+  return manifest;
+}
+
+Json FormatJson(const Options& opts) {
+  return {
+      {"record", "lastcot.pb.pointcloud.EpisodeClouds (pipeline/cloud.proto)"},
+      {"per_frame", "xyz float32 N x 3 world metres; rgb uint8 N x 3; mask uint8 N (1 real); "
+                    "little-endian, row-major"},
+      {"frame", "world_from_camera of the canonical episode (robot base)"},
+      {"pixel_convention", "pixel (u, v) = (column, row), no +0.5: world = R K^-1 [u d, v d, d] + C "
+                           "(RLBench / PyRep pointcloud_from_depth_and_camera_params)"},
+      {"sampling", "farthest point sampling from index 0 of the cleaned cloud, float64 squared "
+                   "distances, ties to the lowest index; clouds of at most N points are kept in "
+                   "cleaned order and padded"},
+      {"num_points", opts.num_points},
+      {"padding", pointcloud::PaddingName(opts.padding)}};
+}
+
+// The single run's manifest from the fields ComputeRange (or the reduce) filled in.
+Json FullManifest(const std::string& fingerprint, const Json& options, const Options& opts,
+                  Json m) {
+  Json manifest;
+  manifest["fingerprint"] = fingerprint;
+  manifest["options"] = options;
+  manifest["outputs"] = std::move(m["outputs"]);
+  manifest["shards"] = std::move(m["shards"]);
+  manifest["format"] = FormatJson(opts);
+  manifest["counts"] = std::move(m["counts"]);
+  manifest["warnings_preview"] = std::move(m["warnings_preview"]);
+  manifest["failed_preview"] = std::move(m["failed_preview"]);
+  return manifest;
+}
+
+std::string PartStage(const ShardSpec& s, int64_t i) { return "pointcloud/shards/" + s.PartName(i); }
+Json PartExtra(const ShardSpec& s, int64_t i) { return {{"shard", s.PartName(i)}}; }
+
+// Merges the parts in shard order: cloud records re-framed through the single run's writer,
+// failed.jsonl appended, inspect files moved into place, counts added, previews cut at 100.
+Result<StageOutcome> Reduce(const CommonOptions& common, const Json& options, const Options& opts,
+                            const std::vector<std::string>& upstream) {
+  const ShardSpec& shard = common.shard;
+  LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, "pointcloud", options, upstream));
+  if (start.skipped) return *start.skipped;
+  const std::string& dir = start.dir;
+  LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes, IngestedEpisodes::Open(common.workspace, true));
+  const Json& ingest_shards = episodes.manifest()["shards"]["episodes"];
+  ShardedRecordWriter writer(
+      dir, "clouds",
+      {ingest_shards.empty() ? 256 : ingest_shards[0]["records"].get<int64_t>(), int64_t{1} << 30});
+  LASTCOT_ASSIGN_OR_RETURN(auto failed_file, AtomicFile::Create(dir + "/failed.jsonl"));
+  Json counts, inspect_outputs = Json::array();
+  Json warnings_preview = Json::array(), failed_preview = Json::array();
+  std::set<std::string> inspect_files;
+  for (int64_t i = 0; i < shard.count; ++i) {
+    const std::string part = PartStage(shard, i);
+    const std::string part_dir = StageDir(common.workspace, part);
+    LASTCOT_ASSIGN_OR_RETURN(std::string fp, StageFingerprint(common.workspace, part, options,
+                                                              upstream, PartExtra(shard, i)));
+    if (!StageUpToDate(common.workspace, part, fp, nullptr)) {
+      return NotFound("pointcloud: shard " + shard.PartName(i) + " is missing, incomplete or "
+                      "from other options (run lastcot-pointcloud --shard-index " +
+                      std::to_string(i) + " --num-shards " + std::to_string(shard.count) + ")");
+    }
+    LASTCOT_ASSIGN_OR_RETURN(Json m, LoadStageManifest(common.workspace, part));
+    AddCounts(&counts, m["counts"]);
+    AppendPreview(&warnings_preview, m["warnings_preview"], kPreview);
+    AppendPreview(&failed_preview, m["failed_preview"], kPreview);
+    std::vector<std::string> files;
+    for (const Json& f : m["shards"]) files.push_back(f["file"].get<std::string>());
+    ShardedRecordReader clouds(part_dir, files);
+    std::string record;
+    while (true) {
+      LASTCOT_ASSIGN_OR_RETURN(bool more, clouds.Next(&record));
+      if (!more) break;
+      LASTCOT_RETURN_IF_ERROR(writer.Add(record));
+    }
+    LASTCOT_RETURN_IF_ERROR(AppendFileTo(part_dir + "/failed.jsonl", failed_file.get()));
+    for (const Json& o : m["outputs"]) {
+      const std::string rel = o["file"].get<std::string>();
+      if (!rel.starts_with("inspect/")) continue;
+      LASTCOT_RETURN_IF_ERROR(MakeDirs(fs::path(dir + "/" + rel).parent_path().string()));
+      std::error_code ec;
+      fs::rename(part_dir + "/" + rel, dir + "/" + rel, ec);
+      if (ec) return IoError("cannot move " + part_dir + "/" + rel + ": " + ec.message());
+      inspect_outputs.push_back(o);
+      inspect_files.insert(rel);
+    }
+  }
+  LASTCOT_ASSIGN_OR_RETURN(std::vector<ShardFile> shards, writer.Finish());
+  LASTCOT_ASSIGN_OR_RETURN(FileInfo failed_info, failed_file->Commit());
+  LASTCOT_RETURN_IF_ERROR(PruneInspect(dir, inspect_files));
+  Json m;
+  m["outputs"] = Json::array();
+  m["shards"] = Json::array();
+  for (const ShardFile& s : shards) {
+    m["shards"].push_back({{"file", s.file}, {"records", s.num_records}, {"sha256", s.info.sha256}});
+    m["outputs"].push_back(OutputEntry(s.file, s.info));
+  }
+  m["outputs"].push_back(OutputEntry("failed.jsonl", failed_info));
+  for (const Json& e : inspect_outputs) m["outputs"].push_back(e);
+  m["counts"] = counts;
+  m["warnings_preview"] = warnings_preview;
+  m["failed_preview"] = failed_preview;
+  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, "pointcloud",
+                                             FullManifest(start.fingerprint, options, opts, m)));
+  std::error_code ec;
+  fs::remove_all(dir + "/shards", ec);
+  const int64_t ok = counts["episodes"].get<int64_t>(), failed = counts["failed"].get<int64_t>();
+  LogInfo("pointcloud: merged " + std::to_string(shard.count) + " shards, " + std::to_string(ok) +
+          " episodes, " + std::to_string(failed) + " failed");
+  return StageOutcome{false, ok, failed};
+}
+
+}  // namespace
+
+Result<StageOutcome> RunPointcloud(const CommonOptions& common, const Json& recipe) {
+  const std::string stage = "pointcloud";
+  LASTCOT_ASSIGN_OR_RETURN(Options opts, Options::FromJson(recipe.value(stage, Json())));
+  const Json options = opts.ToJson();
+  const bool use_keyframes = opts.frames == pointcloud::FrameSelection::kKeyframes;
+  // frames: all does not depend on the keyframes stage, so a keyframe change leaves it up to date.
+  const std::vector<std::string> upstream =
+      use_keyframes ? std::vector<std::string>{"ingest", "keyframes"}
+                    : std::vector<std::string>{"ingest"};
+  if (common.shard.reduce) return Reduce(common, options, opts, upstream);
+  if (common.shard.sharded()) {
+    const std::string part = PartStage(common.shard, common.shard.index);
+    LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, part, options, upstream,
+                                                          PartExtra(common.shard, common.shard.index)));
+    if (start.skipped) return *start.skipped;
+    LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes, IngestedEpisodes::Open(common.workspace, true));
+    const auto [first, last] =
+        ShardRange(episodes.num_episodes(), common.shard.index, common.shard.count);
+    LASTCOT_ASSIGN_OR_RETURN(Json m, ComputeRange(common, opts, start.dir, use_keyframes, first,
+                                                  last, part));
+    m["fingerprint"] = start.fingerprint;
+    m["options"] = options;
+    LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, part, m));
+    return StageOutcome{false, m["counts"]["episodes"].get<int64_t>(),
+                        m["counts"]["failed"].get<int64_t>()};
+  }
+  LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, upstream));
+  if (start.skipped) return *start.skipped;
+  LASTCOT_ASSIGN_OR_RETURN(Json m, ComputeRange(common, opts, start.dir, use_keyframes, 0, -1, stage));
+  const int64_t ok = m["counts"]["episodes"].get<int64_t>();
+  const int64_t failed = m["counts"]["failed"].get<int64_t>();
+  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage,
+                                             FullManifest(start.fingerprint, options, opts, std::move(m))));
+  std::error_code ec;
+  fs::remove_all(start.dir + "/shards", ec);  // parts of an earlier sharded attempt are stale
   return StageOutcome{false, ok, failed};
 }
 

@@ -333,3 +333,55 @@ TEST_F(PointcloudStage, BadInputIsReported) {
 
 }  // namespace
 }  // namespace lastcot
+
+namespace lastcot {
+namespace {
+
+std::string ReadFile(const std::string& path) {
+  Result<std::string> r = ReadFileToString(path);
+  return r.ok() ? *r : "(missing: " + path + ")";
+}
+
+// Sharded: three shards over four episodes (the sample's episode copied three times, so the
+// shards' records must come back in order) and --reduce give the single run's clouds, failed
+// list, inspection files and manifest, byte for byte.
+TEST_F(PointcloudStage, ShardsThenReduceEqualTheSingleRun) {
+  const fs::path task = tmp_ / "task";
+  fs::create_directories(task / "variation0" / "episodes");
+  fs::copy_file(kTask + "/variation0/variation_descriptions.pkl",
+                task / "variation0" / "variation_descriptions.pkl");
+  for (int e = 0; e < 4; ++e) {
+    fs::copy(kEpisode, task / "variation0" / "episodes" / ("episode" + std::to_string(e)),
+             fs::copy_options::recursive);
+  }
+  ASSERT_EQ(Run(kBin + "lastcot-ingest --workspace " + ws_ + " --recipe " + kRepo +
+                "/configs/rlbench.yaml --input " + task.string() + " --threads 2"),
+            0)
+      << Log();
+  ASSERT_EQ(Run(kBin + "lastcot-keyframes --workspace " + ws_), 0) << Log();
+  const std::string opts = kPerActCrop + " --set pointcloud.inspect.cloud=ply --set pointcloud.inspect.max_frames=1";
+  ASSERT_EQ(Pointcloud(opts), 0) << Log();
+  const fs::path single = tmp_ / "single";
+  fs::rename(ws_ + "/pointcloud", single);
+  for (int i : {2, 0, 1}) {
+    ASSERT_EQ(Pointcloud(opts + " --shard-index " + std::to_string(i) + " --num-shards 3"), 0) << Log();
+  }
+  ASSERT_EQ(Pointcloud(opts + " --num-shards 3 --reduce"), 0) << Log();
+  EXPECT_FALSE(fs::exists(ws_ + "/pointcloud/shards"));
+  int files = 0;
+  for (const auto& e : fs::recursive_directory_iterator(single)) {
+    if (!e.is_regular_file()) continue;
+    const fs::path rel = fs::relative(e.path(), single);
+    EXPECT_EQ(ReadFile(e.path().string()),
+              ReadFile(ws_ + "/pointcloud/" + rel.string()))
+        << rel;
+    ++files;
+  }
+  int merged = 0;
+  for (const auto& e : fs::recursive_directory_iterator(ws_ + "/pointcloud")) merged += e.is_regular_file();
+  EXPECT_EQ(merged, files);
+  EXPECT_GE(files, 4);  // clouds, failed.jsonl, manifest, inspection files
+}
+
+}  // namespace
+}  // namespace lastcot
