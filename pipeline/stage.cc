@@ -55,7 +55,16 @@ Result<Json> LoadRecipe(const CommonOptions& opts) {
 
 Status SaveRecipe(const std::string& workspace, const Json& recipe) {
   LASTCOT_RETURN_IF_ERROR(MakeDirs(workspace));
-  return WriteFileAtomic(workspace + "/recipe.json", DumpJson(recipe));
+  // A run killed while writing the recipe leaves its temporary here (stages clean only their own
+  // folders).
+  LASTCOT_RETURN_IF_ERROR(RemoveStaleTemporaries(workspace));
+  const std::string path = workspace + "/recipe.json";
+  const std::string text = DumpJson(recipe);
+  // Unchanged: nothing is written, so an up-to-date workspace on read-only storage still runs.
+  if (Result<std::string> old = ReadFileToString(path); old.ok() && *old == text) {
+    return Status::Ok();
+  }
+  return WriteFileAtomic(path, text);
 }
 
 Result<Json> LoadStageManifest(const std::string& workspace, const std::string& stage) {
