@@ -295,6 +295,11 @@ Result<std::unique_ptr<Last0ExportWriter>> Last0ExportWriter::Create(
     const Last0ExportOptions& options, std::vector<std::string> state_names,
     std::vector<bool> state_mask, std::vector<std::string> action_names,
     std::vector<bool> action_mask) {
+  // `name` starts the list's file name (<name>_<split>.json): a plain name only.
+  if (name.empty() || name[0] == '.' ||
+      name.find_first_of("/\\") != std::string::npos || name.find('\0') != std::string::npos) {
+    return InvalidArgument("LaST0 export: name '" + name + "' is not a plain file name");
+  }
   std::unique_ptr<Last0ExportWriter> w(new Last0ExportWriter());
   w->final_dir_ = final_dir;
   w->name_ = name;

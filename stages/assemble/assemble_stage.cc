@@ -1,6 +1,7 @@
 #include "stages/assemble/assemble_stage.h"
 
 #include <algorithm>
+#include <cctype>
 #include <filesystem>
 #include <cstdio>
 #include <cstring>
@@ -464,6 +465,19 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
   LASTCOT_ASSIGN_OR_RETURN(AssembleOptions opts,
                            AssembleOptions::FromJson(recipe.value(stage, Json::object())));
   const std::string dataset_name = recipe.value("name", std::string("dataset"));
+  // The name starts every shard's file name (<name>-<split>-NNNNNN.tar) and the LaST0 export's
+  // list (<name>_<split>.json): a plain name only, so no recipe or --set can write elsewhere
+  // (checked before anything is written; the WebDataset key check below came only after the
+  // LaST0 writer was created and did not say that the recipe's name was at fault).
+  const bool plain_name =
+      !dataset_name.empty() && std::all_of(dataset_name.begin(), dataset_name.end(), [](char ch) {
+        return std::isalnum(static_cast<unsigned char>(ch)) || ch == '_' || ch == '-';
+      });
+  if (!plain_name) {
+    return InvalidArgument("recipe name '" + dataset_name +
+                           "' is not a plain name (letters, digits, '_' and '-' only): it becomes "
+                           "part of the assembled file names");
+  }
   const Json options = {{"assemble", opts.ToJson()}, {"name", dataset_name}};
   const bool with_latents = std::any_of(opts.modalities.begin(), opts.modalities.end(),
                                         [](const std::string& m) { return m != "state"; });

@@ -1,13 +1,16 @@
 #include "stages/validate/validate_stage.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
+#include <cstring>
 #include <map>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <regex>
 #include <set>
+#include <unordered_map>
 
 #include "pipeline/cloud.pb.h"
 #include "pipeline/episode_io.h"
@@ -324,11 +327,43 @@ Checked CheckOne(Item&& it, const ValidateOptions& o, bool keyframe_policy,
 
 // Per check: counts and the worst findings (highest value first for numeric checks; else the
 // first ones in episode order).
+// Episodes are counted, not kept: an episode's findings are recorded together and episodes come
+// in ordinal order (ingest's failures first, at negative ordinals), so a change of ordinal is a
+// new episode. Memory stays independent of the episode count.
+struct EpisodeCounter {
+  int64_t count = 0;
+  int64_t last = 0;
+  void Add(int64_t ordinal) {
+    if (count == 0 || ordinal != last) ++count;
+    last = ordinal;
+  }
+};
+
 struct CheckSummary {
   int64_t findings = 0;
-  std::set<int64_t> episodes;
+  EpisodeCounter episodes;
   std::vector<Json> worst;
 };
+
+// The duplicate-episode check keeps one entry per distinct episode for the whole run: the raw
+// 32-byte sha256 of its states and actions and its ordinal (~80 bytes with the hash table's node,
+// 8 MB per 100,000 episodes), not the hex digest and the episode id.
+using ContentDigest = std::array<unsigned char, 32>;
+struct ContentDigestHash {
+  size_t operator()(const ContentDigest& d) const {
+    size_t h;
+    std::memcpy(&h, d.data(), sizeof(h));  // already uniformly distributed
+    return h;
+  }
+};
+ContentDigest DigestFromHex(const std::string& hex) {
+  ContentDigest d{};
+  auto nibble = [](char c) { return c <= '9' ? c - '0' : (c | 0x20) - 'a' + 10; };
+  for (size_t i = 0; i < d.size() && 2 * i + 1 < hex.size(); ++i) {
+    d[i] = static_cast<unsigned char>(nibble(hex[2 * i]) << 4 | nibble(hex[2 * i + 1]));
+  }
+  return d;
+}
 
 }  // namespace
 
@@ -428,7 +463,7 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
   LASTCOT_ASSIGN_OR_RETURN(auto findings_file, AtomicFile::Create(dir + "/findings.jsonl"));
   std::map<std::string, CheckSummary> summary;
   int64_t errors = 0, warnings = 0, infos = 0;
-  std::set<int64_t> episodes_with_errors;
+  EpisodeCounter episodes_with_errors;
   Json quarantine = Json::array();
   auto record = [&](const Finding& f, const std::string& id, int64_t ordinal,
                     std::map<int64_t, std::vector<std::string>>* reasons) -> Status {
@@ -436,11 +471,11 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
     LASTCOT_RETURN_IF_ERROR(findings_file->Write(DumpLine(j) + "\n"));
     CheckSummary& s = summary[f.check];
     ++s.findings;
-    s.episodes.insert(ordinal);
+    s.episodes.Add(ordinal);
     if (static_cast<int>(s.worst.size()) < kMaxWorst) s.worst.push_back(j);
     if (f.severity == Severity::kError) {
       ++errors;
-      episodes_with_errors.insert(ordinal);
+      episodes_with_errors.Add(ordinal);
       if (reasons) (*reasons)[ordinal].push_back(f.check + ": " + f.message);
     } else if (f.severity == Severity::kWarning) {
       ++warnings;
@@ -477,7 +512,7 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
   StatsAccumulator state_stats(std::max<int>(1, state_names.size()), state_names, dir);
   StatsAccumulator action_stats(std::max<int>(1, action_names.size()), action_names, dir);
   StrideDiagnostics diagnostics(static_cast<int>(state_names.size()), dopts);
-  std::map<std::string, std::string> hashes;  // content hash -> first episode id
+  std::unordered_map<ContentDigest, int64_t, ContentDigestHash> hashes;  // -> first ordinal
   std::map<std::string, int64_t> instructions;
   std::vector<Json> sections;  // the worst report.episodes, kept sorted
   auto worse = [](const Json& a, const Json& b) {
@@ -530,11 +565,14 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
         ++instructions[c.instruction];
         ++rates[c.rate_hz];
         if (opts.checks.at("duplicate_episode").enabled) {
-          auto [it, inserted] = hashes.emplace(c.hash, c.id);
+          auto [it, inserted] = hashes.emplace(DigestFromHex(c.hash), c.ordinal);
           if (!inserted) {
+            // The first episode by its ordinal (its line in ingest/episodes.jsonl and the
+            // "ordinal" of findings): its id is not kept, see ContentDigest.
             c.findings.push_back({"duplicate_episode", opts.checks.at("duplicate_episode").severity,
-                                  -1, "", std::nan(""),
-                                  "states and actions identical to episode " + it->second});
+                                  -1, "", static_cast<double>(it->second),
+                                  "states and actions identical to the episode with ordinal " +
+                                      std::to_string(it->second)});
           }
         }
         std::map<int64_t, std::vector<std::string>> reasons;
@@ -651,12 +689,12 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
   // Gate.
   const int64_t total = checked + read_failed;
   const double error_fraction =
-      total > 0 ? static_cast<double>(episodes_with_errors.size()) / total : 0.0;
+      total > 0 ? static_cast<double>(episodes_with_errors.count) / total : 0.0;
   std::string gate_reason;
   if (opts.max_errors >= 0 && errors > opts.max_errors) {
     gate_reason = std::to_string(errors) + " error findings > max_errors " + std::to_string(opts.max_errors);
   } else if (opts.max_error_fraction >= 0 && error_fraction > opts.max_error_fraction) {
-    gate_reason = std::to_string(episodes_with_errors.size()) + " of " + std::to_string(total) +
+    gate_reason = std::to_string(episodes_with_errors.count) + " of " + std::to_string(total) +
                   " episodes have errors (" + std::to_string(error_fraction) +
                   " > max_error_fraction " + std::to_string(opts.max_error_fraction) + ")";
   }
@@ -665,7 +703,7 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
                      {"max_errors", opts.max_errors},
                      {"max_error_fraction", opts.max_error_fraction},
                      {"errors", errors},
-                     {"episodes_with_errors", episodes_with_errors.size()},
+                     {"episodes_with_errors", episodes_with_errors.count},
                      {"passed", gate_reason.empty()},
                      {"reason", gate_reason.empty() ? (gate_on ? "within the limits" : "no gate set")
                                                     : gate_reason}};
@@ -682,7 +720,7 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
                       {"description", CheckDescription(name)},
                       {"threshold", th},
                       {"findings", s.findings},
-                      {"episodes", s.episodes.size()},
+                      {"episodes", s.episodes.count},
                       {"worst", s.worst}});
   }
   Json instr = Json::array();
@@ -716,7 +754,7 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
   report["summary"] = {{"errors", errors},
                        {"warnings", warnings},
                        {"infos", infos},
-                       {"episodes_with_errors", episodes_with_errors.size()},
+                       {"episodes_with_errors", episodes_with_errors.count},
                        {"quarantined", opts.quarantine ? quarantine.size() : 0}};
   report["gate"] = gate;
   report["checks"] = checks;

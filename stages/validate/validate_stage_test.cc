@@ -226,8 +226,10 @@ TEST_F(ValidateE2e, InjectedDefectsAreNamedGatedAndQuarantined) {
   ASSERT_FALSE(nan.is_null()) << DumpJson(findings);
   EXPECT_EQ(nan["step"], 17);
   EXPECT_EQ(nan["severity"], "error");
+  // The first episode by its ordinal (ep00_clean is ordinal 0): the stage keeps no ids per episode.
   EXPECT_EQ(find("duplicate_episode", "ep02_duplicate")["message"],
-            "states and actions identical to episode ep00_clean");
+            "states and actions identical to the episode with ordinal 0");
+  EXPECT_EQ(find("duplicate_episode", "ep02_duplicate")["value"], 0.0);
   EXPECT_FALSE(find("static_episode", "ep03_static").is_null());
   EXPECT_EQ(find("black_frame", "ep05_black")["step"], 5);
   EXPECT_EQ(find("timestamp_gap", "ep06_jump")["step"], 12);
