@@ -3,12 +3,16 @@
 // policy or stride re-runs keyframes and assemble; nothing else.
 // Exit status: 0 ok, 1 finished but some episodes failed, 2 fatal, 3 the validation gate failed
 // (recipes with a validate: section; the stages after validate do not run).
+//
+// lastcot-run RECIPE -w DIR --slurm [--num-shards N] [--sbatch-args "..."] [--wait]: the same
+// stages, submitted as a chain of Slurm jobs (tools/run_slurm.h, tools/slurm/README.md).
 #include <CLI/CLI.hpp>
 
 #include <algorithm>
 
 #include "pipeline/log.h"
 #include "pipeline/stage.h"
+#include "tools/run_slurm.h"
 #include "stages/assemble/assemble_stage.h"
 #include "stages/ingest/ingest_stage.h"
 #include "stages/keyframes/keyframes_stage.h"
@@ -23,31 +27,13 @@
 #include "stages/validate/validate_stage.h"
 #endif
 
-int main(int argc, char** argv) {
-  using namespace lastcot;
-  CLI::App app{"lastcot-run: run a recipe's stages (ingest, keyframes, tokenize, assemble)"};
-  CommonOptions common;
-  std::string recipe_path, input;
-  app.add_option("recipe", recipe_path, "recipe YAML (configs/*.yaml)")->required();
-  app.add_option("--workspace,-w", common.workspace, "workspace directory")->required();
-  app.add_option("--input,-i", input, "input dataset path (default: the recipe's input.path)");
-  app.add_option("--set", common.overrides, "override a recipe value, e.g. --set keyframes.stride=4");
-  app.add_option("--threads,-j", common.threads, "worker threads (0 = all cores)");
-  app.add_flag("--force", common.force, "run every stage even when up to date");
-  app.add_flag("--quiet,-q", common.quiet, "print warnings and errors only");
-  CLI11_PARSE(app, argc, argv);
-  SetLogQuiet(common.quiet);
-  common.recipe = recipe_path;
+namespace lastcot {
+namespace {
 
-  Result<Json> recipe = LoadRecipe(common);
-  if (!recipe.ok()) {
-    LogError(recipe.status().ToString());
-    return kExitFatal;
-  }
-  if (Status s = SaveRecipe(common.workspace, *recipe); !s.ok()) {
-    LogError(s.ToString());
-    return kExitFatal;
-  }
+// The stages this recipe runs, in order, and every stage this build knows (`all`). The one
+// decision both modes share: run here, or submit as a Slurm job chain (--slurm).
+Result<std::vector<std::string>> PlanStages(const Json& recipe_json, std::vector<std::string>* all_out) {
+  const Json* recipe = &recipe_json;
   std::vector<std::string> all = {"ingest", "keyframes", "tokenize", "assemble"};
   std::vector<std::string> stages = all;
 #if defined(LASTCOT_HAVE_POINTCLOUD)
@@ -81,15 +67,89 @@ int main(int argc, char** argv) {
   }
 #endif
   if (recipe->contains("stages")) stages = recipe->at("stages").get<std::vector<std::string>>();
-  int64_t failed = 0;
-  int ran = 0, skipped = 0;
   for (const std::string& s : stages) {
     if (std::find(all.begin(), all.end(), s) == all.end()) {
       std::string known;
       for (const std::string& k : all) known += (known.empty() ? "" : ", ") + k;
-      LogError("recipe lists unknown stage '" + s + "' (known: " + known + ")");
-      return kExitFatal;
+      return InvalidArgument("recipe lists unknown stage '" + s + "' (known: " + known + ")");
     }
+  }
+  if (all_out) *all_out = all;
+  return stages;
+}
+
+}  // namespace
+}  // namespace lastcot
+
+int main(int argc, char** argv) {
+  using namespace lastcot;
+  CLI::App app{"lastcot-run: run a recipe's stages (ingest, keyframes, tokenize, assemble)"};
+  CommonOptions common;
+  std::string recipe_path, input;
+  SlurmOptions slurm;
+  app.add_option("recipe", recipe_path, "recipe YAML (configs/*.yaml)")->required();
+  app.add_option("--workspace,-w", common.workspace, "workspace directory")->required();
+  app.add_option("--input,-i", input, "input dataset path (default: the recipe's input.path)");
+  app.add_option("--set", common.overrides, "override a recipe value, e.g. --set keyframes.stride=4");
+  app.add_option("--threads,-j", common.threads, "worker threads (0 = all cores)");
+  app.add_flag("--force", common.force, "run every stage even when up to date");
+  app.add_flag("--quiet,-q", common.quiet, "print warnings and errors only");
+  app.add_flag("--slurm", slurm.enabled,
+               "submit the stages as a chain of Slurm jobs (sbatch) instead of running them here");
+  std::string shardable;
+  for (std::string_view st : kShardableStages) shardable += (shardable.empty() ? "" : ", ") + std::string(st);
+  app.add_option("--num-shards", slurm.num_shards,
+                 "with --slurm: run each shardable stage (" + shardable +
+                     ") as a job array of N tasks and a reduce job")
+      ->check(CLI::PositiveNumber);
+  app.add_option("--sbatch-args", slurm.sbatch_args,
+                 "with --slurm: extra sbatch options for every job, e.g. \"--partition=cpu "
+                 "--time=1:00:00\" (split on spaces, quotes group; no shell)");
+  app.add_option("--sbatch-script", slurm.script,
+                 "with --slurm: the batch script (default: slurm/stage.sbatch beside lastcot-run)");
+  app.add_flag("--wait", slurm.wait, "with --slurm: wait for the last job and exit with its outcome");
+  // `--sbatch-args "--partition=cpu"`: a value that starts with "--" reads to CLI11 as the next
+  // option, so the pair is joined into `--sbatch-args=...` first.
+  std::vector<std::string> joined;
+  for (int i = 0; i < argc; ++i) {
+    if (std::string(argv[i]) == "--sbatch-args" && i + 1 < argc) {
+      joined.push_back(std::string("--sbatch-args=") + argv[++i]);
+    } else {
+      joined.push_back(argv[i]);
+    }
+  }
+  std::vector<char*> joined_argv;
+  for (std::string& a : joined) joined_argv.push_back(a.data());
+  joined_argv.push_back(nullptr);
+  const int joined_argc = static_cast<int>(joined.size());
+  CLI11_PARSE(app, joined_argc, joined_argv.data());
+  SetLogQuiet(common.quiet);
+  common.recipe = recipe_path;
+  if (!slurm.enabled && (slurm.num_shards != 1 || !slurm.sbatch_args.empty() || slurm.wait ||
+                         !slurm.script.empty())) {
+    LogError("--num-shards, --sbatch-args, --sbatch-script and --wait go with --slurm");
+    return kExitFatal;
+  }
+
+  Result<Json> recipe = LoadRecipe(common);
+  if (!recipe.ok()) {
+    LogError(recipe.status().ToString());
+    return kExitFatal;
+  }
+  if (Status s = SaveRecipe(common.workspace, *recipe); !s.ok()) {
+    LogError(s.ToString());
+    return kExitFatal;
+  }
+  Result<std::vector<std::string>> planned = PlanStages(*recipe, nullptr);
+  if (!planned.ok()) {
+    LogError(planned.status().message());
+    return kExitFatal;
+  }
+  const std::vector<std::string>& stages = *planned;
+  if (slurm.enabled) return RunOnSlurm(common, input, stages, slurm);
+  int64_t failed = 0;
+  int ran = 0, skipped = 0;
+  for (const std::string& s : stages) {
     Result<StageOutcome> r = s == "ingest"      ? RunIngest(common, *recipe, input)
                              : s == "keyframes" ? RunKeyframes(common, *recipe)
                              : s == "tokenize"  ? RunTokenize(common, *recipe)

@@ -14,6 +14,7 @@ PACKAGES=(
   libpcl-dev liboctomap-dev libassimp-dev librosbag-dev libsensor-msgs-dev
   libtorch-dev libopenblas0-openmp libhdf5-dev libeigen3-dev liburdfdom-dev liborocos-kdl-dev libkdl-parser-dev
   python3 python3-numpy python3-open3d python3-torch python3-pil python3-h5py chromium
+  slurm-wlm munge
 )
 missing=()
 for p in "${PACKAGES[@]}"; do
