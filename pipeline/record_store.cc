@@ -13,6 +13,23 @@ std::string ShardedRecordWriter::ShardName(const std::string& prefix, int64_t sh
   return prefix + buf;
 }
 
+std::string ShardedRecordWriter::CurrentName() const {
+  if (unit_ < 0) return ShardName(prefix_, static_cast<int64_t>(done_.size()));
+  char buf[48];
+  std::snprintf(buf, sizeof(buf), "-%05lld-%03lld.tfrecord", static_cast<long long>(unit_),
+                static_cast<long long>(unit_files_));
+  return prefix_ + buf;
+}
+
+Status ShardedRecordWriter::StartUnit(int64_t unit) {
+  if (unit == unit_) return Status::Ok();
+  if (unit < unit_) return Internal("record units must increase");
+  LASTCOT_RETURN_IF_ERROR(CloseCurrent());
+  unit_ = unit;
+  unit_files_ = 0;
+  return Status::Ok();
+}
+
 Status ShardedRecordWriter::Add(std::string_view record, int64_t* shard, int64_t* index) {
   const int64_t framed = static_cast<int64_t>(record.size()) + 16;
   if (current_ && (current_records_ >= limits_.max_records ||
@@ -21,7 +38,7 @@ Status ShardedRecordWriter::Add(std::string_view record, int64_t* shard, int64_t
   }
   if (!current_) {
     LASTCOT_ASSIGN_OR_RETURN(
-        current_, AtomicFile::Create(dir_ + "/" + ShardName(prefix_, done_.size())));
+        current_, AtomicFile::Create(dir_ + "/" + CurrentName()));
   }
   // Framed here so that AtomicFile hashes exactly the bytes written.
   LASTCOT_RETURN_IF_ERROR(current_->Write(FrameTfRecord(record)));
@@ -36,7 +53,8 @@ Status ShardedRecordWriter::CloseCurrent() {
   if (!current_) return Status::Ok();
   LASTCOT_ASSIGN_OR_RETURN(FileInfo info, current_->Commit());
   ShardFile f;
-  f.file = ShardName(prefix_, done_.size());
+  f.file = CurrentName();
+  ++unit_files_;
   f.num_records = current_records_;
   f.info = info;
   done_.push_back(f);

@@ -36,6 +36,11 @@ class ShardedRecordWriter {
   Status Add(std::string_view record, int64_t* shard = nullptr, int64_t* index = nullptr);
   Result<std::vector<ShardFile>> Finish();
   static std::string ShardName(const std::string& prefix, int64_t shard);
+  // Records from here on belong to work unit `unit` (units only increase): the current file is
+  // closed and the unit's files are named "<prefix>-UUUUU-KKK.tfrecord" (KKK from 0 within the
+  // unit), so a unit's files depend on nothing outside it. Sharded ingest relies on this: a shard
+  // of whole units writes exactly the files a single run writes for them.
+  Status StartUnit(int64_t unit);
 
  private:
   Status CloseCurrent();
@@ -43,7 +48,9 @@ class ShardedRecordWriter {
   ShardLimits limits_;
   std::unique_ptr<AtomicFile> current_;
   int64_t current_records_ = 0, current_bytes_ = 0;
+  int64_t unit_ = -1, unit_files_ = 0;  // unit_ < 0: no units, files named by their position
   std::vector<ShardFile> done_;
+  std::string CurrentName() const;
 };
 
 // Reads the records of a list of shard files in order.

@@ -4,6 +4,7 @@
 
 #include <filesystem>
 #include <fstream>
+#include <limits>
 
 #include "pipeline/episode_io.h"
 #include "pipeline/files.h"
@@ -116,22 +117,34 @@ Json ShardExtra(const Json& input_files, const ShardSpec& s, int64_t i) {
   return {{"input_files", input_files}, {"shard", s.PartName(i)}};
 }
 
-// Merges the parts in shard order through the same writers a single run uses, so the shard
-// files, the index and the manifest are the single run's, byte for byte. The episode records
-// are copied once (the parts' files are written under their own names and limits).
+// Links `from` to `to` (same file system: no copy; a re-run after a kill finds `to` already
+// there), copying only across file systems.
+Status LinkOrCopy(const std::string& from, const std::string& to) {
+  std::error_code ec;
+  if (fs::exists(to, ec) && fs::equivalent(from, to, ec)) return Status::Ok();
+  fs::remove(to, ec);
+  fs::create_hard_link(from, to, ec);
+  if (!ec) return Status::Ok();
+  fs::copy_file(from, to, fs::copy_options::overwrite_existing, ec);
+  if (ec) return IoError("cannot link or copy " + from + " to " + to + ": " + ec.message());
+  return Status::Ok();
+}
+
+// Merges the parts in shard order. Their episode files are the single run's files (whole work
+// units, see RunIngest), so they are linked into place, not copied; the index lines get their
+// file positions in the merged list; counts add up. The parts are removed once the manifest is
+// written, so a reduce killed half-way can run again.
 Result<StageOutcome> ReduceIngest(const CommonOptions& common, const Json& options,
                                   const Json& input_files, const StageStart& start,
                                   const std::string& stamp_path, const std::string& stamp_text,
                                   const IngestOptions& opts) {
   const ShardSpec& shard = common.shard;
   const std::string& dir = start.dir;
-  const ShardLimits limits{opts.episodes_per_shard, opts.shard_max_bytes};
-  ShardedRecordWriter full_writer(dir, "episodes", limits);
-  ShardedRecordWriter lowdim_writer(dir, "lowdim", limits);
   LASTCOT_ASSIGN_OR_RETURN(auto index_file, AtomicFile::Create(dir + "/episodes.jsonl"));
   LASTCOT_ASSIGN_OR_RETURN(auto failed_file, AtomicFile::Create(dir + "/failed.jsonl"));
   Json counts = {{"episodes", 0}, {"failed", 0}, {"steps", 0}, {"reader", Json::object()}};
   Json schema, failed_preview = Json::array();
+  std::vector<ShardFile> full_shards, lowdim_shards;
   for (int64_t i = 0; i < shard.count; ++i) {
     const std::string part = ShardStage(shard, i);
     const std::string part_dir = StageDir(common.workspace, part);
@@ -152,7 +165,7 @@ Result<StageOutcome> ReduceIngest(const CommonOptions& common, const Json& optio
       // A single run would fail the episodes whose layout differs from the first one's; a shard
       // compared them with its own first episode. Mixed layouts cannot be merged faithfully.
       return InvalidData("ingest: shard " + shard.PartName(i) + " has the episode layout " +
-                         DumpLine(part_schema) + ", shard 0.. had " + DumpLine(schema) +
+                         DumpLine(part_schema) + ", an earlier shard had " + DumpLine(schema) +
                          ": a dataset with mixed layouts must be ingested as one task");
     }
     for (const char* k : {"episodes", "failed", "steps"}) {
@@ -160,29 +173,37 @@ Result<StageOutcome> ReduceIngest(const CommonOptions& common, const Json& optio
     }
     AddCounts(&counts["reader"], m["counts"].value("reader", Json::object()));
     AppendPreview(&failed_preview, m.value("failed_preview", Json::array()), kFailedPreview);
-    std::vector<std::string> full_files, lowdim_files;
-    for (const Json& f : m["shards"]["episodes"]) full_files.push_back(f["file"].get<std::string>());
-    for (const Json& f : m["shards"]["lowdim"]) lowdim_files.push_back(f["file"].get<std::string>());
-    ShardedRecordReader full(part_dir, full_files), lowdim(part_dir, lowdim_files);
+    const int64_t offset = static_cast<int64_t>(full_shards.size());
+    for (const auto& [kind, list] : {std::pair{"episodes", &full_shards},
+                                     std::pair{"lowdim", &lowdim_shards}}) {
+      for (const Json& f : m["shards"][kind]) {
+        ShardFile s;
+        s.file = f["file"].get<std::string>();
+        s.num_records = f["records"].get<int64_t>();
+        s.info.sha256 = f["sha256"].get<std::string>();
+        LASTCOT_RETURN_IF_ERROR(LinkOrCopy(part_dir + "/" + s.file, dir + "/" + s.file));
+        std::error_code ec;
+        s.info.num_bytes = fs::file_size(dir + "/" + s.file, ec);
+        if (ec) return IoError("cannot stat " + dir + "/" + s.file + ": " + ec.message());
+        list->push_back(std::move(s));
+      }
+    }
     std::ifstream index(part_dir + "/episodes.jsonl");
-    std::string line, record;
+    std::string line;
     while (std::getline(index, line)) {
       Json j = Json::parse(line);
-      LASTCOT_ASSIGN_OR_RETURN(bool more, full.Next(&record));
-      if (!more) return DataLoss(part_dir + ": fewer episode records than index lines");
-      int64_t s = 0, at = 0;
-      LASTCOT_RETURN_IF_ERROR(full_writer.Add(record, &s, &at));
-      LASTCOT_ASSIGN_OR_RETURN(more, lowdim.Next(&record));
-      if (!more) return DataLoss(part_dir + ": fewer lowdim records than index lines");
-      LASTCOT_RETURN_IF_ERROR(lowdim_writer.Add(record));
-      j["shard"] = s;
-      j["index"] = at;
+      j["shard"] = j["shard"].get<int64_t>() + offset;
       LASTCOT_RETURN_IF_ERROR(index_file->Write(DumpLine(j) + "\n"));
     }
     LASTCOT_RETURN_IF_ERROR(AppendFileTo(part_dir + "/failed.jsonl", failed_file.get()));
   }
-  LASTCOT_ASSIGN_OR_RETURN(std::vector<ShardFile> full_shards, full_writer.Finish());
-  LASTCOT_ASSIGN_OR_RETURN(std::vector<ShardFile> lowdim_shards, lowdim_writer.Finish());
+  // Files of an earlier run that the merged list does not name are stale.
+  for (const auto& [prefix, list] : {std::pair{"episodes-", &full_shards},
+                                     std::pair{"lowdim-", &lowdim_shards}}) {
+    std::vector<std::string> keep;
+    for (const ShardFile& s : *list) keep.push_back(s.file);
+    LASTCOT_RETURN_IF_ERROR(RemoveFilesNotIn(dir, prefix, keep));
+  }
   LASTCOT_ASSIGN_OR_RETURN(FileInfo index_info, index_file->Commit());
   LASTCOT_ASSIGN_OR_RETURN(FileInfo failed_info, failed_file->Commit());
   const Json manifest = IngestManifest(start.fingerprint, options, input_files, full_shards,
@@ -254,17 +275,26 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
   LogInfo(label + ": " + format + " from " + input + " with " +
           std::to_string(common.ResolvedThreads()) + " threads");
   LASTCOT_ASSIGN_OR_RETURN(auto cursor, reader->Open(input));
-  // A shard takes the items [first, last) of the cursor's order; the last shard takes whatever
-  // follows its first item, so a wrong count in the source's metadata costs balance, never data.
+  // Work units: items [u U, (u + 1) U) of the cursor's order, U = episodes_per_shard. A unit's
+  // episodes go to files of their own (ShardedRecordWriter::StartUnit), so the files depend on
+  // nothing outside the unit. A shard takes a contiguous block of whole units and writes exactly
+  // the single run's files for them, which the reduce links into place without copying. The last
+  // shard takes whatever follows its first item, so a wrong count costs balance, never data.
+  const int64_t unit_items = opts.episodes_per_shard;
   int64_t first = 0, last = -1;
   if (common.shard.sharded()) {
-    const int64_t n = cursor->expected_items();
+    int64_t n = cursor->expected_items();
     if (n <= 0) {
-      return InvalidArgument("ingest: the " + format + " reader cannot say how many episodes " +
-                             input + " has before reading it, so it cannot be split into shards");
+      // The source's metadata does not say (e.g. an RLDS folder without shardLengths): count the
+      // items with a second cursor. Skip() passes over items without decoding them (RLDS seeks
+      // from record header to record header), so this costs a walk over the files' framing.
+      LASTCOT_ASSIGN_OR_RETURN(auto counter, reader->Open(input));
+      LASTCOT_ASSIGN_OR_RETURN(n, counter->Skip(std::numeric_limits<int64_t>::max()));
     }
-    std::tie(first, last) = ShardRange(n, common.shard.index, common.shard.count);
-    if (common.shard.index + 1 == common.shard.count) last = -1;
+    const int64_t units = (n + unit_items - 1) / unit_items;
+    const auto [first_unit, last_unit] = ShardRange(units, common.shard.index, common.shard.count);
+    first = first_unit * unit_items;
+    last = common.shard.index + 1 == common.shard.count ? -1 : last_unit * unit_items;
     LASTCOT_ASSIGN_OR_RETURN(int64_t skipped, cursor->Skip(first));
     if (skipped < first) last = first;  // the input has fewer items than it said: none left
   }
@@ -289,7 +319,7 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
         LASTCOT_ASSIGN_OR_RETURN(std::optional<RawItem> next, cursor->Next());
         if (!next) return false;
         *item = std::move(*next);
-        ++taken;
+        item->ordinal = first + taken++;  // the position in the cursor's order decides the unit
         return true;
       },
       [&](RawItem&& item) -> Decoded {
@@ -343,6 +373,8 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
           return failed_file->Write(DumpLine(f) + "\n");
         }
         int64_t shard = 0, index = 0;
+        LASTCOT_RETURN_IF_ERROR(full_writer.StartUnit(d.ordinal / unit_items));
+        LASTCOT_RETURN_IF_ERROR(lowdim_writer.StartUnit(d.ordinal / unit_items));
         LASTCOT_RETURN_IF_ERROR(full_writer.Add(d.full, &shard, &index));
         LASTCOT_RETURN_IF_ERROR(lowdim_writer.Add(d.lowdim));
         ++ok_count;

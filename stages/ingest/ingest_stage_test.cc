@@ -1,6 +1,7 @@
 #include "stages/ingest/ingest_stage.h"
 
 #include <gtest/gtest.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <filesystem>
@@ -86,12 +87,13 @@ TEST_F(IngestStageTest, ShardsFullAndLowdimEpisodesInOrder) {
 TEST_F(IngestStageTest, FewerShardsOnRerunRemovesStaleOnes) {
   recipe_["ingest"]["episodes_per_shard"] = 5;
   ASSERT_TRUE(RunIngest(common_, recipe_, kBridge).ok());
-  EXPECT_TRUE(fs::exists(ws_ + "/ingest/episodes-00004.tfrecord"));
+  // Files are named by work unit (episodes_per_shard items each) and file within it.
+  EXPECT_TRUE(fs::exists(ws_ + "/ingest/episodes-00004-000.tfrecord"));
   recipe_["ingest"]["episodes_per_shard"] = 20;
   ASSERT_TRUE(RunIngest(common_, recipe_, kBridge).ok());
-  EXPECT_TRUE(fs::exists(ws_ + "/ingest/episodes-00001.tfrecord"));
-  EXPECT_FALSE(fs::exists(ws_ + "/ingest/episodes-00002.tfrecord"));
-  EXPECT_FALSE(fs::exists(ws_ + "/ingest/lowdim-00004.tfrecord"));
+  EXPECT_TRUE(fs::exists(ws_ + "/ingest/episodes-00001-000.tfrecord"));
+  EXPECT_FALSE(fs::exists(ws_ + "/ingest/episodes-00002-000.tfrecord"));
+  EXPECT_FALSE(fs::exists(ws_ + "/ingest/lowdim-00004-000.tfrecord"));
 }
 
 TEST_F(IngestStageTest, UnknownFormatListsTheKnownOnes) {
@@ -169,8 +171,15 @@ TEST_F(IngestStageTest, ShardsThenReduceEqualTheSingleRun) {
   r = RunIngest(part, recipe_, input);  // a finished shard is not redone
   ASSERT_TRUE(r.ok());
   EXPECT_TRUE(r->skipped);
+  // The reduce links the parts' files into place rather than copying them.
+  struct stat before {};
+  ASSERT_EQ(::stat((part.workspace + "/ingest/shards/00001-of-00004/episodes-00002-000.tfrecord").c_str(),
+                   &before), 0);
   r = RunIngest(reduce, recipe_, input);
   ASSERT_TRUE(r.ok()) << r.status().ToString();
+  struct stat after {};
+  ASSERT_EQ(::stat((part.workspace + "/ingest/episodes-00002-000.tfrecord").c_str(), &after), 0);
+  EXPECT_EQ(before.st_ino, after.st_ino);
   EXPECT_EQ(r->processed, 24);
   EXPECT_EQ(r->failed, 1);
 
@@ -183,7 +192,8 @@ TEST_F(IngestStageTest, ShardsThenReduceEqualTheSingleRun) {
         << name;
     ++compared;
   }
-  EXPECT_GE(compared, 2 * 6 + 4);  // 6 episode files, 6 lowdim files, index, failed, manifest, stamp
+  EXPECT_GE(compared, 2 * 6 + 4);  // 7 units of 4 items (one unit has a failed item), index, ...
+  EXPECT_TRUE(fs::exists(b / "episodes-00006-000.tfrecord"));  // the last unit: item 24
   EXPECT_FALSE(fs::exists(b / "shards"));
   const Json m = LoadJsonFile((b / "manifest.json").string()).value();
   EXPECT_EQ(m["failed_preview"].size(), 1u);
