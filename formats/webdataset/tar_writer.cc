@@ -46,8 +46,11 @@ struct TarShardWriter::State {
 
   ~State() {
     if (archive != nullptr) {
+      // Abandoned: close (whatever it still writes goes to the discarding callback), then free.
+      // Not archive_write_fail + free: libarchive 3.6 then skips the close that frees the client
+      // filter's block buffer and leaks 10 KB per abandoned shard (libarchive issue #1568).
       discard = true;
-      archive_write_fail(archive);
+      archive_write_close(archive);
       archive_write_free(archive);
     }
     if (fd >= 0) ::close(fd);

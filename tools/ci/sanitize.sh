@@ -1,0 +1,41 @@
+#!/usr/bin/env bash
+# tools/ci/sanitize.sh [BUILD_DIR]: the whole test suite built with AddressSanitizer and
+# UndefinedBehaviorSanitizer (-DLASTCOT_SANITIZE=ON, top-level CMakeLists.txt) in BUILD_DIR
+# (default <repo>/build-asan), then ctest. Exit status: ctest's (0 when every test passed with no
+# sanitizer report; any ASan error, leak or UB aborts the test that hit it).
+# Same compiler (g++) and options as the README's test command (tools/setup.sh), except the build
+# type (RelWithDebInfo: line numbers in the reports) and no benchmarks (they are not tests).
+# Environment: SANITIZE_JOBS (build and ctest parallelism, default 2), SANITIZE_NO_BUILD=1 (use
+# BUILD_DIR as it is), extra ctest arguments in CTEST_ARGS (e.g. CTEST_ARGS="-R tfrecord").
+set -euo pipefail
+
+REPO=$(cd "$(dirname "$0")/../.." && pwd)
+BUILD_DIR=${1:-$REPO/build-asan}
+JOBS=${SANITIZE_JOBS:-2}
+
+if [[ "${SANITIZE_NO_BUILD:-0}" != 1 ]]; then
+  cmake -S "$REPO" -B "$BUILD_DIR" -DCMAKE_BUILD_TYPE=RelWithDebInfo -DLASTCOT_SANITIZE=ON \
+    -DLASTCOT_BUILD_BENCH=OFF >/dev/null
+  cmake --build "$BUILD_DIR" -j"$JOBS"
+fi
+
+# Reports from third-party libraries only (each entry says why); never lastcot's own code.
+export LSAN_OPTIONS=suppressions=$REPO/tools/ci/lsan.supp:print_suppressions=0
+export UBSAN_OPTIONS=suppressions=$REPO/tools/ci/ubsan.supp:print_stacktrace=1:halt_on_error=1
+export ASAN_OPTIONS=detect_leaks=1:halt_on_error=1:abort_on_error=0:print_stacktrace=1:strict_string_checks=1:detect_stack_use_after_return=1:check_initialization_order=1
+
+# Tests that cannot run under the sanitizers (each with its reason):
+EXCLUDE=(
+  # Asserts bounds on peak RSS from 10,000 to 100,000 episodes: under ASan the RSS is the
+  # allocator's quarantine and shadow memory, not lastcot's, and the 2-minute run takes ~3x.
+  '^python_scale$'
+)
+exclude_re=$(IFS='|'; echo "${EXCLUDE[*]:-}")
+
+start=$(date +%s)
+status=0
+# shellcheck disable=SC2086
+ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$JOBS" ${exclude_re:+-E "$exclude_re"} \
+  ${CTEST_ARGS:-} || status=$?
+echo "sanitize.sh: ctest took $(( $(date +%s) - start )) s (exit $status)"
+exit "$status"
