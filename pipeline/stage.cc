@@ -153,6 +153,19 @@ Json OutputEntry(const std::string& file, const FileInfo& info) {
   return {{"file", file}, {"bytes", info.num_bytes}, {"sha256", info.sha256}};
 }
 
+void RemoveShardParts(const std::string& stage_dir) {
+  std::error_code ec;
+  fs::remove_all(stage_dir + "/shards", ec);
+}
+
+StageOutcome ReduceDone(const std::string& stage, const std::string& stage_dir, int64_t num_shards,
+                        int64_t ok, int64_t failed) {
+  RemoveShardParts(stage_dir);
+  LogInfo(stage + ": merged " + std::to_string(num_shards) + " shards, " + std::to_string(ok) +
+          " episodes, " + std::to_string(failed) + " failed");
+  return StageOutcome{false, ok, failed};
+}
+
 int ExitCodeFor(const Result<StageOutcome>& r) {
   if (!r.ok()) {
     LogError(r.status().ToString());

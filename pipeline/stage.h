@@ -98,4 +98,11 @@ Json OutputEntry(const std::string& file, const FileInfo& info);
 
 int ExitCodeFor(const Result<StageOutcome>& r);
 
+// Sharded stages (pipeline/shard.h), once the stage manifest is written: RemoveShardParts removes
+// DIR/<stage>/shards (a single run's stale parts of an earlier sharded attempt); ReduceDone also
+// logs the merge and returns the reduce's outcome. The stage reads as complete without its parts.
+void RemoveShardParts(const std::string& stage_dir);
+StageOutcome ReduceDone(const std::string& stage, const std::string& stage_dir, int64_t num_shards,
+                        int64_t ok, int64_t failed);
+
 }  // namespace lastcot

@@ -127,20 +127,17 @@ TfRecordReader::~TfRecordReader() {
   if (file_ != nullptr) std::fclose(file_);
 }
 
-Result<bool> TfRecordReader::Next(std::string* payload) {
-  const std::string where = "file " + path_ + ": record " + std::to_string(index_) + " at offset " +
-                            std::to_string(offset_);
+Result<std::optional<uint64_t>> TfRecordReader::ReadHeader(const std::string& where) {
   if (!can_continue_) {
     return DataLoss(where + ": cannot read on after an earlier framing error in this file");
   }
-  // Every failure below except the payload CRC leaves the position unknown.
+  // Every failure from here on except the payload CRC leaves the position unknown.
   can_continue_ = false;
-
   unsigned char header[kHeaderBytes];
   const size_t got = std::fread(header, 1, kHeaderBytes, file_);
   if (got == 0 && std::feof(file_)) {
     can_continue_ = true;
-    return false;
+    return std::optional<uint64_t>();
   }
   if (std::ferror(file_)) return IoError(where + ": read failed: " + std::strerror(errno));
   if (got < kHeaderBytes) {
@@ -158,6 +155,19 @@ Result<bool> TfRecordReader::Next(std::string* payload) {
     return DataLoss(where + ": record length " + std::to_string(length) + " exceeds the limit of " +
                     std::to_string(kMaxTfRecordBytes) + " bytes");
   }
+  return std::optional<uint64_t>(length);
+}
+
+std::string TfRecordReader::Where() const {
+  return "file " + path_ + ": record " + std::to_string(index_) + " at offset " +
+         std::to_string(offset_);
+}
+
+Result<bool> TfRecordReader::Next(std::string* payload) {
+  const std::string where = Where();
+  LASTCOT_ASSIGN_OR_RETURN(std::optional<uint64_t> header, ReadHeader(where));
+  if (!header) return false;
+  const uint64_t length = *header;
 
   payload->clear();
   for (uint64_t done = 0; done < length;) {
@@ -194,26 +204,10 @@ Result<bool> TfRecordReader::Next(std::string* payload) {
 }
 
 Result<bool> TfRecordReader::Skip() {
-  const std::string where = "file " + path_ + ": record " + std::to_string(index_) + " at offset " +
-                            std::to_string(offset_);
-  if (!can_continue_) {
-    return DataLoss(where + ": cannot read on after an earlier framing error in this file");
-  }
-  can_continue_ = false;
-  unsigned char header[kHeaderBytes];
-  const size_t got = std::fread(header, 1, kHeaderBytes, file_);
-  if (got == 0 && std::feof(file_)) {
-    can_continue_ = true;
-    return false;
-  }
-  if (std::ferror(file_)) return IoError(where + ": read failed: " + std::strerror(errno));
-  if (got < kHeaderBytes) return DataLoss(where + ": truncated header");
-  if (UnmaskCrc(LoadLe32(header + 8)) !=
-      Crc32c(std::string_view(reinterpret_cast<char*>(header), 8))) {
-    return DataLoss(where + ": length CRC mismatch");
-  }
-  const uint64_t length = LoadLe64(header);
-  if (length > kMaxTfRecordBytes) return DataLoss(where + ": record length exceeds the limit");
+  const std::string where = Where();
+  LASTCOT_ASSIGN_OR_RETURN(std::optional<uint64_t> header, ReadHeader(where));
+  if (!header) return false;
+  const uint64_t length = *header;
   struct stat st {};
   if (::fstat(::fileno(file_), &st) != 0) return IoError(where + ": " + std::strerror(errno));
   const uint64_t end = offset_ + kHeaderBytes + length + kFooterBytes;

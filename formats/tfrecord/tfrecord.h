@@ -17,6 +17,7 @@
 #include <cstdint>
 #include <cstdio>
 #include <memory>
+#include <optional>
 #include <string>
 #include <string_view>
 
@@ -55,6 +56,9 @@ class TfRecordReader {
 
  private:
   TfRecordReader(std::string path, std::FILE* f) : path_(std::move(path)), file_(f) {}
+  // The next record's length from its checked header; nullopt at a clean end of file.
+  Result<std::optional<uint64_t>> ReadHeader(const std::string& where);
+  std::string Where() const;  // "file F: record I at offset O", for errors
   std::string path_;
   std::FILE* file_ = nullptr;
   int64_t index_ = 0;   // index of the next record

@@ -211,12 +211,8 @@ Result<StageOutcome> ReduceIngest(const CommonOptions& common, const Json& optio
                                        failed_preview);
   LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(stamp_path, stamp_text));
   LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, "ingest", manifest));
-  std::error_code ec;
-  fs::remove_all(dir + "/shards", ec);
-  const int64_t ok = counts["episodes"].get<int64_t>(), failed = counts["failed"].get<int64_t>();
-  LogInfo("ingest: merged " + std::to_string(shard.count) + " shards, " + std::to_string(ok) +
-          " episodes, " + std::to_string(failed) + " failed");
-  return StageOutcome{false, ok, failed};
+  return ReduceDone("ingest", dir, shard.count, counts["episodes"].get<int64_t>(),
+                    counts["failed"].get<int64_t>());
 }
 
 }  // namespace
@@ -397,10 +393,7 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
   // the two writes must not leave a complete manifest without its stamp (ingest would run again).
   LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(stamp_path, stamp_text));
   LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage_name, manifest));
-  if (!common.shard.sharded()) {
-    std::error_code ec;
-    fs::remove_all(out_dir + "/shards", ec);  // parts of an earlier sharded attempt are stale
-  }
+  if (!common.shard.sharded()) RemoveShardParts(out_dir);
   progress.Finish(std::to_string(ok_count) + " episodes, " + std::to_string(steps) + " steps, " +
                   std::to_string(failed_count) + " failed");
   return StageOutcome{false, ok_count, failed_count};

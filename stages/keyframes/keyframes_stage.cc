@@ -1,6 +1,5 @@
 #include "stages/keyframes/keyframes_stage.h"
 
-#include <filesystem>
 
 #include "pipeline/episode_io.h"
 #include "pipeline/files.h"
@@ -135,12 +134,7 @@ Result<StageOutcome> Reduce(const CommonOptions& common, const Json& options) {
   LASTCOT_ASSIGN_OR_RETURN(FileInfo info, out->Commit());
   LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage,
                                              Manifest(start.fingerprint, options, info, c)));
-  // The parts are merged; without them the stage still reads as complete (its manifest).
-  std::error_code ec;
-  std::filesystem::remove_all(start.dir + "/shards", ec);
-  LogInfo("keyframes: merged " + std::to_string(shard.count) + " shards, " + std::to_string(c.ok) +
-          " episodes, " + std::to_string(c.failed) + " failed");
-  return StageOutcome{false, c.ok, c.failed};
+  return ReduceDone("keyframes", start.dir, shard.count, c.ok, c.failed);
 }
 
 }  // namespace
@@ -166,9 +160,7 @@ Result<StageOutcome> RunKeyframes(const CommonOptions& common, const Json& recip
   LASTCOT_ASSIGN_OR_RETURN(auto r, ComputeRange(common, opts, start.dir, true, stage));
   LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage,
                                              Manifest(start.fingerprint, options, r.first, r.second)));
-  // Parts a sharded attempt left behind are stale now.
-  std::error_code ec;
-  std::filesystem::remove_all(start.dir + "/shards", ec);
+  RemoveShardParts(start.dir);
   return StageOutcome{false, r.second.ok, r.second.failed};
 }
 

@@ -454,12 +454,8 @@ Result<StageOutcome> Reduce(const CommonOptions& common, const Json& options, co
   m["failed_preview"] = failed_preview;
   LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, "pointcloud",
                                              FullManifest(start.fingerprint, options, opts, m)));
-  std::error_code ec;
-  fs::remove_all(dir + "/shards", ec);
-  const int64_t ok = counts["episodes"].get<int64_t>(), failed = counts["failed"].get<int64_t>();
-  LogInfo("pointcloud: merged " + std::to_string(shard.count) + " shards, " + std::to_string(ok) +
-          " episodes, " + std::to_string(failed) + " failed");
-  return StageOutcome{false, ok, failed};
+  return ReduceDone("pointcloud", dir, shard.count, counts["episodes"].get<int64_t>(),
+                    counts["failed"].get<int64_t>());
 }
 
 }  // namespace
@@ -497,8 +493,7 @@ Result<StageOutcome> RunPointcloud(const CommonOptions& common, const Json& reci
   const int64_t failed = m["counts"]["failed"].get<int64_t>();
   LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage,
                                              FullManifest(start.fingerprint, options, opts, std::move(m))));
-  std::error_code ec;
-  fs::remove_all(start.dir + "/shards", ec);  // parts of an earlier sharded attempt are stale
+  RemoveShardParts(start.dir);
   return StageOutcome{false, ok, failed};
 }
 
