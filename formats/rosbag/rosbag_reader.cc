@@ -434,7 +434,12 @@ Status CheckBagFile(const std::string& path) {
   in.read(line, 13);
   if (in.gcount() < 13)
     return DataLoss("not a ROS1 bag: the file is " + std::to_string(size) + " bytes");
-  if (std::memcmp(line, "#ROSBAG V1.2\n", 13) == 0) return Status::Ok();  // rosbag checks these
+  if (std::memcmp(line, "#ROSBAG V1.2\n", 13) == 0) {
+    // rosbag_storage's 1.2 path trusts its length fields (the fuzzer had it allocate 2.3 GB from
+    // a topic index record), and 1.2 predates ROS Groovy (2012): refused rather than walked.
+    return InvalidData("ROS bag format 1.2 is not supported, only 2.0: rewrite it with a ROS1 "
+                       "install first, e.g. rosbag filter old.bag new.bag True");
+  }
   if (std::memcmp(line, "#ROSBAG V2.0\n", 13) != 0) {
     return DataLoss("not a ROS1 bag (no '#ROSBAG V2.0' line at the start)");
   }

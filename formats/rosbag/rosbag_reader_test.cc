@@ -1055,9 +1055,13 @@ TEST(RosbagFuzzRegressions, CorruptRecordsAreErrorsNotCrashes) {
     if (name.rfind("rosbag_", 0) == 0) {
       ASSERT_FALSE(ep.ok()) << name;
       EXPECT_NE(ep.status().ToString().find("at byte"), std::string::npos) << ep.status().ToString();
+    } else if (name.rfind("v12_", 0) == 0) {  // format 1.2: refused before rosbag reads it
+      ASSERT_FALSE(ep.ok()) << name;
+      EXPECT_NE(ep.status().ToString().find("format 1.2 is not supported"), std::string::npos)
+          << ep.status().ToString();
     }
   }
-  EXPECT_GE(seen, 4);
+  EXPECT_GE(seen, 5);
 }
 
 }  // namespace
