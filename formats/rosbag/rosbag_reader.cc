@@ -356,7 +356,8 @@ std::mutex& BagLifetimeMutex() {
 }
 
 // Header fields: (uint32 length, "name=value") until the end; every length within the header.
-Status CheckHeaderFields(const std::string& h, uint64_t at, const char* what, uint8_t* op) {
+Status CheckHeaderFields(const std::string& h, uint64_t at, const char* what, uint8_t* op,
+                         uint32_t* size = nullptr) {
   for (size_t i = 0; i < h.size();) {
     if (h.size() - i < 4) return DataLoss(std::string("corrupt ") + what + " at byte " + std::to_string(at));
     uint32_t n = 0;
@@ -368,6 +369,7 @@ Status CheckHeaderFields(const std::string& h, uint64_t at, const char* what, ui
                       std::to_string(h.size()));
     }
     if (op != nullptr && n == 4 && h.compare(i, 3, "op=") == 0) *op = static_cast<uint8_t>(h[i + 3]);
+    if (size != nullptr && n == 9 && h.compare(i, 5, "size=") == 0) std::memcpy(size, h.data() + i + 5, 4);
     i += n;
   }
   return Status::Ok();
@@ -380,7 +382,10 @@ Status CheckHeaderFields(const std::string& h, uint64_t at, const char* what, ui
 Status CheckBagRecords(std::ifstream& in, uint64_t size) {
   constexpr uint32_t kMaxHeader = 1u << 20;     // record headers are a few hundred bytes
   constexpr uint32_t kMaxConnection = 1u << 24;  // a connection header holds the msg definition
-  constexpr uint8_t kConnection = 0x07;
+  // rosbag allocates a chunk's uncompressed size before decompressing it; recorders write chunks
+  // of ~768 KiB (rosbag record's default) to a few MiB.
+  constexpr uint32_t kMaxChunk = 1u << 30;
+  constexpr uint8_t kConnection = 0x07, kChunk = 0x05;
   uint64_t pos = 13;
   while (pos < size) {
     auto read_u32 = [&](uint64_t at, uint32_t* v) {
@@ -400,7 +405,12 @@ Status CheckBagRecords(std::ifstream& in, uint64_t size) {
     in.read(header.data(), header_len);
     if (!in) return DataLoss("truncated: the record header at byte " + std::to_string(pos));
     uint8_t op = 0;
-    LASTCOT_RETURN_IF_ERROR(CheckHeaderFields(header, pos, "record header", &op));
+    uint32_t chunk_size = 0;
+    LASTCOT_RETURN_IF_ERROR(CheckHeaderFields(header, pos, "record header", &op, &chunk_size));
+    if (op == kChunk && chunk_size > kMaxChunk) {
+      return DataLoss("corrupt chunk record at byte " + std::to_string(pos) + ": an uncompressed "
+                      "size of " + std::to_string(chunk_size) + " bytes (more than 1 GiB)");
+    }
     const uint64_t data_at = pos + 4 + header_len;
     if (!read_u32(data_at, &data_len) || data_len > size - data_at - 4) {
       return DataLoss("truncated or corrupt: the record at byte " + std::to_string(pos) +

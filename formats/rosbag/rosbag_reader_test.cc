@@ -473,6 +473,23 @@ TEST(RosbagMatch, NearestUniqueAndTolerance) {
   EXPECT_EQ(MatchNearest({0}, {18}, 17, true), (std::vector<int64_t>{-1}));
 }
 
+// A chunk header whose uncompressed size says 4 GB: rosbag would allocate it before reading.
+TEST_F(TempDir, HugeChunkSizeIsAnErrorNotAnAllocation) {
+  Synth s;
+  WriteSynth(Path("s.bag"), s);
+  std::ifstream in(Path("s.bag"), std::ios::binary);
+  std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const std::string field("\x09\x00\x00\x00size=", 9);
+  const size_t at = bytes.find(field);
+  ASSERT_NE(at, std::string::npos);
+  bytes.replace(at + field.size(), 4, std::string(4, '\xff'));
+  std::ofstream(Path("huge.bag"), std::ios::binary) << bytes;
+  Result<Episode> ep = Read(Path("huge.bag"), {{"state", "timestamp"}});
+  ASSERT_FALSE(ep.ok());
+  EXPECT_NE(ep.status().message().find("uncompressed size of 4294967295 bytes"), std::string::npos)
+      << ep.status().message();
+}
+
 TEST_F(TempDir, SyntheticMatchingDropsAndCounts) {
   Synth s;
   s.depth_ns = Times(10);
