@@ -1,5 +1,7 @@
 #include "pipeline/statistics.h"
 
+#include "pipeline/files.h"
+
 #include <unistd.h>
 
 #include <algorithm>
@@ -7,6 +9,8 @@
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
+#include <filesystem>
+#include <memory>
 #include <limits>
 #include <utility>
 
@@ -107,6 +111,21 @@ double NumpyLerp(double a, double b, double t) {
   return a + diff * t;
 }
 
+namespace {
+struct ValueFile {
+  std::string path;
+  int64_t rows = 0;
+};
+// The statistics over value files holding n rows in all (the spill file, or shards' partials),
+// given the exact sums, min and max.
+Result<std::vector<DimStats>> StatsFromFiles(const std::vector<std::string>& names, int64_t n,
+                                             const std::vector<ExactSum>& sums,
+                                             const std::vector<double>& min_,
+                                             const std::vector<double>& max_,
+                                             const std::vector<ValueFile>& files,
+                                             const StatsLimits& limits_, int* passes_);
+}  // namespace
+
 StatsAccumulator::StatsAccumulator(int dims, std::vector<std::string> names, std::string spill_dir,
                                    StatsLimits limits)
     : dims_(std::max(dims, 0)),
@@ -120,8 +139,7 @@ StatsAccumulator::StatsAccumulator(int dims, std::vector<std::string> names, std
     names_.push_back("dim" + std::to_string(i));
   }
   names_.resize(dims_);
-  sum_.assign(dims_, 0.0L);
-  sum_c_.assign(dims_, 0.0L);
+  sum_.assign(dims_, ExactSum());
   min_.assign(dims_, std::numeric_limits<double>::infinity());
   max_.assign(dims_, -std::numeric_limits<double>::infinity());
 }
@@ -146,15 +164,7 @@ Status StatsAccumulator::Add(const double* row) {
     }
   }
   for (int d = 0; d < dims_; ++d) {
-    const long double x = row[d];
-    // Neumaier's compensated sum in long double.
-    const long double t = sum_[d] + x;
-    if (std::fabs(sum_[d]) >= std::fabs(x)) {
-      sum_c_[d] += (sum_[d] - t) + x;
-    } else {
-      sum_c_[d] += (x - t) + sum_[d];
-    }
-    sum_[d] = t;
+    sum_[d].Add(row[d]);
     min_[d] = std::min(min_[d], row[d]);
     max_[d] = std::max(max_[d], row[d]);
   }
@@ -210,7 +220,15 @@ Result<std::vector<DimStats>> StatsAccumulator::Finish() {
     RemoveSpill();
     return InvalidArgument("statistics: no values were added");
   }
-  Result<std::vector<DimStats>> r = spill_ == nullptr ? FinishInMemory() : FinishFromSpill();
+  Result<std::vector<DimStats>> r = [&]() -> Result<std::vector<DimStats>> {
+    if (spill_ == nullptr) return FinishInMemory();
+    LASTCOT_RETURN_IF_ERROR(FlushBuffer());
+    if (std::fflush(spill_) != 0) {
+      return IoError("statistics: flushing spill file " + spill_path_ + ": " + Errno());
+    }
+    return StatsFromFiles(names_, rows_, sum_, min_, max_, {{spill_path_, rows_}}, limits_,
+                          &passes_);
+  }();
   RemoveSpill();
   buffer_.clear();
   buffer_.shrink_to_fit();
@@ -219,20 +237,27 @@ Result<std::vector<DimStats>> StatsAccumulator::Finish() {
 
 namespace {
 
-DimStats BaseStats(const std::string& name, long double sum, long double comp, double mn, double mx,
-                   int64_t n, long double* mean_ld) {
+DimStats BaseStats(const std::string& name, const ExactSum& sum, double mn, double mx, int64_t n,
+                   long double* mean_ld) {
   DimStats s;
   s.name = name;
   s.min = mn;
   s.max = mx;
-  *mean_ld = (sum + comp) / static_cast<long double>(n);
+  *mean_ld = sum.Value() / static_cast<long double>(n);
   s.mean = mn == mx ? mn : static_cast<double>(*mean_ld);
   return s;
 }
 
-double StdFromSumSq(long double ss, int64_t n, double mn, double mx) {
+double StdFromSumSq(const ExactSum& ss, int64_t n, double mn, double mx) {
   if (mn == mx) return 0.0;
-  return static_cast<double>(std::sqrt(ss / static_cast<long double>(n)));
+  return static_cast<double>(std::sqrt(ss.Value() / static_cast<long double>(n)));
+}
+
+// The squared deviation, rounded once to long double: a function of the value alone, so the exact
+// sum of these is the same in any order.
+inline long double SquaredDeviation(double v, long double mean) {
+  const long double dev = static_cast<long double>(v) - mean;
+  return dev * dev;
 }
 
 }  // namespace
@@ -242,13 +267,12 @@ Result<std::vector<DimStats>> StatsAccumulator::FinishInMemory() {
   std::vector<double> col(rows_);
   for (int d = 0; d < dims_; ++d) {
     long double mean_ld = 0.0L;
-    DimStats s = BaseStats(names_[d], sum_[d], sum_c_[d], min_[d], max_[d], rows_, &mean_ld);
-    long double ss = 0.0L;
+    DimStats s = BaseStats(names_[d], sum_[d], min_[d], max_[d], rows_, &mean_ld);
+    ExactSum ss;
     for (int64_t r = 0; r < rows_; ++r) {
       const double v = buffer_[r * dims_ + d];
       col[r] = v;
-      const long double dev = static_cast<long double>(v) - mean_ld;
-      ss += dev * dev;
+      ss.Add(SquaredDeviation(v, mean_ld));
     }
     s.std = StdFromSumSq(ss, rows_, s.min, s.max);
     double* q[2] = {&s.q01, &s.q99};
@@ -260,22 +284,36 @@ Result<std::vector<DimStats>> StatsAccumulator::FinishInMemory() {
   return out;
 }
 
-Result<std::vector<DimStats>> StatsAccumulator::FinishFromSpill() {
-  LASTCOT_RETURN_IF_ERROR(FlushBuffer());
-  if (std::fflush(spill_) != 0) {
-    return IoError("statistics: flushing spill file " + spill_path_ + ": " + Errno());
-  }
-  const int64_t n = rows_;
+namespace {
+
+Result<std::vector<DimStats>> StatsFromFiles(const std::vector<std::string>& names, int64_t n,
+                                             const std::vector<ExactSum>& sums,
+                                             const std::vector<double>& min_,
+                                             const std::vector<double>& max_,
+                                             const std::vector<ValueFile>& files,
+                                             const StatsLimits& limits_, int* passes_) {
+  const int dims_ = static_cast<int>(names.size());
   const int64_t cap = limits_.in_memory_cap;
   const int32_t bins = limits_.histogram_bins;
   const int64_t histogram_cost = int64_t{bins} * 24;
+  for (const ValueFile& f : files) {
+    std::error_code ec;
+    const uintmax_t size = std::filesystem::file_size(f.path, ec);
+    if (ec || size != static_cast<uintmax_t>(f.rows) * dims_ * sizeof(double)) {
+      return DataLoss("statistics: value file " + f.path + " should hold " +
+                      std::to_string(f.rows) + " rows of " + std::to_string(dims_) +
+                      " float64 values but " +
+                      (ec ? "cannot be read: " + ec.message()
+                          : "has " + std::to_string(size) + " bytes"));
+    }
+  }
 
   std::vector<long double> mean_ld(dims_);
   std::vector<DimStats> out;
   for (int d = 0; d < dims_; ++d) {
-    out.push_back(BaseStats(names_[d], sum_[d], sum_c_[d], min_[d], max_[d], n, &mean_ld[d]));
+    out.push_back(BaseStats(names[d], sums[d], min_[d], max_[d], n, &mean_ld[d]));
   }
-  std::vector<long double> ss(dims_, 0.0L);
+  std::vector<ExactSum> ss(dims_);
 
   std::vector<Target> targets;
   for (int d = 0; d < dims_; ++d) {
@@ -350,50 +388,51 @@ Result<std::vector<DimStats>> StatsAccumulator::FinishFromSpill() {
       }
     }
 
-    // One pass over the file.
-    if (std::fseek(spill_, 0, SEEK_SET) != 0) {
-      return IoError("statistics: seeking spill file " + spill_path_ + ": " + Errno());
-    }
-    int64_t rows_read = 0;
-    while (rows_read < n) {
-      const int64_t want = std::min<int64_t>(chunk_values / dims_, n - rows_read);
-      const size_t got = std::fread(chunk.data(), sizeof(double), want * dims_, spill_);
-      if (got != static_cast<size_t>(want * dims_)) {
-        return DataLoss("statistics: spill file " + spill_path_ + " is short: read " +
-                        std::to_string(rows_read * dims_ + static_cast<int64_t>(got)) +
-                        " values, wrote " + std::to_string(n * dims_) +
-                        (std::ferror(spill_) ? ": " + Errno() : std::string()));
-      }
-      if (first_pass) {
-        for (int64_t r = 0; r < want; ++r) {
-          for (int d = 0; d < dims_; ++d) {
-            const long double dev = static_cast<long double>(chunk[r * dims_ + d]) - mean_ld[d];
-            ss[d] += dev * dev;
+    // One pass over the files.
+    for (const ValueFile& f : files) {
+      std::unique_ptr<std::FILE, int (*)(std::FILE*)> file(std::fopen(f.path.c_str(), "rb"),
+                                                           &std::fclose);
+      if (!file) return IoError("statistics: cannot open value file " + f.path + ": " + Errno());
+      int64_t rows_read = 0;
+      while (rows_read < f.rows) {
+        const int64_t want = std::min<int64_t>(chunk_values / dims_, f.rows - rows_read);
+        const size_t got = std::fread(chunk.data(), sizeof(double), want * dims_, file.get());
+        if (got != static_cast<size_t>(want * dims_)) {
+          return DataLoss("statistics: value file " + f.path + " is short: read " +
+                          std::to_string(rows_read * dims_ + static_cast<int64_t>(got)) +
+                          " values, expected " + std::to_string(f.rows * dims_) +
+                          (std::ferror(file.get()) ? ": " + Errno() : std::string()));
+        }
+        if (first_pass) {
+          for (int64_t r = 0; r < want; ++r) {
+            for (int d = 0; d < dims_; ++d) {
+              ss[d].Add(SquaredDeviation(chunk[r * dims_ + d], mean_ld[d]));
+            }
           }
         }
-      }
-      for (size_t i = 0; i < group.size(); ++i) {
-        const Target& t = *group[i];
-        Work& wk = work[i];
-        const BinMap& map = maps[i];
-        const double* p = chunk.data() + t.dim;
-        for (int64_t r = 0; r < want; ++r, p += dims_) {
-          const double v = *p;
-          if (v < t.cmin || v > t.cmax) continue;
-          if (wk.gather) {
-            wk.values.push_back(v);
-          } else {
-            const int32_t b = map(v);
-            ++wk.counts[b];
-            if (v < wk.bmin[b]) wk.bmin[b] = v;
-            if (v > wk.bmax[b]) wk.bmax[b] = v;
+        for (size_t i = 0; i < group.size(); ++i) {
+          const Target& t = *group[i];
+          Work& wk = work[i];
+          const BinMap& map = maps[i];
+          const double* p = chunk.data() + t.dim;
+          for (int64_t r = 0; r < want; ++r, p += dims_) {
+            const double v = *p;
+            if (v < t.cmin || v > t.cmax) continue;
+            if (wk.gather) {
+              wk.values.push_back(v);
+            } else {
+              const int32_t b = map(v);
+              ++wk.counts[b];
+              if (v < wk.bmin[b]) wk.bmin[b] = v;
+              if (v > wk.bmax[b]) wk.bmax[b] = v;
+            }
           }
         }
+        rows_read += want;
       }
-      rows_read += want;
     }
     first_pass = false;
-    ++passes_;
+    ++*passes_;
 
     for (size_t i = 0; i < group.size(); ++i) {
       Target& t = *group[i];
@@ -452,6 +491,106 @@ Result<std::vector<DimStats>> StatsAccumulator::FinishFromSpill() {
     (t.which == 0 ? out[t.dim].q01 : out[t.dim].q99) = v;
   }
   return out;
+}
+
+}  // namespace
+
+Result<StatsPartial> StatsAccumulator::FinishPartial(const std::string& values_path) {
+  if (!sticky_error_.ok()) return sticky_error_;
+  if (finished_) return InvalidArgument("statistics: FinishPartial() after Finish()");
+  finished_ = true;
+  StatsPartial p;
+  p.rows = rows_;
+  p.sum = sum_;
+  p.min = min_;
+  p.max = max_;
+  p.values_path = values_path;
+  if (spill_ == nullptr) {
+    const std::string_view bytes(reinterpret_cast<const char*>(buffer_.data()),
+                                 buffer_.size() * sizeof(double));
+    Status st = WriteFileAtomic(values_path, bytes);
+    buffer_.clear();
+    buffer_.shrink_to_fit();
+    if (!st.ok()) return st;
+    return p;
+  }
+  // The spill file already holds the rows: complete it on disk and rename it into place.
+  Status st = FlushBuffer();
+  if (st.ok() && (std::fflush(spill_) != 0 || ::fsync(::fileno(spill_)) != 0)) {
+    st = IoError("statistics: flushing spill file " + spill_path_ + ": " + Errno());
+  }
+  if (st.ok() && std::rename(spill_path_.c_str(), values_path.c_str()) != 0) {
+    st = IoError("statistics: renaming " + spill_path_ + " to " + values_path + ": " + Errno());
+  }
+  if (!st.ok()) {
+    RemoveSpill();
+    return st;
+  }
+  std::fclose(spill_);
+  spill_ = nullptr;
+  return p;
+}
+
+nlohmann::json StatsPartial::ToJson() const {
+  nlohmann::json s = nlohmann::json::array();
+  for (const ExactSum& e : sum) s.push_back(e.ToString());
+  return {{"rows", rows}, {"sum", s}, {"min", min}, {"max", max}};
+}
+
+Result<StatsPartial> StatsPartial::FromJson(const nlohmann::json& j, int dims,
+                                            std::string values_path) {
+  StatsPartial p;
+  p.values_path = std::move(values_path);
+  try {
+    p.rows = j.at("rows").get<int64_t>();
+    p.min = j.at("min").get<std::vector<double>>();
+    p.max = j.at("max").get<std::vector<double>>();
+    for (const nlohmann::json& s : j.at("sum")) {
+      LASTCOT_ASSIGN_OR_RETURN(ExactSum e, ExactSum::Parse(s.get<std::string>()));
+      p.sum.push_back(e);
+    }
+  } catch (const nlohmann::json::exception& e) {
+    return InvalidData("statistics partial for " + p.values_path + ": " + e.what());
+  }
+  if (p.rows < 0 || p.sum.size() != static_cast<size_t>(dims) ||
+      p.min.size() != static_cast<size_t>(dims) || p.max.size() != static_cast<size_t>(dims)) {
+    return InvalidData("statistics partial for " + p.values_path + ": expected " +
+                       std::to_string(dims) + " dims and a row count");
+  }
+  return p;
+}
+
+Result<std::vector<DimStats>> MergeStats(const std::vector<std::string>& names,
+                                         const std::vector<StatsPartial>& parts,
+                                         StatsLimits limits, int* passes) {
+  const int dims = static_cast<int>(names.size());
+  if (limits.in_memory_cap < 1) limits.in_memory_cap = 1;
+  if (limits.histogram_bins < 2) limits.histogram_bins = 2;
+  if (limits.pass_memory_bytes < 1) limits.pass_memory_bytes = 1;
+  std::vector<ExactSum> sum(dims);
+  std::vector<double> mn(dims, std::numeric_limits<double>::infinity());
+  std::vector<double> mx(dims, -std::numeric_limits<double>::infinity());
+  std::vector<ValueFile> files;
+  int64_t n = 0;
+  for (const StatsPartial& p : parts) {
+    if (p.sum.size() != static_cast<size_t>(dims) || p.min.size() != p.sum.size() ||
+        p.max.size() != p.sum.size()) {
+      return InvalidArgument("statistics: partial " + p.values_path + " has " +
+                             std::to_string(p.sum.size()) + " dims, expected " +
+                             std::to_string(dims));
+    }
+    if (p.rows == 0) continue;
+    for (int d = 0; d < dims; ++d) {
+      sum[d].Merge(p.sum[d]);
+      mn[d] = std::min(mn[d], p.min[d]);
+      mx[d] = std::max(mx[d], p.max[d]);
+    }
+    files.push_back({p.values_path, p.rows});
+    n += p.rows;
+  }
+  if (dims > 0 && n == 0) return InvalidArgument("statistics: no values were added");
+  int local_passes = 0;
+  return StatsFromFiles(names, n, sum, mn, mx, files, limits, passes ? passes : &local_passes);
 }
 
 nlohmann::json MakeStatsBlockJson(const std::vector<DimStats>& stats,

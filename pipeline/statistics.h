@@ -7,9 +7,16 @@
 //   q01 = np.quantile(x, 0.01), q99 = np.quantile(x, 0.99) (numpy's default method "linear":
 //   virtual index (n-1)*q, interpolation between the two neighbouring order statistics with
 //   numpy's own lerp formula, so quantiles are bit-identical to numpy's).
-// Mean and std are accumulated in long double (std in a second pass over the data, around the
-// mean), so they agree with numpy to ~1e-13 of the data's magnitude (numpy's float64 summation is
-// the less accurate of the two).
+// Mean and std are exact sums (ExactSum: the sum of the values, then in a second pass over the data
+// the sum of the squared deviations from the mean, each square rounded once to long double) divided
+// by n, so they agree with numpy to ~1e-13 of the data's magnitude (numpy's float64 summation is
+// the less accurate of the two) and do not depend on the order of the rows.
+//
+// Order independence is what makes the statistics mergeable exactly: a shard's StatsPartial (its
+// row count, exact sums, min, max and a file of its values) and MergeStats over all shards'
+// partials give bit-identical results to one accumulator fed every row, in any split. The
+// quantiles come from the same histogram narrowing over the partials' value files (exact: no
+// sketch, no rank error).
 //
 // Memory: while rows * dims <= limits.in_memory_cap the values stay in memory and Finish() uses
 // nth_element directly. Beyond that the values go to a temporary file
@@ -34,6 +41,7 @@
 #include <string>
 #include <vector>
 
+#include "pipeline/exact_sum.h"
 #include "pipeline/status.h"
 
 namespace lastcot {
@@ -70,6 +78,18 @@ struct StatsLimits {
   int64_t pass_memory_bytes = int64_t{16} << 20;
 };
 
+// The statistics contribution of some rows (a shard): enough to merge exactly with the others.
+struct StatsPartial {
+  int64_t rows = 0;
+  std::vector<ExactSum> sum;  // per dim
+  std::vector<double> min, max;
+  std::string values_path;    // the rows: row-major little-endian float64, rows * dims values
+
+  // Without values_path (the part manifest sits beside the file).
+  nlohmann::json ToJson() const;
+  static Result<StatsPartial> FromJson(const nlohmann::json& j, int dims, std::string values_path);
+};
+
 class StatsAccumulator {
  public:
   // `names` has `dims` entries (copied into DimStats::name). `spill_dir` must exist when the data
@@ -88,6 +108,11 @@ class StatsAccumulator {
   // when called twice. Deletes the spill file.
   Result<std::vector<DimStats>> Finish();
 
+  // Instead of Finish(), for a shard: writes every added value to `values_path` (atomically; the
+  // spill file is renamed there when there is one) and returns the partial for MergeStats. Zero
+  // rows is fine (an empty shard).
+  Result<StatsPartial> FinishPartial(const std::string& values_path);
+
   int dims() const { return dims_; }
   int64_t rows() const { return rows_; }
   bool spilled() const { return spilled_; }
@@ -99,7 +124,6 @@ class StatsAccumulator {
   Status StartSpill();
   Status FlushBuffer();
   Result<std::vector<DimStats>> FinishInMemory();
-  Result<std::vector<DimStats>> FinishFromSpill();
   void RemoveSpill();
 
   int dims_;
@@ -110,8 +134,7 @@ class StatsAccumulator {
   bool finished_ = false;
   Status sticky_error_;  // first Add() failure; later calls return it
 
-  std::vector<long double> sum_;
-  std::vector<long double> sum_c_;  // Neumaier compensation
+  std::vector<ExactSum> sum_;
   std::vector<double> min_;
   std::vector<double> max_;
 
@@ -121,6 +144,14 @@ class StatsAccumulator {
   std::string spill_path_;
   int passes_ = 0;
 };
+
+// The statistics of all the partials' rows together (`names` has one entry per dim): bit-identical
+// to StatsAccumulator::Finish() over the same rows in any order. Reads the value files (one pass
+// for std, then the narrowing passes); `passes`, when given, receives the count. Value files whose
+// size does not match their row count are kDataLoss naming the file.
+Result<std::vector<DimStats>> MergeStats(const std::vector<std::string>& names,
+                                         const std::vector<StatsPartial>& parts,
+                                         StatsLimits limits = {}, int* passes = nullptr);
 
 // OpenVLA's dataset_statistics layout (Octo's p01/p99 duplicates included):
 // {"<dataset_name>": {"action": {"mean", "std", "max", "min", "q01", "q99", "p01", "p99", "mask",

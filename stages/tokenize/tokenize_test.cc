@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 #include <stdlib.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
@@ -302,6 +303,85 @@ TEST(Statistics, LargeSpillMatchesNumpyAndInMemory) {
     ExpectIdentical(*c, *mem, label);
   }
   EXPECT_TRUE(fs::is_empty(spill.path()));
+}
+
+// Sharded statistics: each shard's partial (exact sums, min, max, a file of its values) merged by
+// MergeStats must give exactly the single accumulator's statistics (and numpy's order statistics),
+// however the rows are split, whichever partials spilled, whatever the merge's limits.
+TEST(Statistics, MergedPartialsEqualOneAccumulatorExactly) {
+  REQUIRE_NUMPY();
+  TempDir dir, spill;
+  const Dataset ds = MakeDataset(40000, 11);
+  const std::vector<double> ref = NumpyStats(dir, ds);
+  ASSERT_FALSE(ref.empty());
+  bool spilled = false;
+  int passes = 0;
+  auto whole = RunStats(ds, spill.path(), StatsLimits{}, &spilled, &passes);
+  ASSERT_TRUE(whole.ok()) << whole.status().ToString();
+  ExpectMatchesNumpy(*whole, ref, ds, "whole");
+
+  std::mt19937_64 rng(5);
+  for (int parts : {1, 2, 3, 7, 16}) {
+    // Random cut points; some shards may be empty.
+    std::vector<int64_t> cuts = {0, ds.rows};
+    std::uniform_int_distribution<int64_t> at(0, ds.rows);
+    for (int i = 1; i < parts; ++i) cuts.push_back(at(rng));
+    std::sort(cuts.begin(), cuts.end());
+    std::vector<StatsPartial> partials;
+    for (int i = 0; i < parts; ++i) {
+      // Alternate in-memory and spilled shards.
+      StatsLimits lim;
+      if (i % 2 == 1) lim.in_memory_cap = 1000;
+      StatsAccumulator acc(ds.dims(), ds.names, dir.path(), lim);
+      for (int64_t r = cuts[i]; r < cuts[i + 1]; ++r) {
+        ASSERT_TRUE(acc.Add(ds.values.data() + r * ds.dims()).ok());
+      }
+      const std::string file = dir.file("part" + std::to_string(i) + ".f64");
+      auto p = acc.FinishPartial(file);
+      ASSERT_TRUE(p.ok()) << p.status().ToString();
+      EXPECT_EQ(fs::file_size(file), static_cast<uintmax_t>((cuts[i + 1] - cuts[i]) * ds.dims() * 8));
+      // Through the part manifest's JSON and back, as the reduce reads it.
+      auto back = StatsPartial::FromJson(nlohmann::json::parse(p->ToJson().dump()), ds.dims(), file);
+      ASSERT_TRUE(back.ok()) << back.status().ToString();
+      partials.push_back(*back);
+    }
+    for (StatsLimits lim : {StatsLimits{}, StatsLimits{64, 16, 64 << 20}, StatsLimits{1, 2, 1}}) {
+      const std::string label = std::to_string(parts) + " partials, merge cap " +
+                                std::to_string(lim.in_memory_cap);
+      auto merged = MergeStats(ds.names, partials, lim, &passes);
+      ASSERT_TRUE(merged.ok()) << label << ": " << merged.status().ToString();
+      ExpectIdentical(*merged, *whole, label);
+      ExpectMatchesNumpy(*merged, ref, ds, label);
+    }
+    for (int i = 0; i < parts; ++i) fs::remove(dir.file("part" + std::to_string(i) + ".f64"));
+  }
+  // Only the named value files remain: no spill file is left behind.
+  for (const auto& e : fs::directory_iterator(dir.path())) {
+    EXPECT_NE(e.path().extension(), ".tmp") << e.path();
+  }
+}
+
+TEST(Statistics, MergeRefusesDamagedPartials) {
+  TempDir dir;
+  StatsAccumulator acc(2, {"a", "b"}, dir.path());
+  const double row[2] = {1.0, 2.0};
+  for (int i = 0; i < 10; ++i) ASSERT_TRUE(acc.Add(row).ok());
+  auto p = acc.FinishPartial(dir.file("v.f64"));
+  ASSERT_TRUE(p.ok());
+  fs::resize_file(dir.file("v.f64"), 100);  // truncated
+  auto m = MergeStats({"a", "b"}, {*p});
+  ASSERT_FALSE(m.ok());
+  EXPECT_NE(m.status().message().find("v.f64"), std::string::npos) << m.status().ToString();
+  EXPECT_FALSE(MergeStats({"a"}, {*p}).ok());  // wrong dims
+  nlohmann::json j = p->ToJson();
+  j["sum"][0] = "+1:zz";
+  EXPECT_FALSE(StatsPartial::FromJson(j, 2, "x").ok());
+  EXPECT_FALSE(StatsPartial::FromJson(p->ToJson(), 3, "x").ok());
+  StatsPartial empty;
+  empty.sum.resize(2);
+  empty.min.resize(2);
+  empty.max.resize(2);
+  EXPECT_FALSE(MergeStats({"a", "b"}, {empty}).ok());  // no rows at all
 }
 
 TEST(Statistics, SpillFileExistsWhileAdding) {
