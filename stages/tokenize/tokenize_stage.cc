@@ -8,6 +8,8 @@
 #include "pipeline/ingested.h"
 #include "pipeline/log.h"
 #include "pipeline/ordered_pipeline.h"
+#include "pipeline/shard.h"
+#include "pipeline/stage.h"
 #include "pipeline/record_store.h"
 #include "stages/tokenize/normalize.h"
 #include "pipeline/statistics.h"
@@ -67,6 +69,141 @@ Json StatsToJson(const std::vector<DimStats>& s) {
   return a;
 }
 
+
+struct Schema {
+  std::vector<std::string> state_names, action_names;
+  int sd = 0, ad = 0;
+};
+
+Result<Schema> ReadSchema(const IngestedEpisodes& episodes) {
+  const Json& schema = episodes.manifest()["schema"];
+  if (episodes.num_episodes() == 0 || schema.is_null()) {
+    return InvalidData("tokenize: the ingest output has no episodes");
+  }
+  Schema s;
+  s.state_names = schema["state_names"].get<std::vector<std::string>>();
+  s.action_names = schema["action_names"].get<std::vector<std::string>>();
+  s.sd = static_cast<int>(s.state_names.size());
+  s.ad = static_cast<int>(s.action_names.size());
+  return s;
+}
+// Without action dims the action accumulator has one placeholder dim and no rows.
+std::vector<std::string> ActionStatNames(const Schema& s) {
+  return s.ad ? s.action_names : std::vector<std::string>{"none"};
+}
+
+// The dataset statistics the normalisers need, whether from one pass or merged shards.
+struct Statistics {
+  std::vector<DimStats> state, action;
+  int64_t transitions = 0, trajectories = 0;
+};
+
+// Pass 1 over the episodes `episodes` reads (all of them, or a shard's range): every step into the
+// accumulators (which spill to disk past a memory cap, so memory does not grow with the dataset).
+Status Accumulate(IngestedEpisodes* episodes, const Schema& schema, const std::string& label,
+                  StatsAccumulator* state_acc, StatsAccumulator* action_acc, Statistics* s) {
+  Progress progress(label, "episodes", episodes->num_episodes());
+  std::string record;
+  while (true) {
+    LASTCOT_ASSIGN_OR_RETURN(bool more, episodes->NextRecord(&record));
+    if (!more) break;
+    LASTCOT_ASSIGN_OR_RETURN(Episode ep, ParseEpisode(record, episodes->where()));
+    for (int64_t t = 0; t < ep.num_steps(); ++t) {
+      LASTCOT_RETURN_IF_ERROR(state_acc->Add(ep.state.row(t)));
+      if (schema.ad) LASTCOT_RETURN_IF_ERROR(action_acc->Add(ep.action.row(t)));
+    }
+    s->transitions += ep.num_steps();
+    ++s->trajectories;
+    progress.Add();
+  }
+  progress.Finish(std::to_string(s->transitions) + " steps");
+  return Status::Ok();
+}
+
+std::string PartStage(const ShardSpec& s, int64_t i) { return "tokenize/shards/" + s.PartName(i); }
+Json PartExtra(const ShardSpec& s, int64_t i) { return {{"shard", s.PartName(i)}}; }
+
+// A shard: the statistics partials of its episodes (exact sums, min, max and the values, which the
+// quantiles need) in its part folder. The tokens need the whole dataset's statistics, so the
+// reduce writes them.
+Result<StageOutcome> RunShard(const CommonOptions& common, const Json& options) {
+  const ShardSpec& shard = common.shard;
+  const std::string part = PartStage(shard, shard.index);
+  LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, part, options, {"ingest"},
+                                                        PartExtra(shard, shard.index)));
+  if (start.skipped) return *start.skipped;
+  LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes, IngestedEpisodes::Open(common.workspace, true));
+  LASTCOT_ASSIGN_OR_RETURN(Schema schema, ReadSchema(episodes));
+  const auto [first, last] = ShardRange(episodes.num_episodes(), shard.index, shard.count);
+  LASTCOT_RETURN_IF_ERROR(episodes.Restrict(first, last));
+  StatsAccumulator state_acc(schema.sd, schema.state_names, start.dir);
+  StatsAccumulator action_acc(std::max(schema.ad, 1), ActionStatNames(schema), start.dir);
+  Statistics s;
+  LASTCOT_RETURN_IF_ERROR(Accumulate(&episodes, schema, part, &state_acc, &action_acc, &s));
+  Json outputs = Json::array(), partials;
+  for (auto [name, acc] : {std::pair{"state", &state_acc}, std::pair{"action", &action_acc}}) {
+    const std::string file = std::string(name) + ".f64";
+    LASTCOT_ASSIGN_OR_RETURN(StatsPartial p, acc->FinishPartial(start.dir + "/" + file));
+    FileInfo info;
+    LASTCOT_ASSIGN_OR_RETURN(info.sha256, Sha256OfFile(p.values_path));
+    info.num_bytes = static_cast<uint64_t>(p.rows) * acc->dims() * sizeof(double);
+    outputs.push_back(OutputEntry(file, info));
+    partials[name] = p.ToJson();
+  }
+  Json manifest;
+  manifest["fingerprint"] = start.fingerprint;
+  manifest["options"] = options["tokenize"];
+  manifest["outputs"] = outputs;
+  manifest["statistics_partial"] = partials;
+  manifest["counts"] = {{"episodes", s.trajectories}, {"steps", s.transitions}, {"failed", 0}};
+  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, part, manifest));
+  return StageOutcome{false, s.trajectories, 0};
+}
+
+// The reduce: the shards' partials merged exactly (MergeStats: bit-identical to one pass).
+Result<Statistics> MergeShardStatistics(const CommonOptions& common, const Json& options,
+                                        const Schema& schema) {
+  const ShardSpec& shard = common.shard;
+  std::vector<StatsPartial> state_parts, action_parts;
+  Statistics s;
+  for (int64_t i = 0; i < shard.count; ++i) {
+    const std::string part = PartStage(shard, i);
+    LASTCOT_ASSIGN_OR_RETURN(std::string fp, StageFingerprint(common.workspace, part, options,
+                                                              {"ingest"}, PartExtra(shard, i)));
+    if (!StageUpToDate(common.workspace, part, fp, nullptr)) {
+      return NotFound("tokenize: shard " + shard.PartName(i) + " is missing, incomplete or from "
+                      "other options (run lastcot-tokenize --shard-index " + std::to_string(i) +
+                      " --num-shards " + std::to_string(shard.count) + " first)");
+    }
+    LASTCOT_ASSIGN_OR_RETURN(Json m, LoadStageManifest(common.workspace, part));
+    const std::string dir = StageDir(common.workspace, part);
+    const Json& partials = m.at("statistics_partial");
+    LASTCOT_ASSIGN_OR_RETURN(StatsPartial sp,
+                             StatsPartial::FromJson(partials.at("state"), schema.sd, dir + "/state.f64"));
+    LASTCOT_ASSIGN_OR_RETURN(StatsPartial ap, StatsPartial::FromJson(partials.at("action"),
+                                                                     std::max(schema.ad, 1),
+                                                                     dir + "/action.f64"));
+    state_parts.push_back(std::move(sp));
+    action_parts.push_back(std::move(ap));
+    s.trajectories += m.at("counts").at("episodes").get<int64_t>();
+    s.transitions += m.at("counts").at("steps").get<int64_t>();
+  }
+  Progress progress("tokenize (merging " + std::to_string(shard.count) + " shards' statistics)",
+                    "dims", schema.sd + schema.ad);
+  LASTCOT_ASSIGN_OR_RETURN(s.state, MergeStats(schema.state_names, state_parts));
+  if (schema.ad) {
+    LASTCOT_ASSIGN_OR_RETURN(s.action, MergeStats(schema.action_names, action_parts));
+  }
+  progress.Finish(std::to_string(s.transitions) + " steps");
+  return s;
+}
+
+// Pass 2 and the outputs, given the statistics: normalise and tokenise every step.
+Result<StageOutcome> WriteTokens(const CommonOptions& common, const TokenizeOptions& opts,
+                                 const Json& options, const StageStart& start,
+                                 const std::string& dataset_name, const Schema& schema,
+                                 const Statistics& st);
+
 }  // namespace
 
 Result<StageOutcome> RunTokenize(const CommonOptions& common, const Json& recipe) {
@@ -75,47 +212,48 @@ Result<StageOutcome> RunTokenize(const CommonOptions& common, const Json& recipe
                            TokenizeOptions::FromJson(recipe.value(stage, Json::object())));
   const std::string dataset_name = recipe.value("name", std::string("dataset"));
   const Json options = {{"tokenize", opts.ToJson()}, {"name", dataset_name}};
+  if (common.shard.sharded()) return RunShard(common, options);
   LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, {"ingest"}));
   if (start.skipped) return *start.skipped;
-  const std::string& dir = start.dir;
 
   LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes first, IngestedEpisodes::Open(common.workspace, true));
-  const Json& schema = first.manifest()["schema"];
-  if (first.num_episodes() == 0 || schema.is_null()) {
-    return InvalidData("tokenize: the ingest output has no episodes");
-  }
-  const auto state_names = schema["state_names"].get<std::vector<std::string>>();
-  const auto action_names = schema["action_names"].get<std::vector<std::string>>();
-  const int sd = static_cast<int>(state_names.size());
-  const int ad = static_cast<int>(action_names.size());
-
-  // Pass 1: exact statistics over every step of every episode (spilled to disk past a memory
-  // cap, so memory does not grow with the dataset).
-  Progress p1("tokenize (statistics)", "episodes", first.num_episodes());
-  StatsAccumulator state_acc(sd, state_names, dir);
-  StatsAccumulator action_acc(std::max(ad, 1), ad ? action_names : std::vector<std::string>{"none"},
-                              dir);
-  int64_t transitions = 0, trajectories = 0;
-  std::string record;
-  while (true) {
-    LASTCOT_ASSIGN_OR_RETURN(bool more, first.NextRecord(&record));
-    if (!more) break;
-    LASTCOT_ASSIGN_OR_RETURN(Episode ep, ParseEpisode(record, first.where()));
-    for (int64_t t = 0; t < ep.num_steps(); ++t) {
-      LASTCOT_RETURN_IF_ERROR(state_acc.Add(ep.state.row(t)));
-      if (ad) LASTCOT_RETURN_IF_ERROR(action_acc.Add(ep.action.row(t)));
+  LASTCOT_ASSIGN_OR_RETURN(Schema schema, ReadSchema(first));
+  Statistics st;
+  if (common.shard.reduce) {
+    LASTCOT_ASSIGN_OR_RETURN(st, MergeShardStatistics(common, options, schema));
+  } else {
+    StatsAccumulator state_acc(schema.sd, schema.state_names, start.dir);
+    StatsAccumulator action_acc(std::max(schema.ad, 1), ActionStatNames(schema), start.dir);
+    LASTCOT_RETURN_IF_ERROR(
+        Accumulate(&first, schema, "tokenize (statistics)", &state_acc, &action_acc, &st));
+    LASTCOT_ASSIGN_OR_RETURN(st.state, state_acc.Finish());
+    if (schema.ad) {
+      LASTCOT_ASSIGN_OR_RETURN(st.action, action_acc.Finish());
     }
-    transitions += ep.num_steps();
-    ++trajectories;
-    p1.Add();
   }
-  LASTCOT_ASSIGN_OR_RETURN(std::vector<DimStats> state_stats, state_acc.Finish());
-  std::vector<DimStats> action_stats;
-  if (ad) {
-    LASTCOT_ASSIGN_OR_RETURN(action_stats, action_acc.Finish());
+  LASTCOT_ASSIGN_OR_RETURN(StageOutcome out,
+                           WriteTokens(common, opts, options, start, dataset_name, schema, st));
+  if (common.shard.reduce) {
+    return ReduceDone(stage, start.dir, common.shard.count, out.processed, 0);
   }
-  p1.Finish(std::to_string(transitions) + " steps");
+  RemoveShardParts(start.dir);
+  return out;
+}
 
+namespace {
+
+Result<StageOutcome> WriteTokens(const CommonOptions& common, const TokenizeOptions& opts,
+                                 const Json& options, const StageStart& start,
+                                 const std::string& dataset_name, const Schema& schema,
+                                 const Statistics& st) {
+  const std::string stage = "tokenize";
+  const std::string& dir = start.dir;
+  const std::vector<std::string>& state_names = schema.state_names;
+  const std::vector<std::string>& action_names = schema.action_names;
+  const int sd = schema.sd, ad = schema.ad;
+  const std::vector<DimStats>& state_stats = st.state;
+  const std::vector<DimStats>& action_stats = st.action;
+  const int64_t transitions = st.transitions, trajectories = st.trajectories;
   const std::vector<bool> state_mask = opts.state.ResolveMask(state_names);
   const std::vector<bool> action_mask = opts.action.ResolveMask(action_names);
   LASTCOT_ASSIGN_OR_RETURN(Normalizer state_norm, Normalizer::Create(opts.state, state_stats));
@@ -254,5 +392,7 @@ Result<StageOutcome> RunTokenize(const CommonOptions& common, const Json& recipe
             std::to_string(worst) + worst_what);
   return StageOutcome{false, trajectories, 0};
 }
+
+}  // namespace
 
 }  // namespace lastcot
