@@ -86,4 +86,24 @@ Result<bool> ShardedRecordReader::Next(std::string* record) {
   }
 }
 
+Status ShardedRecordReader::Skip(int64_t n) {
+  while (n > 0) {
+    if (!reader_) {
+      if (next_file_ >= files_.size()) {
+        return InvalidData("records in " + dir_ + ": " + std::to_string(n) +
+                           " fewer than the ingest output has episodes");
+      }
+      LASTCOT_ASSIGN_OR_RETURN(reader_, TfRecordReader::Open(dir_ + "/" + files_[next_file_]));
+      ++next_file_;
+    }
+    LASTCOT_ASSIGN_OR_RETURN(bool more, reader_->Skip());
+    if (more) {
+      --n;
+    } else {
+      reader_.reset();
+    }
+  }
+  return Status::Ok();
+}
+
 }  // namespace lastcot

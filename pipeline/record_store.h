@@ -60,6 +60,9 @@ class ShardedRecordReader {
       : dir_(std::move(dir)), files_(std::move(files)) {}
   // False at the end of the last shard. Errors name the shard and record.
   Result<bool> Next(std::string* record);
+  // Passes over the next n records without reading them (seeking; a shard's starting point).
+  // InvalidData when the shards hold fewer.
+  Status Skip(int64_t n);
 
  private:
   std::string dir_;

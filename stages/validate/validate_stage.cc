@@ -22,6 +22,8 @@
 #include "pipeline/log.h"
 #include "pipeline/ordered_pipeline.h"
 #include "pipeline/record_store.h"
+#include "pipeline/shard.h"
+#include "pipeline/stage.h"
 #include "pipeline/statistics.h"
 #include "stages/validate/checks.h"
 #include "stages/validate/diagnostics.h"
@@ -365,6 +367,99 @@ ContentDigest DigestFromHex(const std::string& hex) {
   return d;
 }
 
+// A shard's checked episodes, one record each (CBOR; the doubles as raw little-endian bytes),
+// replayed by the reduce through the same aggregation as a single run: the reduce's outputs are
+// the single run's, byte for byte, by construction.
+Json DoublesBytes(const std::vector<double>& v) {
+  const auto* p = reinterpret_cast<const uint8_t*>(v.data());
+  return Json::binary(std::vector<uint8_t>(p, p + v.size() * sizeof(double)));
+}
+Result<std::vector<double>> BytesDoubles(const Json& j) {
+  if (!j.is_binary() || j.get_binary().size() % sizeof(double) != 0) {
+    return InvalidData("not a float64 array");
+  }
+  std::vector<double> v(j.get_binary().size() / sizeof(double));
+  std::memcpy(v.data(), j.get_binary().data(), v.size() * sizeof(double));
+  return v;
+}
+
+std::string CheckedToRecord(const Checked& c) {
+  Json findings = Json::array();
+  for (const Finding& f : c.findings) {
+    findings.push_back({f.check, static_cast<int>(f.severity), f.step, f.camera, f.value, f.message});
+  }
+  Json latents = Json::array(), residuals = Json::array();
+  for (const auto& z : c.latents) latents.push_back(DoublesBytes(z));
+  for (const auto& r : c.residuals) residuals.push_back(DoublesBytes(r));
+  Json j = {{"id", c.id},
+            {"instruction", c.instruction},
+            {"hash", c.hash},
+            {"ordinal", c.ordinal},
+            {"steps", c.steps},
+            {"rate_hz", c.rate_hz},
+            {"findings", findings},
+            {"state", DoublesBytes(c.state)},
+            {"action", DoublesBytes(c.action)},
+            {"state_dims", c.state_dims},
+            {"action_dims", c.action_dims},
+            {"keyframes", c.keyframes},
+            {"latents", latents},
+            {"latent_gap", c.latent_gap},
+            {"residuals", residuals}};
+  if (c.section) j["section"] = *c.section;
+  const std::vector<uint8_t> bytes = Json::to_cbor(j);
+  return std::string(bytes.begin(), bytes.end());
+}
+
+Result<Checked> CheckedFromRecord(const std::string& record, const std::string& where) {
+  Checked c;
+  try {
+    const Json j = Json::from_cbor(record);
+    c.id = j.at("id").get<std::string>();
+    c.instruction = j.at("instruction").get<std::string>();
+    c.hash = j.at("hash").get<std::string>();
+    c.ordinal = j.at("ordinal").get<int64_t>();
+    c.steps = j.at("steps").get<int64_t>();
+    c.rate_hz = j.at("rate_hz").get<double>();
+    for (const Json& f : j.at("findings")) {
+      const int severity = f.at(1).get<int>();
+      if (severity < 0 || severity > 2) return InvalidData(where + ": bad finding severity");
+      c.findings.push_back({f.at(0).get<std::string>(), static_cast<Severity>(severity),
+                            f.at(2).get<int64_t>(), f.at(3).get<std::string>(),
+                            f.at(4).is_null() ? std::nan("") : f.at(4).get<double>(),
+                            f.at(5).get<std::string>()});
+    }
+    LASTCOT_ASSIGN_OR_RETURN(c.state, BytesDoubles(j.at("state")));
+    LASTCOT_ASSIGN_OR_RETURN(c.action, BytesDoubles(j.at("action")));
+    c.state_dims = j.at("state_dims").get<int64_t>();
+    c.action_dims = j.at("action_dims").get<int64_t>();
+    c.keyframes = j.at("keyframes").get<std::vector<int64_t>>();
+    for (const Json& z : j.at("latents")) {
+      LASTCOT_ASSIGN_OR_RETURN(std::vector<double> v, BytesDoubles(z));
+      c.latents.push_back(std::move(v));
+    }
+    c.latent_gap = j.at("latent_gap").get<std::vector<std::string>>();
+    for (const Json& r : j.at("residuals")) {
+      LASTCOT_ASSIGN_OR_RETURN(std::vector<double> v, BytesDoubles(r));
+      c.residuals.push_back(std::move(v));
+    }
+    if (j.contains("section")) c.section = j.at("section");
+  } catch (const Json::exception& e) {
+    return InvalidData(where + ": " + e.what());
+  }
+  // The aggregation indexes these by each other: a damaged record must not reach it.
+  if (c.steps < 0 || c.state_dims < 0 || c.action_dims < 0 ||
+      c.state.size() != static_cast<size_t>(c.steps * c.state_dims) ||
+      c.action.size() != static_cast<size_t>(c.steps * c.action_dims) ||
+      c.latents.size() != c.latent_gap.size()) {
+    return InvalidData(where + ": inconsistent checked-episode record");
+  }
+  return c;
+}
+
+std::string PartStage(const ShardSpec& s, int64_t i) { return "validate/shards/" + s.PartName(i); }
+Json PartExtra(const ShardSpec& s, int64_t i) { return {{"shard", s.PartName(i)}}; }
+
 }  // namespace
 
 Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe) {
@@ -391,7 +486,15 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
   Result<Json> enc_manifest = LoadStageManifest(common.workspace, "encode");
   const bool have_encode = enc_manifest.ok();
   if (have_encode) upstream.push_back("encode");
-  LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, upstream));
+  // Sharded (pipeline/shard.h): a shard checks its range of episodes and keeps the results as
+  // records; the reduce aggregates them in episode order (duplicates, statistics, the report).
+  const ShardSpec& shard = common.shard;
+  const bool shard_run = shard.sharded();
+  const std::string run_stage = shard_run ? PartStage(shard, shard.index) : stage;
+  LASTCOT_ASSIGN_OR_RETURN(StageStart start,
+                           BeginStage(common, run_stage, options, upstream,
+                                      shard_run ? PartExtra(shard, shard.index) : Json()));
+  if (start.skipped && shard_run) return *start.skipped;
   if (start.skipped) {
     // The recorded run's gate decides again: a failing dataset keeps failing until it changes.
     Result<Json> m = LoadStageManifest(common.workspace, stage);
@@ -401,6 +504,11 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
   const std::string& dir = start.dir;
 
   LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes, IngestedEpisodes::Open(common.workspace, false));
+  int64_t first = 0, last = episodes.num_episodes();
+  if (shard_run) {
+    std::tie(first, last) = ShardRange(episodes.num_episodes(), shard.index, shard.count);
+    LASTCOT_RETURN_IF_ERROR(episodes.Restrict(first, last));
+  }
   const Json& schema = episodes.manifest()["schema"];
   const std::vector<std::string> state_names = schema["state_names"].get<std::vector<std::string>>();
   const std::vector<std::string> action_names =
@@ -419,6 +527,10 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
     std::vector<std::string> files;
     for (const Json& sh : (*pc_manifest)["shards"]) files.push_back(sh["file"].get<std::string>());
     clouds_in = std::make_unique<ShardedRecordReader>(StageDir(common.workspace, "pointcloud"), files);
+    LASTCOT_RETURN_IF_ERROR(clouds_in->Skip(first));
+  }
+  for (int64_t i = 0; kf_in && i < first; ++i) {
+    LASTCOT_RETURN_IF_ERROR(kf_in->Next().status());
   }
 
   // Latent diagnostics, when the encode stage has run (lastcot-validate again after encode):
@@ -457,7 +569,63 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
     latent_first_gap.assign(latent_sources.size(), "");
     if (!latent_sources.empty()) {
       LASTCOT_ASSIGN_OR_RETURN(latents_in, JsonLines::Open(encode_dir + "/latents.jsonl", "lastcot-encode"));
+      for (int64_t i = 0; i < first; ++i) {
+        LASTCOT_RETURN_IF_ERROR(latents_in->Next().status());
+      }
     }
+  }
+
+  const int threads = common.ResolvedThreads();
+  int64_t ordinal = first;
+  auto produce = [&](Item* it) -> Result<bool> {
+    LASTCOT_ASSIGN_OR_RETURN(bool more, episodes.NextRecord(&it->record));
+    if (!more) return false;
+    it->where = episodes.where();
+    it->ordinal = ordinal++;
+    if (kf_in) {
+      LASTCOT_ASSIGN_OR_RETURN(it->keyframes, kf_in->Next());
+    }
+    if (clouds_in) {
+      LASTCOT_ASSIGN_OR_RETURN(bool has, clouds_in->Next(&it->clouds));
+      if (!has) {
+        return InvalidData("the pointcloud stage has fewer records than ingest has episodes "
+                           "(re-run lastcot-pointcloud)");
+      }
+    }
+    if (latents_in) {
+      LASTCOT_ASSIGN_OR_RETURN(Json line, latents_in->Next());
+      if (it->ordinal < kMaxLatentEpisodes) it->latents = std::move(line);
+    }
+    return true;
+  };
+  auto check = [&](Item&& it) -> Checked {
+    return CheckOne(std::move(it), opts, keyframe_policy, latent_sources, encode_dir);
+  };
+  if (shard_run) {
+    ShardedRecordWriter out(dir, "checked", {int64_t{1} << 40, int64_t{1} << 30});
+    Progress progress(run_stage, "episodes", last - first);
+    Status run = RunOrdered<Item, Checked>(threads, 2 * threads, produce, check,
+                                           [&](Checked&& c) -> Status {
+                                             progress.Add();
+                                             LASTCOT_RETURN_IF_ERROR(c.status);
+                                             return out.Add(CheckedToRecord(c));
+                                           });
+    LASTCOT_RETURN_IF_ERROR(run);
+    LASTCOT_ASSIGN_OR_RETURN(std::vector<ShardFile> files, out.Finish());
+    Json outputs = Json::array(), shard_list = Json::array();
+    for (const ShardFile& s : files) {
+      outputs.push_back(OutputEntry(s.file, s.info));
+      shard_list.push_back({{"file", s.file}, {"records", s.num_records}});
+    }
+    Json manifest;
+    manifest["fingerprint"] = start.fingerprint;
+    manifest["options"] = options;
+    manifest["outputs"] = outputs;
+    manifest["shards"] = shard_list;
+    manifest["counts"] = {{"episodes", last - first}, {"failed", 0}};
+    LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, run_stage, manifest));
+    progress.Finish(std::to_string(last - first) + " episodes checked (the reduce aggregates them)");
+    return StageOutcome{false, last - first, 0};
   }
 
   LASTCOT_ASSIGN_OR_RETURN(auto findings_file, AtomicFile::Create(dir + "/findings.jsonl"));
@@ -529,35 +697,7 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
         1, std::vector<std::string>{opts.relation.action[i]}, dir));
   }
   Progress progress(stage, "episodes", episodes.num_episodes());
-  const int threads = common.ResolvedThreads();
-  int64_t ordinal = 0;
-  Status run = RunOrdered<Item, Checked>(
-      threads, 2 * threads,
-      [&](Item* it) -> Result<bool> {
-        LASTCOT_ASSIGN_OR_RETURN(bool more, episodes.NextRecord(&it->record));
-        if (!more) return false;
-        it->where = episodes.where();
-        it->ordinal = ordinal++;
-        if (kf_in) {
-          LASTCOT_ASSIGN_OR_RETURN(it->keyframes, kf_in->Next());
-        }
-        if (clouds_in) {
-          LASTCOT_ASSIGN_OR_RETURN(bool has, clouds_in->Next(&it->clouds));
-          if (!has) {
-            return InvalidData("the pointcloud stage has fewer records than ingest has episodes "
-                               "(re-run lastcot-pointcloud)");
-          }
-        }
-        if (latents_in) {
-          LASTCOT_ASSIGN_OR_RETURN(Json line, latents_in->Next());
-          if (it->ordinal < kMaxLatentEpisodes) it->latents = std::move(line);
-        }
-        return true;
-      },
-      [&](Item&& it) -> Checked {
-        return CheckOne(std::move(it), opts, keyframe_policy, latent_sources, encode_dir);
-      },
-      [&](Checked&& c) -> Status {
+  auto consume = [&](Checked&& c) -> Status {
         progress.Add();
         LASTCOT_RETURN_IF_ERROR(c.status);
         ++checked;
@@ -618,8 +758,42 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
           if (static_cast<int64_t>(sections.size()) > opts.report_episodes) sections.pop_back();
         }
         return Status::Ok();
-      });
-  LASTCOT_RETURN_IF_ERROR(run);
+      };
+  if (shard.reduce) {
+    // The shards' records in shard order are the episodes in order.
+    for (int64_t i = 0; i < shard.count; ++i) {
+      const std::string part = PartStage(shard, i);
+      LASTCOT_ASSIGN_OR_RETURN(std::string fp, StageFingerprint(common.workspace, part, options,
+                                                                upstream, PartExtra(shard, i)));
+      if (!StageUpToDate(common.workspace, part, fp, nullptr)) {
+        return NotFound("validate: shard " + shard.PartName(i) + " is missing, incomplete or from "
+                        "other options or inputs (run lastcot-validate --shard-index " +
+                        std::to_string(i) + " --num-shards " + std::to_string(shard.count) +
+                        " first)");
+      }
+      LASTCOT_ASSIGN_OR_RETURN(Json m, LoadStageManifest(common.workspace, part));
+      std::vector<std::string> files;
+      for (const Json& sh : m.at("shards")) files.push_back(sh.at("file").get<std::string>());
+      const std::string part_dir = StageDir(common.workspace, part);
+      ShardedRecordReader in(part_dir, files);
+      std::string rec;
+      int64_t n = 0;
+      while (true) {
+        LASTCOT_ASSIGN_OR_RETURN(bool more, in.Next(&rec));
+        if (!more) break;
+        LASTCOT_ASSIGN_OR_RETURN(
+            Checked c, CheckedFromRecord(rec, part_dir + " record " + std::to_string(n++)));
+        LASTCOT_RETURN_IF_ERROR(consume(std::move(c)));
+      }
+    }
+  } else {
+    Status run = RunOrdered<Item, Checked>(threads, 2 * threads, produce, check, consume);
+    LASTCOT_RETURN_IF_ERROR(run);
+  }
+  if (checked != episodes.num_episodes()) {
+    return Internal("validate: checked " + std::to_string(checked) + " episodes of " +
+                    std::to_string(episodes.num_episodes()));
+  }
   LASTCOT_ASSIGN_OR_RETURN(FileInfo findings_info, findings_file->Commit());
 
   // Histograms: a second pass over the light copy (no images), now that the ranges are known.
@@ -824,6 +998,11 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
                   " infos; gate " + (gate_reason.empty() ? "passed" : "FAILED: " + gate_reason) +
                   "; report " + dir + "/report.html");
   StageOutcome out{false, checked, read_failed};
+  if (shard.reduce) {
+    out = ReduceDone(stage, dir, shard.count, checked, read_failed);
+  } else {
+    RemoveShardParts(dir);
+  }
   out.gate_failed = !gate_reason.empty();
   if (out.gate_failed) LogError("validate: gate failed: " + gate_reason);
   return out;

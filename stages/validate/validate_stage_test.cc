@@ -8,6 +8,7 @@
 
 #include <H5Cpp.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
@@ -177,7 +178,8 @@ void WriteEpisode(const fs::path& path, const Defects& d) {
   WriteBytes(f, "rgb", {kSteps, kH, kW, 3}, px);
 }
 
-TEST_F(ValidateE2e, InjectedDefectsAreNamedGatedAndQuarantined) {
+// Nine teleop files, seven with one defect each, and their recipe (gate: max_errors 0).
+std::string WriteDefectsInput(const fs::path& tmp_) {
   const fs::path in = tmp_ / "in";
   fs::create_directories(in);
   WriteEpisode(in / "ep00_clean.hdf5", {.variant = 0});
@@ -211,6 +213,11 @@ TEST_F(ValidateE2e, InjectedDefectsAreNamedGatedAndQuarantined) {
          "  checks: {timestamp_gap: {severity: error}}\n"
          "  gate: {max_errors: 0}\n";
   }
+  return recipe;
+}
+
+TEST_F(ValidateE2e, InjectedDefectsAreNamedGatedAndQuarantined) {
+  const std::string recipe = WriteDefectsInput(tmp_);
   const std::string ws = (tmp_ / "ws").string();
   // Errors (the NaN episode, the timestamp jump) exceed max_errors 0: exit 3, nothing assembled.
   EXPECT_EQ(Run(recipe + " --workspace " + ws), kExitGateFailed) << Log();
@@ -263,6 +270,66 @@ TEST_F(ValidateE2e, InjectedDefectsAreNamedGatedAndQuarantined) {
   EXPECT_EQ(a["quarantined"][0]["episode"], "ep06_jump");
   EXPECT_NE(a["quarantined"][0]["reasons"][0].get<std::string>().find("timestamp_gap"),
             std::string::npos);
+}
+
+std::vector<std::string> FilesUnder(const std::string& dir) {
+  std::vector<std::string> out;
+  for (const auto& e : fs::recursive_directory_iterator(dir)) {
+    if (e.is_regular_file()) out.push_back(fs::relative(e.path(), dir).string());
+  }
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+void ExpectSameFiles(const std::string& a, const std::string& b) {
+  const std::vector<std::string> files = FilesUnder(a);
+  EXPECT_EQ(files, FilesUnder(b));
+  EXPECT_GE(files.size(), 5u);
+  for (const std::string& f : files) {
+    EXPECT_EQ(ReadFileToString(a + "/" + f).value(), ReadFileToString(b + "/" + f).value()) << f;
+  }
+}
+
+// Sharded: each shard checks its episodes, the reduce aggregates them in episode order. A duplicate
+// of an episode in another shard, ingest's failures, the residual quantiles, the report and the
+// gate come out exactly as in the single run.
+TEST_F(ValidateE2e, ShardsThenReduceEqualTheSingleRun) {
+  const std::string recipe = WriteDefectsInput(tmp_);
+  const std::string single = (tmp_ / "single").string(), sharded = (tmp_ / "sharded").string();
+  EXPECT_EQ(Run(recipe + " --workspace " + single + " --set 'stages=[ingest, keyframes, validate]'"),
+            kExitGateFailed) << Log();
+  EXPECT_EQ(Run(recipe + " --workspace " + sharded + " --set 'stages=[ingest, keyframes]'"),
+            kExitEpisodesFailed) << Log();
+  const std::string validate =
+      "cd " + kRepo + " && " + std::string(LASTCOT_BINARY_DIR) + "/tools/lastcot-validate -q -w ";
+  auto sh = [](const std::string& cmd) {
+    const int rc = std::system(cmd.c_str());
+    return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
+  };
+  // ep00 (ordinal 0) and its duplicate ep02 (ordinal 2) fall in different shards.
+  for (int i : {3, 1, 0, 2}) {
+    ASSERT_EQ(sh(validate + sharded + " --shard-index " + std::to_string(i) + " --num-shards 4"), 0);
+  }
+  EXPECT_FALSE(fs::exists(sharded + "/validate/manifest.json"));
+  EXPECT_EQ(sh(validate + sharded + " --reduce --num-shards 4"), kExitGateFailed);
+  EXPECT_FALSE(fs::exists(sharded + "/validate/shards"));
+  ExpectSameFiles(single + "/validate", sharded + "/validate");
+  // The recorded gate decides again when up to date, as for the single run.
+  EXPECT_EQ(sh(validate + sharded), kExitGateFailed);
+
+  // With point clouds (the shards start mid-way through the pointcloud stage's records).
+  if (!fs::exists(kRlbench)) GTEST_SKIP() << "RLBench sample not found at " << kRlbench;
+  const std::string rl_single = (tmp_ / "rl_single").string(), rl = (tmp_ / "rl").string();
+  for (const std::string& ws : {rl_single, rl}) {
+    ASSERT_EQ(Run("configs/rlbench.yaml --workspace " + ws + " --input " + kRlbench +
+                  " --set 'stages=[ingest, keyframes, pointcloud]'"), 0) << Log();
+  }
+  ASSERT_EQ(sh(validate + rl_single), 0);
+  for (int i : {1, 0, 2}) {
+    ASSERT_EQ(sh(validate + rl + " --shard-index " + std::to_string(i) + " --num-shards 3"), 0);
+  }
+  ASSERT_EQ(sh(validate + rl + " --reduce --num-shards 3"), 0);
+  ExpectSameFiles(rl_single + "/validate", rl + "/validate");
 }
 
 }  // namespace
