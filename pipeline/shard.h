@@ -31,8 +31,8 @@ namespace lastcot {
 // stage executables (tools/stage_main.cc) take the shard flags exactly for these, and
 // `lastcot-run --slurm` submits exactly these as job arrays plus a reduce job; every other stage
 // refuses a sharded invocation (RequireUnsharded). A stage that learns to shard is added here.
-inline constexpr std::array<std::string_view, 5> kShardableStages = {
-    "ingest", "keyframes", "pointcloud", "validate", "tokenize"};
+inline constexpr std::array<std::string_view, 6> kShardableStages = {
+    "ingest", "keyframes", "pointcloud", "validate", "tokenize", "encode"};
 constexpr bool StageIsShardable(std::string_view stage) {
   for (std::string_view s : kShardableStages) {
     if (s == stage) return true;

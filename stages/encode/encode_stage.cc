@@ -22,6 +22,7 @@
 #include "pipeline/latents.pb.h"
 #include "pipeline/log.h"
 #include "pipeline/ordered_pipeline.h"
+#include "pipeline/shard.h"
 #include "pipeline/record_store.h"
 #include "stages/encode/group.h"
 #include "stages/encode/options.h"
@@ -662,6 +663,119 @@ Result<pb::encode::FrameLatent> PaddingLatent(const Encoder& e, const EncodeOpti
 
 }  // namespace
 
+Json EncodersJson(const std::vector<Encoder*>& enc) {
+  Json encoders = Json::object();
+  for (Encoder* e : enc) {
+    encoders[kModality[e->modality]] = {{"identity", e->identity},
+                                        {"key", e->key},
+                                        {"cache", e->cache_rel},
+                                        {"padding", {{"file", e->cache_rel + "/padding.pb"},
+                                                     {"sha256", e->padding_sha256}}},
+                                        {"model_file", e->opts->model}};
+  }
+  return encoders;
+}
+
+Json EncodeManifest(const std::string& fingerprint, const Json& options,
+                    const std::vector<Encoder*>& enc, const FileInfo& latents_info,
+                    const FileInfo& failed_info, const Json& counts, const Json& failed_preview) {
+  Json manifest;
+  manifest["fingerprint"] = fingerprint;
+  manifest["options"] = options;
+  manifest["encoders"] = EncodersJson(enc);
+  manifest["outputs"] = Json::array({OutputEntry("latents.jsonl", latents_info),
+                                     OutputEntry("failed.jsonl", failed_info)});
+  manifest["format"] = {
+      {"cache", "pb::encode::EpisodeLatents per episode (pipeline/latents.proto)"},
+      {"latent", "float32 tokens_per_modality x dim: mean of contiguous token chunks (float64 sums)"},
+      {"tokens", "float16 num_tokens x dim, only with store_tokens"}};
+  manifest["counts"] = counts;
+  manifest["failed_preview"] = failed_preview;
+  return manifest;
+}
+
+// Sharded (pipeline/shard.h): the shards share the cache folder DIR/encode/cache, where each writes
+// only its own episodes' files (one per episode id); their latents.jsonl / failed.jsonl lines, the
+// encoder description and the padding latent go to the part folder. Per episode, "computed" and
+// "reused" depend only on that episode's cache file, so from the same cache the shards' lines are
+// the single run's.
+std::string PartStage(const ShardSpec& s, int64_t i) { return "encode/shards/" + s.PartName(i); }
+Json PartExtra(const Json& extra, const ShardSpec& s, int64_t i) {
+  Json e = extra;
+  e["shard"] = s.PartName(i);
+  return e;
+}
+
+// A killed run can leave "<file>.tmp.<pid>" in the cache's sub-folders (BeginStage cleans only
+// the stage folder itself). Never while shards run: another shard's temporaries are live.
+Status RemoveCacheTemporaries(const std::string& cache_dir) {
+  for (const auto& sub : fs::directory_iterator(cache_dir)) {
+    if (sub.is_directory()) LASTCOT_RETURN_IF_ERROR(RemoveStaleTemporaries(sub.path().string()));
+  }
+  return Status::Ok();
+}
+
+// Merges the parts' lines in shard order (the episodes in order), checks that every shard computed
+// the same padding latent, and puts the encoder description and padding latent in the cache.
+Result<StageOutcome> ReduceEncode(const CommonOptions& common, const Json& options,
+                                  const std::vector<std::string>& upstream, const Json& extra,
+                                  const std::vector<Encoder*>& enc) {
+  const std::string stage = "encode";
+  const ShardSpec& shard = common.shard;
+  LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, upstream, extra));
+  if (start.skipped) return *start.skipped;
+  const std::string& dir = start.dir;
+  LASTCOT_ASSIGN_OR_RETURN(auto latents_file, AtomicFile::Create(dir + "/latents.jsonl"));
+  LASTCOT_ASSIGN_OR_RETURN(auto failed_file, AtomicFile::Create(dir + "/failed.jsonl"));
+  Json counts = Json::object(), preview = Json::array();
+  for (int64_t i = 0; i < shard.count; ++i) {
+    const std::string part = PartStage(shard, i);
+    LASTCOT_ASSIGN_OR_RETURN(std::string fp, StageFingerprint(common.workspace, part, options,
+                                                              upstream, PartExtra(extra, shard, i)));
+    if (!StageUpToDate(common.workspace, part, fp, nullptr)) {
+      return NotFound("encode: shard " + shard.PartName(i) + " is missing, incomplete or from "
+                      "other options, models or inputs (run lastcot-encode --shard-index " +
+                      std::to_string(i) + " --num-shards " + std::to_string(shard.count) +
+                      " first)");
+    }
+    LASTCOT_ASSIGN_OR_RETURN(Json m, LoadStageManifest(common.workspace, part));
+    const std::string part_dir = StageDir(common.workspace, part);
+    LASTCOT_RETURN_IF_ERROR(AppendFileTo(part_dir + "/latents.jsonl", latents_file.get()));
+    LASTCOT_RETURN_IF_ERROR(AppendFileTo(part_dir + "/failed.jsonl", failed_file.get()));
+    AddCounts(&counts, m.at("counts"));
+    AppendPreview(&preview, m.value("failed_preview", Json::array()), 100);
+    for (Encoder* e : enc) {
+      const std::string sha = m.at("padding_sha256").at(kModality[e->modality]).get<std::string>();
+      if (i == 0) {
+        e->padding_sha256 = sha;
+      } else if (sha != e->padding_sha256) {
+        return DataLoss(std::string("encode: the ") + kModality[e->modality] +
+                        " padding latent of shard " + shard.PartName(i) + " differs from shard " +
+                        shard.PartName(0) + "'s: the model is not deterministic across the "
+                        "machines the shards ran on");
+      }
+    }
+  }
+  const std::string part0 = StageDir(common.workspace, PartStage(shard, 0));
+  for (Encoder* e : enc) {
+    const std::string cache = dir + "/" + e->cache_rel;
+    LASTCOT_RETURN_IF_ERROR(MakeDirs(cache));
+    LASTCOT_RETURN_IF_ERROR(RemoveCacheTemporaries(cache));
+    for (const char* f : {"encoder.json", "padding.pb"}) {
+      LASTCOT_ASSIGN_OR_RETURN(std::string bytes,
+                               ReadFileToString(part0 + "/" + kModality[e->modality] + "-" + f));
+      LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(cache + "/" + f, bytes));
+    }
+  }
+  LASTCOT_ASSIGN_OR_RETURN(FileInfo latents_info, latents_file->Commit());
+  LASTCOT_ASSIGN_OR_RETURN(FileInfo failed_info, failed_file->Commit());
+  const int64_t ok = counts.value("episodes", int64_t{0}), failed = counts.value("failed", int64_t{0});
+  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(
+      common.workspace, stage,
+      EncodeManifest(start.fingerprint, options, enc, latents_info, failed_info, counts, preview)));
+  return ReduceDone(stage, dir, shard.count, ok, failed);
+}
+
 Result<StageOutcome> RunEncode(const CommonOptions& common, const Json& recipe) {
   const std::string stage = "encode";
   LASTCOT_ASSIGN_OR_RETURN(EncodeOptions opts, EncodeOptions::FromJson(recipe.value(stage, Json())));
@@ -699,9 +813,23 @@ Result<StageOutcome> RunEncode(const CommonOptions& common, const Json& recipe) 
   std::vector<std::string> upstream = {"ingest"};
   if (use_keyframes) upstream.push_back("keyframes");
   if (opts.geometric.enabled()) upstream.push_back("pointcloud");
-  LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, upstream, extra));
+  const ShardSpec& shard = common.shard;
+  if (shard.reduce) return ReduceEncode(common, options, upstream, extra, enc);
+  const bool shard_run = shard.sharded();
+  const std::string run_stage = shard_run ? PartStage(shard, shard.index) : stage;
+  LASTCOT_ASSIGN_OR_RETURN(StageStart start,
+                           BeginStage(common, run_stage, options, upstream,
+                                      shard_run ? PartExtra(extra, shard, shard.index) : extra));
   if (start.skipped) return *start.skipped;
-  const std::string& dir = start.dir;
+  // The cache is the stage's, shared by the shards; the lines and the manifest are the run's.
+  const std::string dir = StageDir(common.workspace, stage);
+  const std::string& out_dir = start.dir;
+  if (shard_run) {
+    // The shards rewrite cache files that an earlier run's manifest lists by hash: the stage is
+    // incomplete until the reduce.
+    std::error_code ec;
+    fs::remove(dir + "/manifest.json", ec);
+  }
 
   const int threads = common.ResolvedThreads();
   // CPU: one intra-op thread per batch, batches in parallel (see Batcher); CUDA: the host threads
@@ -712,30 +840,35 @@ Result<StageOutcome> RunEncode(const CommonOptions& common, const Json& recipe) 
     LASTCOT_ASSIGN_OR_RETURN(e->module,
                              encode::TorchModule::Load(e->opts->model, opts.device, opts.dtype));
     LASTCOT_RETURN_IF_ERROR(MakeDirs(dir + "/" + e->cache_rel));
-    // A killed run can leave "<file>.tmp.<pid>" in the cache's sub-folders (BeginStage cleans
-    // only the stage folder itself).
-    for (const auto& sub : fs::directory_iterator(dir + "/" + e->cache_rel)) {
-      if (sub.is_directory()) LASTCOT_RETURN_IF_ERROR(RemoveStaleTemporaries(sub.path().string()));
-    }
+    if (!shard_run) LASTCOT_RETURN_IF_ERROR(RemoveCacheTemporaries(dir + "/" + e->cache_rel));
+    // A shard keeps these in its part folder (every shard writes the same bytes; the reduce puts
+    // one copy in the cache), so no two shards ever write one file.
+    const std::string where = shard_run ? out_dir + "/" + kModality[e->modality] + "-"
+                                        : dir + "/" + e->cache_rel + "/";
     Json id = e->identity;
     id["model_file"] = e->opts->model;
-    LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(dir + "/" + e->cache_rel + "/encoder.json", DumpJson(id)));
+    LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(where + "encoder.json", DumpJson(id)));
     LASTCOT_ASSIGN_OR_RETURN(pb::encode::FrameLatent pad, PaddingLatent(*e, opts));
     FileInfo info;
-    LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(dir + "/" + e->cache_rel + "/padding.pb",
-                                            pad.SerializeAsString(), &info));
+    LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(where + "padding.pb", pad.SerializeAsString(), &info));
     e->padding_sha256 = info.sha256;
   }
 
   LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes,
                            IngestedEpisodes::Open(common.workspace,
                                                   /*lowdim=*/!opts.visual.enabled()));
+  int64_t first = 0, last = episodes.num_episodes();
+  if (shard_run) {
+    std::tie(first, last) = ShardRange(episodes.num_episodes(), shard.index, shard.count);
+    LASTCOT_RETURN_IF_ERROR(episodes.Restrict(first, last));
+  }
   std::optional<JsonLines> keyframes;
   if (use_keyframes) {
     LASTCOT_ASSIGN_OR_RETURN(keyframes,
                              JsonLines::Open(StageDir(common.workspace, "keyframes") +
                                                  "/keyframes.jsonl",
                                              "lastcot-keyframes, or set encode.frames: all"));
+    for (int64_t i = 0; i < first; ++i) LASTCOT_RETURN_IF_ERROR(keyframes->Next().status());
   }
   std::unique_ptr<ShardedRecordReader> clouds;
   if (opts.geometric.enabled()) {
@@ -743,15 +876,16 @@ Result<StageOutcome> RunEncode(const CommonOptions& common, const Json& recipe) 
     std::vector<std::string> files;
     for (const Json& s : pc["shards"]) files.push_back(s["file"].get<std::string>());
     clouds = std::make_unique<ShardedRecordReader>(StageDir(common.workspace, "pointcloud"), files);
+    LASTCOT_RETURN_IF_ERROR(clouds->Skip(first));
   }
-  LASTCOT_ASSIGN_OR_RETURN(auto latents_file, AtomicFile::Create(dir + "/latents.jsonl"));
-  LASTCOT_ASSIGN_OR_RETURN(auto failed_file, AtomicFile::Create(dir + "/failed.jsonl"));
+  LASTCOT_ASSIGN_OR_RETURN(auto latents_file, AtomicFile::Create(out_dir + "/latents.jsonl"));
+  LASTCOT_ASSIGN_OR_RETURN(auto failed_file, AtomicFile::Create(out_dir + "/failed.jsonl"));
 
-  Progress progress(stage, "episodes", episodes.num_episodes());
+  Progress progress(run_stage, "episodes", last - first);
   // CUDA: at least two batches in flight, so one preprocesses while the other uses the device.
   Batcher batcher(opts, enc, dir, latents_file.get(), failed_file.get(),
                   cuda ? std::max(2, threads) : threads, /*serialize_forward=*/cuda);
-  int64_t ordinal = 0;
+  int64_t ordinal = first;
   const auto t0 = std::chrono::steady_clock::now();
   Status run = RunOrdered<Item, Prepared>(
       threads, 2 * threads,
@@ -784,16 +918,9 @@ Result<StageOutcome> RunEncode(const CommonOptions& common, const Json& recipe) 
   LASTCOT_ASSIGN_OR_RETURN(FileInfo latents_info, latents_file->Commit());
   LASTCOT_ASSIGN_OR_RETURN(FileInfo failed_info, failed_file->Commit());
 
-  Json encoders = Json::object();
   std::string summary;
   for (Encoder* e : enc) {
     const int m = e->modality;
-    encoders[kModality[m]] = {{"identity", e->identity},
-                              {"key", e->key},
-                              {"cache", e->cache_rel},
-                              {"padding", {{"file", e->cache_rel + "/padding.pb"},
-                                           {"sha256", e->padding_sha256}}},
-                              {"model_file", e->opts->model}};
     const double inf_s = static_cast<double>(batcher.inference_us[m].load()) / 1e6;
     LogInfo(std::string("encode: ") + kModality[m] + ": " + std::to_string(batcher.computed[m].load()) +
             " frames computed in " + std::to_string(batcher.batches[m].load()) + " batches (" +
@@ -805,24 +932,31 @@ Result<StageOutcome> RunEncode(const CommonOptions& common, const Json& recipe) 
                std::to_string(batcher.computed[m].load()) + " computed / " +
                std::to_string(batcher.reused[m]) + " cached";
   }
-  Json manifest;
-  manifest["fingerprint"] = start.fingerprint;
-  manifest["options"] = options;
-  manifest["encoders"] = encoders;
-  manifest["outputs"] = Json::array({OutputEntry("latents.jsonl", latents_info),
-                                     OutputEntry("failed.jsonl", failed_info)});
-  manifest["format"] = {
-      {"cache", "pb::encode::EpisodeLatents per episode (pipeline/latents.proto)"},
-      {"latent", "float32 tokens_per_modality x dim: mean of contiguous token chunks (float64 sums)"},
-      {"tokens", "float16 num_tokens x dim, only with store_tokens"}};
   Json counts = {{"episodes", batcher.ok}, {"failed", batcher.failed}};
   for (Encoder* e : enc) {
     counts[kModality[e->modality]] = {{"computed", batcher.computed[e->modality].load()},
                                       {"reused", batcher.reused[e->modality]}};
   }
-  manifest["counts"] = counts;
-  manifest["failed_preview"] = batcher.failed_preview;
-  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage, manifest));
+  Json manifest = EncodeManifest(start.fingerprint, options, enc, latents_info, failed_info, counts,
+                                 batcher.failed_preview);
+  if (shard_run) {
+    // The part lists its own files; the reduce checks the padding latents agree.
+    Json padding = Json::object();
+    for (Encoder* e : enc) {
+      const std::string prefix = std::string(kModality[e->modality]) + "-";
+      for (const char* f : {"encoder.json", "padding.pb"}) {
+        FileInfo info;
+        LASTCOT_ASSIGN_OR_RETURN(info.sha256, Sha256OfFile(out_dir + "/" + prefix + f));
+        info.num_bytes = fs::file_size(out_dir + "/" + prefix + f);
+        manifest["outputs"].push_back(OutputEntry(prefix + f, info));
+      }
+      padding[kModality[e->modality]] = e->padding_sha256;
+    }
+    manifest["padding_sha256"] = padding;
+    manifest.erase("encoders");
+  }
+  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, run_stage, manifest));
+  if (!shard_run) RemoveShardParts(dir);
   progress.Finish(std::to_string(batcher.ok) + " episodes (" + summary + "), " +
                   std::to_string(batcher.failed) + " failed, " + std::to_string(seconds) + " s");
   return StageOutcome{false, batcher.ok, batcher.failed};

@@ -284,6 +284,41 @@ TEST_F(EncodeE2e, AssembleWithoutEncoderForAModalityIsFatal) {
   EXPECT_NE(Log().find("no geometric encoder"), std::string::npos) << Log();
 }
 
+// Sharded: the shards share the cache (each writes its own episodes' files), the reduce merges
+// their lines and places the encoder description and padding latent: the stage folder is the single
+// run's, byte for byte, from an empty cache and again from a full one (every frame reused).
+TEST_F(EncodeE2e, ShardsThenReduceEqualTheSingleRun) {
+  UseSmallBridge();
+  const std::string a = (tmp_ / "a").string(), b = (tmp_ / "b").string();
+  ASSERT_EQ(RunBridge(a, "--set 'stages=[ingest, keyframes, encode]'"), 0) << Log();
+  ASSERT_EQ(RunBridge(b, "--set 'stages=[ingest, keyframes]'"), 0) << Log();
+  const std::string enc = kBin + "lastcot-encode -q -w " + b;
+  for (const std::string force : {"", " --force"}) {
+    for (int i : {2, 0, 1}) {
+      ASSERT_EQ(Run(enc + force + " --shard-index " + std::to_string(i) + " --num-shards 3"), 0)
+          << Log();
+    }
+    EXPECT_FALSE(fs::exists(b + "/encode/manifest.json"));
+    EXPECT_TRUE(fs::exists(b + "/encode/shards/00001-of-00003/visual-padding.pb"));
+    ASSERT_EQ(Run(enc + force + " --reduce --num-shards 3"), 0) << Log();
+    EXPECT_FALSE(fs::exists(b + "/encode/shards"));
+    const auto ta = Tree(a + "/encode");
+    EXPECT_EQ(ta, Tree(b + "/encode")) << "force '" << force << "'";
+    EXPECT_GT(ta.size(), 6u);
+    const Json m = Manifest(b, "encode");
+    EXPECT_EQ(m["counts"]["episodes"], 5);
+    if (force.empty()) {
+      EXPECT_GT(m["counts"]["visual"]["computed"], 0);
+      EXPECT_EQ(m["counts"]["visual"]["reused"], 0);
+      // The single run again, now from the full cache, for the second round.
+      ASSERT_EQ(Run(kBin + "lastcot-encode -q --force -w " + a), 0) << Log();
+    } else {
+      EXPECT_EQ(m["counts"]["visual"]["computed"], 0);
+      EXPECT_GT(m["counts"]["visual"]["reused"], 0);
+    }
+  }
+}
+
 TEST_F(EncodeE2e, RlbenchSamplesCarryVisualGeometricAndStateInLast0Order) {
   if (!fs::exists(kRlbench)) GTEST_SKIP() << "RLBench sample not found at " << kRlbench;
   if (!fs::exists(kBin + "lastcot-pointcloud")) GTEST_SKIP() << "built without PCL (no clouds)";
