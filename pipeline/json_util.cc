@@ -3,6 +3,7 @@
 #include <yaml-cpp/yaml.h>
 
 #include <algorithm>
+#include <cstring>
 #include <set>
 
 #include "pipeline/files.h"
@@ -185,6 +186,30 @@ Status CheckKnownKeys(const Json& j, const std::vector<std::string>& known,
   std::string list;
   for (const auto& k : known) list += (list.empty() ? "" : ", ") + k;
   return InvalidArgument(where + ": unknown option(s) " + unknown + " (known: " + list + ")");
+}
+
+Json BinaryJson(std::string_view bytes) {
+  const auto* p = reinterpret_cast<const uint8_t*>(bytes.data());
+  return Json::binary(std::vector<uint8_t>(p, p + bytes.size()));
+}
+
+Json DoublesJson(const std::vector<double>& v) {
+  return BinaryJson(std::string_view(reinterpret_cast<const char*>(v.data()), v.size() * sizeof(double)));
+}
+
+Result<std::string> StringFromBinaryJson(const Json& j) {
+  if (!j.is_binary()) return InvalidData("expected a byte string");
+  const auto& b = j.get_binary();
+  return std::string(reinterpret_cast<const char*>(b.data()), b.size());
+}
+
+Result<std::vector<double>> DoublesFromBinaryJson(const Json& j) {
+  if (!j.is_binary() || j.get_binary().size() % sizeof(double) != 0) {
+    return InvalidData("expected a float64 byte string");
+  }
+  std::vector<double> v(j.get_binary().size() / sizeof(double));
+  if (!v.empty()) std::memcpy(v.data(), j.get_binary().data(), v.size() * sizeof(double));
+  return v;
 }
 
 }  // namespace lastcot

@@ -49,4 +49,11 @@ Status GetOptional(const Json& j, const std::string& key, T* out, const std::str
   return Status::Ok();
 }
 
+// Raw bytes inside a Json (a CBOR byte string: the shards' intermediate records keep image files
+// and float64 arrays exactly and compactly). The From* functions reject anything else.
+Json BinaryJson(std::string_view bytes);
+Json DoublesJson(const std::vector<double>& v);  // little-endian float64
+Result<std::string> StringFromBinaryJson(const Json& j);
+Result<std::vector<double>> DoublesFromBinaryJson(const Json& j);
+
 }  // namespace lastcot

@@ -72,16 +72,6 @@ Result<ShardSpec> ResolveShardSpec(const ShardFlags& flags, EnvLookup env) {
   return s;
 }
 
-Status RequireUnsharded(const ShardFlags& flags, EnvLookup env, const std::string& stage) {
-  Result<ShardSpec> s = ResolveShardSpec(flags, env);
-  if (!s.ok()) return s.status();
-  if (s->count > 1 || s->reduce) {
-    return InvalidArgument("lastcot-" + stage + " does not run sharded yet (--num-shards " +
-                         std::to_string(s->count) + ", or a Slurm job array): run it as one task");
-  }
-  return Status::Ok();
-}
-
 void AddCounts(Json* into, const Json& add) {
   if (add.is_object()) {
     if (!into->is_object()) *into = Json::object();

@@ -12,10 +12,8 @@
 // from SLURM_ARRAY_TASK_ID - SLURM_ARRAY_TASK_MIN and SLURM_ARRAY_TASK_COUNT.
 #pragma once
 
-#include <array>
 #include <cstdint>
 #include <string>
-#include <string_view>
 #include <utility>
 
 #include "pipeline/json_util.h"
@@ -26,19 +24,6 @@ class App;
 }
 
 namespace lastcot {
-
-// The stages that run sharded (the flags below, Slurm job arrays, the reduce). The ONE list: the
-// stage executables (tools/stage_main.cc) take the shard flags exactly for these, and
-// `lastcot-run --slurm` submits exactly these as job arrays plus a reduce job; every other stage
-// refuses a sharded invocation (RequireUnsharded). A stage that learns to shard is added here.
-inline constexpr std::array<std::string_view, 6> kShardableStages = {
-    "ingest", "keyframes", "pointcloud", "validate", "tokenize", "encode"};
-constexpr bool StageIsShardable(std::string_view stage) {
-  for (std::string_view s : kShardableStages) {
-    if (s == stage) return true;
-  }
-  return false;
-}
 
 struct ShardSpec {
   int64_t index = 0;    // --shard-index I, 0 <= I < count
@@ -62,10 +47,6 @@ void AddShardFlags(CLI::App* app, ShardFlags* flags);
 using EnvLookup = const char* (*)(const char*);
 const char* ProcessEnv(const char* name);  // std::getenv
 Result<ShardSpec> ResolveShardSpec(const ShardFlags& flags, EnvLookup env);
-
-// For stages that cannot run sharded yet: an error when the flags or a Slurm array ask for it
-// (N array tasks each running the whole stage into the same folder would clobber each other).
-Status RequireUnsharded(const ShardFlags& flags, EnvLookup env, const std::string& stage);
 
 // Reduce helpers. Stage counts are sums, so the parts' add up to the single run's: integers
 // add, nested objects merge key by key.

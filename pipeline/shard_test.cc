@@ -50,19 +50,14 @@ TEST(ShardSpecTest, FlagsSlurmArraysAndErrors) {
   s = ResolveShardSpec({.index = 0, .count = 2}, FakeEnv).value();
   EXPECT_EQ(s.index, 0);
   EXPECT_EQ(s.count, 2);
-  EXPECT_FALSE(RequireUnsharded({}, FakeEnv, "tokenize").ok());
   g_env = {{"SLURM_ARRAY_TASK_ID", "x"}, {"SLURM_ARRAY_TASK_COUNT", "4"}};
   EXPECT_FALSE(ResolveShardSpec({}, FakeEnv).ok());
   g_env.clear();
-  EXPECT_TRUE(RequireUnsharded({}, FakeEnv, "tokenize").ok());
   EXPECT_FALSE(ResolveShardSpec({.index = 4, .count = 4}, FakeEnv).ok());
   EXPECT_FALSE(ResolveShardSpec({.index = 0, .count = 4, .reduce = true}, FakeEnv).ok());
   s = ResolveShardSpec({.count = 4, .reduce = true}, FakeEnv).value();
   EXPECT_TRUE(s.reduce);
   EXPECT_FALSE(s.sharded());
-  const Status st = RequireUnsharded({.index = 1, .count = 2}, FakeEnv, "tokenize");
-  ASSERT_FALSE(st.ok());
-  EXPECT_NE(st.message().find("lastcot-tokenize does not run sharded"), std::string::npos);
 }
 
 }  // namespace

@@ -96,11 +96,8 @@ int main(int argc, char** argv) {
   app.add_flag("--quiet,-q", common.quiet, "print warnings and errors only");
   app.add_flag("--slurm", slurm.enabled,
                "submit the stages as a chain of Slurm jobs (sbatch) instead of running them here");
-  std::string shardable;
-  for (std::string_view st : kShardableStages) shardable += (shardable.empty() ? "" : ", ") + std::string(st);
   app.add_option("--num-shards", slurm.num_shards,
-                 "with --slurm: run each shardable stage (" + shardable +
-                     ") as a job array of N tasks and a reduce job")
+                 "with --slurm: run each stage as a job array of N tasks and a reduce job")
       ->check(CLI::PositiveNumber);
   app.add_option("--sbatch-args", slurm.sbatch_args,
                  "with --slurm: extra sbatch options for every job, e.g. \"--partition=cpu "

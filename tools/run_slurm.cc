@@ -322,7 +322,7 @@ int RunOnSlurm(const CommonOptions& common, const std::string& input,
       for (const std::string& o : common.overrides) args.insert(args.end(), {"--set", o});
       if (!input.empty()) args.insert(args.end(), {"--input", input});
     }
-    if (StageIsShardable(s) && opts.num_shards > 1) {
+    if (opts.num_shards > 1) {
       // The array tasks take their shard from SLURM_ARRAY_TASK_ID/_MIN/_COUNT (pipeline/shard.h).
       if (!submit(s, s, args, opts.num_shards)) return kExitFatal;
       std::vector<std::string> reduce = args;

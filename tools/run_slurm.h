@@ -1,8 +1,8 @@
 // lastcot-run --slurm: the recipe's stages as a chain of Slurm jobs (tools/slurm/README.md).
 //
 // One job per stage in lastcot-run's order, each `--dependency=afterok:` on the one before (with
-// --kill-on-invalid-dep=yes, so a failed stage cancels the rest of the chain). A shardable stage
-// (kShardableStages, pipeline/shard.h) with --num-shards N > 1 becomes a job array
+// --kill-on-invalid-dep=yes, so a failed stage cancels the rest of the chain). With
+// --num-shards N > 1 every stage (pipeline/shard.h) becomes a job array
 // `--array=0-(N-1)` plus a reduce job afterok on the whole array. Every job runs
 // tools/slurm/stage.sbatch (copied to <build>/tools/slurm/ beside lastcot-run), which runs
 // <dir of lastcot-run>/lastcot-<stage>. sbatch is started with posix_spawnp, never through a shell.

@@ -49,26 +49,21 @@ int main(int argc, char** argv) {
   lastcot::AddCommonFlags(&app, &common);
   std::string input;
   lastcot::ShardFlags shard_flags;
-  // The stages that run sharded (lastcot::kShardableStages, pipeline/shard.h) take the shard
-  // flags; the others refuse a sharded invocation (a Slurm array's environment) below.
-  constexpr bool kShardable = lastcot::StageIsShardable(STAGE_NAME);
-  if (kShardable) lastcot::AddShardFlags(&app, &shard_flags);
+  // Every stage runs sharded (pipeline/shard.h): --shard-index/--num-shards/--reduce, or a Slurm
+  // array's environment.
+  lastcot::AddShardFlags(&app, &shard_flags);
 #if defined(LASTCOT_STAGE_ingest)
   app.add_option("--input,-i", input, "input dataset path (default: the recipe's input.path)");
 #endif
   CLI11_PARSE(app, argc, argv);
   lastcot::SetLogQuiet(common.quiet);
-  if (kShardable) {
+  {
     lastcot::Result<lastcot::ShardSpec> shard = lastcot::ResolveShardSpec(shard_flags, lastcot::ProcessEnv);
     if (!shard.ok()) {
       lastcot::LogError(shard.status().ToString());
       return lastcot::kExitFatal;
     }
     common.shard = *shard;
-  } else if (lastcot::Status s = lastcot::RequireUnsharded(shard_flags, lastcot::ProcessEnv, STAGE_NAME);
-             !s.ok()) {
-    lastcot::LogError(s.ToString());
-    return lastcot::kExitFatal;
   }
   lastcot::Result<lastcot::Json> recipe = lastcot::LoadRecipe(common);
   if (!recipe.ok()) {

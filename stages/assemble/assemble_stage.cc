@@ -21,6 +21,7 @@
 #include "pipeline/log.h"
 #include "pipeline/ordered_pipeline.h"
 #include "pipeline/record_store.h"
+#include "pipeline/shard.h"
 #include "pipeline/statistics.h"
 
 namespace lastcot {
@@ -458,6 +459,79 @@ Built BuildEpisode(const Item& it, const AssembleOptions& opt, int horizon,
   return b;
 }
 
+// A shard's built episodes, one record each (CBOR; file contents and float64 arrays as byte
+// strings). The reduce packs them into the tar shards exactly as a single run does: which tar an
+// episode lands in depends on the sizes of every episode before it, so the packing is the reduce's.
+Json FilesJson(const Files& files) {
+  Json a = Json::array();
+  for (const auto& [name, bytes] : files) a.push_back({name, BinaryJson(bytes)});
+  return a;
+}
+Result<Files> FilesFromJson(const Json& a) {
+  Files files;
+  for (const Json& f : a) {
+    LASTCOT_ASSIGN_OR_RETURN(std::string bytes, StringFromBinaryJson(f.at(1)));
+    files.emplace_back(f.at(0).get<std::string>(), std::move(bytes));
+  }
+  return files;
+}
+
+std::string BuiltToRecord(const Built& b) {
+  Json samples = Json::array();
+  for (const auto& [key, files] : b.samples) samples.push_back({key, FilesJson(files)});
+  Json j = {{"id", b.id},
+            {"samples", samples},
+            {"action_rows", DoublesJson(b.action_rows)},
+            {"bytes", b.bytes},
+            {"num_samples", b.num_samples},
+            {"quarantined", b.quarantined}};
+  if (!b.status.ok()) j["error"] = b.status.message();
+  if (b.last0) {
+    j["last0"] = {{"files", FilesJson(b.last0->files)},
+                  {"shared_files", FilesJson(b.last0->shared_files)},
+                  {"lines", b.last0->lines},
+                  {"action_rows", DoublesJson(b.last0->action_rows)},
+                  {"state_rows", DoublesJson(b.last0->state_rows)},
+                  {"bytes", b.last0->bytes}};
+  }
+  const std::vector<uint8_t> bytes = Json::to_cbor(j);
+  return std::string(bytes.begin(), bytes.end());
+}
+
+Result<Built> BuiltFromRecord(const std::string& record, const std::string& where) {
+  Built b;
+  try {
+    const Json j = Json::from_cbor(record);
+    b.id = j.at("id").get<std::string>();
+    for (const Json& s : j.at("samples")) {
+      LASTCOT_ASSIGN_OR_RETURN(Files files, FilesFromJson(s.at(1)));
+      b.samples.emplace_back(s.at(0).get<std::string>(), std::move(files));
+    }
+    LASTCOT_ASSIGN_OR_RETURN(b.action_rows, DoublesFromBinaryJson(j.at("action_rows")));
+    b.bytes = j.at("bytes").get<uint64_t>();
+    b.num_samples = j.at("num_samples").get<int64_t>();
+    b.quarantined = j.at("quarantined").get<bool>();
+    if (j.contains("error")) b.status = InvalidData(j.at("error").get<std::string>());
+    if (j.contains("last0")) {
+      const Json& l = j.at("last0");
+      Last0EpisodeOut o;
+      LASTCOT_ASSIGN_OR_RETURN(o.files, FilesFromJson(l.at("files")));
+      LASTCOT_ASSIGN_OR_RETURN(o.shared_files, FilesFromJson(l.at("shared_files")));
+      o.lines = l.at("lines").get<std::vector<std::vector<std::string>>>();
+      LASTCOT_ASSIGN_OR_RETURN(o.action_rows, DoublesFromBinaryJson(l.at("action_rows")));
+      LASTCOT_ASSIGN_OR_RETURN(o.state_rows, DoublesFromBinaryJson(l.at("state_rows")));
+      o.bytes = l.at("bytes").get<int64_t>();
+      b.last0 = std::move(o);
+    }
+  } catch (const Json::exception& e) {
+    return InvalidData(where + ": " + e.what());
+  }
+  return b;
+}
+
+std::string PartStage(const ShardSpec& s, int64_t i) { return "assemble/shards/" + s.PartName(i); }
+Json PartExtra(const ShardSpec& s, int64_t i) { return {{"shard", s.PartName(i)}}; }
+
 }  // namespace
 
 Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe) {
@@ -503,11 +577,23 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
                                                   "/quarantine.json"));
     for (const Json& e : q["episodes"]) quarantined[e["ordinal"].get<int64_t>()] = e;
   }
-  LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, upstream));
+  // Sharded (pipeline/shard.h): a shard builds its episodes' samples into records; the reduce
+  // packs them into the tar shards and the LaST0 export in episode order.
+  const ShardSpec& shard_spec = common.shard;
+  const bool shard_run = shard_spec.sharded();
+  const std::string run_stage = shard_run ? PartStage(shard_spec, shard_spec.index) : stage;
+  LASTCOT_ASSIGN_OR_RETURN(StageStart start,
+                           BeginStage(common, run_stage, options, upstream,
+                                      shard_run ? PartExtra(shard_spec, shard_spec.index) : Json()));
   if (start.skipped) return *start.skipped;
   const std::string& dir = start.dir;
 
   LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes, IngestedEpisodes::Open(common.workspace, false));
+  int64_t first = 0, last = episodes.num_episodes();
+  if (shard_run) {
+    std::tie(first, last) = ShardRange(episodes.num_episodes(), shard_spec.index, shard_spec.count);
+    LASTCOT_RETURN_IF_ERROR(episodes.Restrict(first, last));
+  }
   LASTCOT_ASSIGN_OR_RETURN(Json kf_manifest, LoadStageManifest(common.workspace, "keyframes"));
   LASTCOT_ASSIGN_OR_RETURN(Json tok_manifest, LoadStageManifest(common.workspace, "tokenize"));
   const int horizon = kf_manifest.at("/options/horizon"_json_pointer).get<int>();
@@ -520,6 +606,8 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
   std::vector<std::string> token_files;
   for (const Json& s : tok_manifest.at("shards")) token_files.push_back(s.at("file").get<std::string>());
   ShardedRecordReader tokens_in(StageDir(common.workspace, "tokenize"), token_files);
+  LASTCOT_RETURN_IF_ERROR(tokens_in.Skip(first));
+  for (int64_t i = 0; i < first; ++i) LASTCOT_RETURN_IF_ERROR(kf_in.Next().status());
 
   // Latent modalities: what the encode stage computed, in modality order.
   std::vector<LatentSpec> latents;
@@ -583,6 +671,7 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
     }
     LASTCOT_ASSIGN_OR_RETURN(latents_in,
                              JsonLines::Open(encode_dir + "/latents.jsonl", "lastcot-encode"));
+    for (int64_t i = 0; i < first; ++i) LASTCOT_RETURN_IF_ERROR(latents_in->Next().status());
   }
 
   std::unique_ptr<ShardedRecordReader> clouds_in;
@@ -591,6 +680,60 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
     std::vector<std::string> files;
     for (const Json& sh : pc.at("shards")) files.push_back(sh.at("file").get<std::string>());
     clouds_in = std::make_unique<ShardedRecordReader>(StageDir(common.workspace, "pointcloud"), files);
+    LASTCOT_RETURN_IF_ERROR(clouds_in->Skip(first));
+  }
+
+  const int threads = common.ResolvedThreads();
+  int64_t ordinal = first;
+  auto produce = [&](Item* it) -> Result<bool> {
+    LASTCOT_ASSIGN_OR_RETURN(bool more, episodes.NextRecord(&it->episode_record));
+    if (!more) return false;
+    it->where = episodes.where();
+    it->ordinal = ordinal++;
+    it->quarantined = quarantined.count(it->ordinal) > 0;
+    LASTCOT_ASSIGN_OR_RETURN(it->keyframes, kf_in.Next());
+    LASTCOT_ASSIGN_OR_RETURN(bool tok_more, tokens_in.Next(&it->tokens_record));
+    if (!tok_more) return Internal("tokenize output has fewer episodes than ingest; re-run lastcot-tokenize");
+    if (latents_in) {
+      LASTCOT_ASSIGN_OR_RETURN(it->latents, latents_in->Next());
+    }
+    if (clouds_in) {
+      LASTCOT_ASSIGN_OR_RETURN(bool has, clouds_in->Next(&it->clouds));
+      if (!has) {
+        return InvalidData("the pointcloud stage has fewer records than ingest has episodes "
+                           "(re-run lastcot-pointcloud)");
+      }
+    }
+    return true;
+  };
+  auto build = [&](Item&& it) -> Built {
+    return BuildEpisode(it, opts, horizon, zero_tokens, latents, encode_dir, last0,
+                        clouds_in != nullptr);
+  };
+  if (shard_run) {
+    ShardedRecordWriter out(dir, "built", {int64_t{1} << 40, int64_t{1} << 30});
+    Progress progress(run_stage, "episodes", last - first);
+    Status run = RunOrdered<Item, Built>(threads, 2 * threads, produce, build,
+                                         [&](Built&& b) -> Status {
+                                           progress.Add();
+                                           return out.Add(BuiltToRecord(b));
+                                         });
+    LASTCOT_RETURN_IF_ERROR(run);
+    LASTCOT_ASSIGN_OR_RETURN(std::vector<ShardFile> files, out.Finish());
+    Json outputs = Json::array(), shard_list = Json::array();
+    for (const ShardFile& s : files) {
+      outputs.push_back(OutputEntry(s.file, s.info));
+      shard_list.push_back({{"file", s.file}, {"records", s.num_records}});
+    }
+    Json manifest;
+    manifest["fingerprint"] = start.fingerprint;
+    manifest["options"] = options;
+    manifest["outputs"] = outputs;
+    manifest["shards"] = shard_list;
+    manifest["counts"] = {{"episodes", last - first}, {"failed", 0}};
+    LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, run_stage, manifest));
+    progress.Finish(std::to_string(last - first) + " episodes built (the reduce packs them)");
+    return StageOutcome{false, last - first, 0};
   }
 
   const std::string prefix = dataset_name + "-" + opts.split + "-";
@@ -655,37 +798,9 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
   }
 
   Progress progress(stage, "episodes", episodes.num_episodes());
-  int64_t ok = 0, failed = 0, total_samples = 0, ordinal = 0, num_quarantined = 0;
+  int64_t ok = 0, failed = 0, total_samples = 0, num_quarantined = 0;
   Json failed_preview = Json::array();
-  const int threads = common.ResolvedThreads();
-  Status run = RunOrdered<Item, Built>(
-      threads, 2 * threads,
-      [&](Item* it) -> Result<bool> {
-        LASTCOT_ASSIGN_OR_RETURN(bool more, episodes.NextRecord(&it->episode_record));
-        if (!more) return false;
-        it->where = episodes.where();
-        it->ordinal = ordinal++;
-        it->quarantined = quarantined.count(it->ordinal) > 0;
-        LASTCOT_ASSIGN_OR_RETURN(it->keyframes, kf_in.Next());
-        LASTCOT_ASSIGN_OR_RETURN(bool tok_more, tokens_in.Next(&it->tokens_record));
-        if (!tok_more) return Internal("tokenize output has fewer episodes than ingest; re-run lastcot-tokenize");
-        if (latents_in) {
-          LASTCOT_ASSIGN_OR_RETURN(it->latents, latents_in->Next());
-        }
-        if (clouds_in) {
-          LASTCOT_ASSIGN_OR_RETURN(bool has, clouds_in->Next(&it->clouds));
-          if (!has) {
-            return InvalidData("the pointcloud stage has fewer records than ingest has episodes "
-                               "(re-run lastcot-pointcloud)");
-          }
-        }
-        return true;
-      },
-      [&](Item&& it) -> Built {
-        return BuildEpisode(it, opts, horizon, zero_tokens, latents, encode_dir, last0,
-                            clouds_in != nullptr);
-      },
-      [&](Built&& b) -> Status {
+  auto consume = [&](Built&& b) -> Status {
         progress.Add();
         if (b.quarantined) {
           ++num_quarantined;
@@ -732,8 +847,37 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
         total_samples += b.num_samples;
         ++ok;
         return index_file->Write(DumpLine(line) + "\n");
-      });
-  LASTCOT_RETURN_IF_ERROR(run);
+      };
+  if (shard_spec.reduce) {
+    // The shards' records in shard order are the episodes in order.
+    for (int64_t i = 0; i < shard_spec.count; ++i) {
+      const std::string part = PartStage(shard_spec, i);
+      LASTCOT_ASSIGN_OR_RETURN(std::string fp, StageFingerprint(common.workspace, part, options,
+                                                                upstream, PartExtra(shard_spec, i)));
+      if (!StageUpToDate(common.workspace, part, fp, nullptr)) {
+        return NotFound("assemble: shard " + shard_spec.PartName(i) + " is missing, incomplete or "
+                        "from other options or inputs (run lastcot-assemble --shard-index " +
+                        std::to_string(i) + " --num-shards " + std::to_string(shard_spec.count) +
+                        " first)");
+      }
+      LASTCOT_ASSIGN_OR_RETURN(Json m, LoadStageManifest(common.workspace, part));
+      std::vector<std::string> files;
+      for (const Json& sh : m.at("shards")) files.push_back(sh.at("file").get<std::string>());
+      const std::string part_dir = StageDir(common.workspace, part);
+      ShardedRecordReader in(part_dir, files);
+      std::string rec;
+      for (int64_t n = 0;; ++n) {
+        LASTCOT_ASSIGN_OR_RETURN(bool more, in.Next(&rec));
+        if (!more) break;
+        LASTCOT_ASSIGN_OR_RETURN(Built b,
+                                 BuiltFromRecord(rec, part_dir + " record " + std::to_string(n)));
+        LASTCOT_RETURN_IF_ERROR(consume(std::move(b)));
+      }
+    }
+  } else {
+    Status run = RunOrdered<Item, Built>(threads, 2 * threads, produce, build, consume);
+    LASTCOT_RETURN_IF_ERROR(run);
+  }
   LASTCOT_RETURN_IF_ERROR(close_shard());
   LASTCOT_RETURN_IF_ERROR(RemoveFilesNotIn(dir, prefix, shard_names));
   LASTCOT_ASSIGN_OR_RETURN(FileInfo index_info, index_file->Commit());
@@ -842,6 +986,8 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
   LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage, manifest));
   progress.Finish(std::to_string(total_samples) + " samples in " + std::to_string(shards.size()) +
                   " shards from " + std::to_string(ok) + " episodes, " + std::to_string(failed) + " failed");
+  if (shard_spec.reduce) return ReduceDone(stage, dir, shard_spec.count, ok, failed);
+  RemoveShardParts(dir);
   return StageOutcome{false, ok, failed};
 }
 

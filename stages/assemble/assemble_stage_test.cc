@@ -124,5 +124,53 @@ TEST_F(AssembleStageTest, SchemaDeclaresEveryArray) {
   EXPECT_FALSE(schema["images"].contains("secondary")) << "bridge.yaml selects the primary camera";
 }
 
+int Sh(const std::string& cmd) {
+  const int rc = std::system(cmd.c_str());
+  return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
+}
+
+std::map<std::string, std::string> Tree(const std::string& dir) {
+  std::map<std::string, std::string> t;
+  for (const auto& e : fs::recursive_directory_iterator(dir)) {
+    if (e.is_regular_file()) t[fs::relative(e.path(), dir).string()] = ReadFileToString(e.path()).value();
+  }
+  return t;
+}
+
+// Sharded: the shards build their episodes' samples, the reduce packs them into the tar shards
+// (13 here: an episode's tar depends on every episode before it) and the LaST0 export; the stage
+// folder is the single run's, byte for byte.
+TEST(AssembleShardTest, ShardsThenReduceEqualTheSingleRun) {
+  const fs::path root = fs::temp_directory_path() / ("lastcot_asm_shards_" + std::to_string(::getpid()));
+  fs::remove_all(root);
+  const std::string single = (root / "single").string(), sharded = (root / "sharded").string();
+  for (const std::string& ws : {single, sharded}) {
+    const std::string q = " -q -w " + ws;
+    ASSERT_EQ(Sh(kTools + "lastcot-ingest" + q + " -r " + kRecipe + " -i " + kBridge +
+                 " --set assemble.shard_max_samples=25 --set 'assemble.writers=[webdataset, last0]'"),
+              0);
+    ASSERT_EQ(Sh(kTools + "lastcot-keyframes" + q), 0);
+    ASSERT_EQ(Sh(kTools + "lastcot-tokenize" + q), 0);
+  }
+  ASSERT_EQ(Sh(kTools + "lastcot-assemble -q -w " + single), 0);
+  const std::string a = kTools + "lastcot-assemble -q -w " + sharded;
+  for (int i : {3, 1, 2, 0}) {
+    ASSERT_EQ(Sh(a + " --shard-index " + std::to_string(i) + " --num-shards 4"), 0);
+  }
+  EXPECT_FALSE(fs::exists(sharded + "/assemble/manifest.json"));
+  ASSERT_EQ(Sh(a + " --reduce --num-shards 4"), 0);
+  EXPECT_FALSE(fs::exists(sharded + "/assemble/shards"));
+  const auto ta = Tree(single + "/assemble"), tb = Tree(sharded + "/assemble");
+  EXPECT_GT(ta.size(), 13u + 3u);
+  EXPECT_TRUE(ta.count("last0/bridge_train.json")) << "the LaST0 export is there";
+  EXPECT_TRUE(ta.count("bridge-train-000012.tar"));
+  ASSERT_EQ(ta.size(), tb.size());
+  for (const auto& [f, bytes] : ta) {
+    ASSERT_TRUE(tb.count(f)) << f;
+    EXPECT_TRUE(bytes == tb.at(f)) << f << " differs";
+  }
+  fs::remove_all(root);
+}
+
 }  // namespace
 }  // namespace lastcot

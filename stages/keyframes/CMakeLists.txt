@@ -13,5 +13,5 @@ target_link_libraries(lastcot_keyframes_stage PUBLIC lastcot_pipeline PRIVATE la
 # Sharded runs against the single run, through the real executables.
 lastcot_test(keyframes_stage_test SOURCES keyframes_stage_test.cc LIBS lastcot_pipeline)
 if(TARGET keyframes_stage_test)
-  add_dependencies(keyframes_stage_test lastcot-ingest lastcot-keyframes lastcot-tokenize lastcot-assemble)
+  add_dependencies(keyframes_stage_test lastcot-ingest lastcot-keyframes lastcot-tokenize)
 endif()

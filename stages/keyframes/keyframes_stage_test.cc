@@ -56,11 +56,6 @@ TEST(KeyframesShardTest, ShardsThenReduceEqualTheSingleRun) {
   EXPECT_FALSE(fs::exists(sharded + "/keyframes/shards"));
   // The next stage takes the merged output as up to date input.
   EXPECT_EQ(Sh(kTools + "lastcot-tokenize -q -w " + sharded), 0);
-  // Stages that do not run sharded yet refuse, rather than N tasks writing one folder.
-  fs::remove(log);
-  EXPECT_EQ(Sh("SLURM_ARRAY_TASK_ID=0 SLURM_ARRAY_TASK_COUNT=2 " + kTools + "lastcot-assemble -w " +
-                sharded + " 2>>" + log), 2);
-  EXPECT_NE(ReadFileToString(log).value().find("does not run sharded"), std::string::npos);
   fs::remove_all(root);
 }
 

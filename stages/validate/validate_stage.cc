@@ -370,27 +370,14 @@ ContentDigest DigestFromHex(const std::string& hex) {
 // A shard's checked episodes, one record each (CBOR; the doubles as raw little-endian bytes),
 // replayed by the reduce through the same aggregation as a single run: the reduce's outputs are
 // the single run's, byte for byte, by construction.
-Json DoublesBytes(const std::vector<double>& v) {
-  const auto* p = reinterpret_cast<const uint8_t*>(v.data());
-  return Json::binary(std::vector<uint8_t>(p, p + v.size() * sizeof(double)));
-}
-Result<std::vector<double>> BytesDoubles(const Json& j) {
-  if (!j.is_binary() || j.get_binary().size() % sizeof(double) != 0) {
-    return InvalidData("not a float64 array");
-  }
-  std::vector<double> v(j.get_binary().size() / sizeof(double));
-  std::memcpy(v.data(), j.get_binary().data(), v.size() * sizeof(double));
-  return v;
-}
-
 std::string CheckedToRecord(const Checked& c) {
   Json findings = Json::array();
   for (const Finding& f : c.findings) {
     findings.push_back({f.check, static_cast<int>(f.severity), f.step, f.camera, f.value, f.message});
   }
   Json latents = Json::array(), residuals = Json::array();
-  for (const auto& z : c.latents) latents.push_back(DoublesBytes(z));
-  for (const auto& r : c.residuals) residuals.push_back(DoublesBytes(r));
+  for (const auto& z : c.latents) latents.push_back(DoublesJson(z));
+  for (const auto& r : c.residuals) residuals.push_back(DoublesJson(r));
   Json j = {{"id", c.id},
             {"instruction", c.instruction},
             {"hash", c.hash},
@@ -398,8 +385,8 @@ std::string CheckedToRecord(const Checked& c) {
             {"steps", c.steps},
             {"rate_hz", c.rate_hz},
             {"findings", findings},
-            {"state", DoublesBytes(c.state)},
-            {"action", DoublesBytes(c.action)},
+            {"state", DoublesJson(c.state)},
+            {"action", DoublesJson(c.action)},
             {"state_dims", c.state_dims},
             {"action_dims", c.action_dims},
             {"keyframes", c.keyframes},
@@ -429,18 +416,18 @@ Result<Checked> CheckedFromRecord(const std::string& record, const std::string& 
                             f.at(4).is_null() ? std::nan("") : f.at(4).get<double>(),
                             f.at(5).get<std::string>()});
     }
-    LASTCOT_ASSIGN_OR_RETURN(c.state, BytesDoubles(j.at("state")));
-    LASTCOT_ASSIGN_OR_RETURN(c.action, BytesDoubles(j.at("action")));
+    LASTCOT_ASSIGN_OR_RETURN(c.state, DoublesFromBinaryJson(j.at("state")));
+    LASTCOT_ASSIGN_OR_RETURN(c.action, DoublesFromBinaryJson(j.at("action")));
     c.state_dims = j.at("state_dims").get<int64_t>();
     c.action_dims = j.at("action_dims").get<int64_t>();
     c.keyframes = j.at("keyframes").get<std::vector<int64_t>>();
     for (const Json& z : j.at("latents")) {
-      LASTCOT_ASSIGN_OR_RETURN(std::vector<double> v, BytesDoubles(z));
+      LASTCOT_ASSIGN_OR_RETURN(std::vector<double> v, DoublesFromBinaryJson(z));
       c.latents.push_back(std::move(v));
     }
     c.latent_gap = j.at("latent_gap").get<std::vector<std::string>>();
     for (const Json& r : j.at("residuals")) {
-      LASTCOT_ASSIGN_OR_RETURN(std::vector<double> v, BytesDoubles(r));
+      LASTCOT_ASSIGN_OR_RETURN(std::vector<double> v, DoublesFromBinaryJson(r));
       c.residuals.push_back(std::move(v));
     }
     if (j.contains("section")) c.section = j.at("section");

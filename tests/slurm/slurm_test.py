@@ -251,8 +251,7 @@ def run(tools, src, cluster):
         fail(f"lastcot-run --slurm exited {r.returncode}\nstdout:\n{r.stdout}\nstderr:\n{r.stderr}")
 
     # The job ids lastcot-run printed: "<name> <id>[ array=0-3]", in chain order. Each stage of
-    # the local order once; a shardable stage (kShardableStages) as a 4-task array followed by
-    # "<stage>-reduce"; keyframes must be one of them.
+    # the local order once, every one as a 4-task array followed by "<stage>-reduce".
     jobs = [l.split() for l in r.stdout.splitlines() if l.strip()]
     names = [j[0] for j in jobs]
     ids = {j[0]: j[1] for j in jobs}
@@ -260,9 +259,9 @@ def run(tools, src, cluster):
     stages = ["ingest", "keyframes", "tokenize", "assemble"]
     want = []
     for st in stages:
-        want += [st, st + "-reduce"] if st in arrays else [st]
-    if names != want or "keyframes" not in arrays:
-        fail(f"job chain {names} (arrays {arrays}), expected {want} with keyframes an array\n{r.stdout}")
+        want += [st, st + "-reduce"]
+    if names != want or arrays != stages:
+        fail(f"job chain {names} (arrays {arrays}), expected {want}, every stage an array\n{r.stdout}")
 
     # Dependencies: each job afterok on the one before (scontrol's view while it was pending).
     for prev, cur in zip(names, names[1:]):
