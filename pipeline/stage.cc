@@ -131,6 +131,22 @@ Result<StageStart> BeginStage(const CommonOptions& common, const std::string& st
   LASTCOT_ASSIGN_OR_RETURN(start.fingerprint, StageFingerprint(common.workspace, stage, options,
                                                                upstream, extra_inputs));
   int64_t recorded_failed = 0;
+  // A shard ("<stage>/shards/<part>") of a stage that is complete with the same options and
+  // inputs (its reduce ran, or a single run) has nothing left to do: its part was merged and
+  // removed. A re-submitted job chain then skips the finished stages' shards.
+  if (const size_t cut = stage.find("/shards/"); !common.force && cut != std::string::npos) {
+    const std::string whole = stage.substr(0, cut);
+    Json whole_extra = extra_inputs;
+    if (whole_extra.is_object()) whole_extra.erase("shard");
+    if (whole_extra.is_object() && whole_extra.empty()) whole_extra = Json();
+    LASTCOT_ASSIGN_OR_RETURN(std::string fp, StageFingerprint(common.workspace, whole, options,
+                                                              upstream, whole_extra));
+    if (StageUpToDate(common.workspace, whole, fp, &recorded_failed)) {
+      LogInfo(stage + ": up to date, nothing to do (" + whole + " is complete)");
+      start.skipped = StageOutcome{true, 0, 0};
+      return start;
+    }
+  }
   if (!common.force && StageUpToDate(common.workspace, stage, start.fingerprint, &recorded_failed) &&
       (!also_up_to_date || also_up_to_date())) {
     LogInfo(stage + ": up to date, nothing to do");

@@ -258,6 +258,18 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
   const std::string stamp_text = DumpJson({{"input", input}, {"files", stamp}});
   const Json extra = common.shard.sharded() ? ShardExtra(input_files, common.shard, common.shard.index)
                                             : input_files;
+  if (common.shard.sharded() && !common.force) {
+    // The whole stage complete for these inputs (its reduce ran, or a single run): the shard has
+    // nothing left to do (BeginStage's own check for this cannot see ingest's stamp).
+    LASTCOT_ASSIGN_OR_RETURN(std::string fp,
+                             StageFingerprint(common.workspace, stage, options, {}, input_files));
+    Result<std::string> whole_stamp = ReadFileToString(StageDir(common.workspace, stage) + "/.stamp.json");
+    if (StageUpToDate(common.workspace, stage, fp, nullptr) && whole_stamp.ok() &&
+        *whole_stamp == stamp_text) {
+      LogInfo(stage_name + ": up to date, nothing to do (ingest is complete)");
+      return StageOutcome{true, 0, 0};
+    }
+  }
   LASTCOT_ASSIGN_OR_RETURN(
       StageStart start, BeginStage(common, stage_name, options, {}, extra, [&] {
         Result<std::string> old = ReadFileToString(stamp_path);

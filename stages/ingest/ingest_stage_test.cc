@@ -195,6 +195,12 @@ TEST_F(IngestStageTest, ShardsThenReduceEqualTheSingleRun) {
   EXPECT_GE(compared, 2 * 6 + 4);  // 7 units of 4 items (one unit has a failed item), index, ...
   EXPECT_TRUE(fs::exists(b / "episodes-00006-000.tfrecord"));  // the last unit: item 24
   EXPECT_FALSE(fs::exists(b / "shards"));
+  // Once the stage is complete its shards have nothing to do (a re-submitted job chain).
+  part.shard.index = 1;
+  r = RunIngest(part, recipe_, input);
+  ASSERT_TRUE(r.ok());
+  EXPECT_TRUE(r->skipped);
+  EXPECT_FALSE(fs::exists(b / "shards"));
   const Json m = LoadJsonFile((b / "manifest.json").string()).value();
   EXPECT_EQ(m["failed_preview"].size(), 1u);
   EXPECT_NE(m["failed_preview"][0]["error"].get<std::string>().find("payload CRC"), std::string::npos);

@@ -54,6 +54,12 @@ TEST(KeyframesShardTest, ShardsThenReduceEqualTheSingleRun) {
     EXPECT_EQ(a, ReadFileToString(sharded + "/" + f).value()) << f;
   }
   EXPECT_FALSE(fs::exists(sharded + "/keyframes/shards"));
+  // Once the stage is complete, its shards have nothing to do (a re-submitted job chain).
+  fs::remove(log);
+  ASSERT_EQ(Sh(kf + "--shard-index 1 --num-shards 3 2>>" + log), 0);
+  EXPECT_NE(ReadFileToString(log).value().find("up to date, nothing to do (keyframes is complete)"),
+            std::string::npos) << ReadFileToString(log).value();
+  EXPECT_FALSE(fs::exists(sharded + "/keyframes/shards"));
   // The next stage takes the merged output as up to date input.
   EXPECT_EQ(Sh(kTools + "lastcot-tokenize -q -w " + sharded), 0);
   fs::remove_all(root);

@@ -328,6 +328,155 @@ def crash_test(lastcot_run, repo, tmp):
         fail(f"only {kills} kills (budget too small for this machine?)")
 
 
+# --- part 1b: kill and resume a sharded conversion -------------------------------------------
+SHARDS = 3
+
+
+def sharded_commands(bindir, repo, ws, src):
+    """The conversion as a scheduler runs it: every stage as SHARDS shard tasks, then its reduce.
+    (label, stage, manifest that says the command's work is done, argv)"""
+    out = []
+    for s in STAGES:
+        first = [os.path.join(bindir, "lastcot-" + s), "--workspace", ws, "--threads", "2"]
+        if s == "ingest":
+            first += ["--recipe", os.path.join(repo, "configs", "bridge.yaml"), "--input", src] + \
+                [a for a in SETS if a not in ("--threads", "2")]
+        for i in range(SHARDS):
+            part = f"{i:05d}-of-{SHARDS:05d}"
+            out.append((f"{s} shard {i}", s, os.path.join(ws, s, "shards", part, "manifest.json"),
+                        first + ["--shard-index", str(i), "--num-shards", str(SHARDS)]))
+        out.append((f"{s} reduce", s, os.path.join(ws, s, "manifest.json"),
+                    first + ["--reduce", "--num-shards", str(SHARDS)]))
+    return out
+
+
+def sharded_crash_test(lastcot_run, repo, tmp):
+    """Part 1's checks for a sharded run (SHARDS tasks per stage and a reduce, run one after the
+    other as a scheduler would): kills land mid-shard, mid-reduce and between them; a resume
+    re-runs the whole sequence (a re-submitted job chain); a shard or reduce whose work is done
+    (its manifest, or the whole stage's, exists) says it is up to date and does nothing; the
+    result is byte for byte the single-process reference of part 1."""
+    seed = int(os.environ.get("LASTCOT_CRASH_SEED") or random.SystemRandom().randrange(1 << 31))
+    want_kills = int(os.environ.get("LASTCOT_CRASH_SHARD_KILLS", "20"))
+    budget = float(os.environ.get("LASTCOT_CRASH_SHARD_BUDGET_S", "90"))
+    rng = random.Random(seed + 1)
+    ref = os.path.join(tmp, "ref")
+    src = os.path.join(tmp, "src", "1.0.0")
+    if not os.path.isdir(ref):
+        fail("sharded crash test: part 1 left no reference")
+        return
+    bindir = os.path.dirname(lastcot_run)
+    ws = os.path.join(tmp, "ws")
+    logs = os.path.join(tmp, "logs-sharded")
+    os.makedirs(logs, exist_ok=True)
+    cmds = sharded_commands(bindir, repo, ws, src)
+    ref_tree = tree(ref)
+    ref_manifests = {s: read(os.path.join(ref, s, "manifest.json")) for s in STAGES}
+    t_part = time.monotonic()
+
+    def run_one(argv, log, kill_after=None):
+        """Runs argv; with kill_after, SIGKILLs it after that many seconds. (rc, killed, text)"""
+        with open(log, "wb") as lf:
+            p = subprocess.Popen(argv, stdout=lf, stderr=subprocess.STDOUT, start_new_session=True)
+            killed = False
+            if kill_after is not None:
+                try:
+                    p.wait(timeout=kill_after)
+                except subprocess.TimeoutExpired:
+                    os.killpg(p.pid, signal.SIGKILL)
+                    killed = True
+            rc = p.wait(timeout=RUN_TIMEOUT_S)
+        return rc, killed and rc == -signal.SIGKILL, read(log).decode(errors="replace")
+
+    # The uninterrupted sharded run: its bytes must already be the single run's.
+    shutil.rmtree(ws, ignore_errors=True)
+    durations = []
+    for n, (label, _, _, argv) in enumerate(cmds):
+        t0 = time.monotonic()
+        rc, _, text = run_one(argv, os.path.join(logs, f"reference-{n:02d}.log"))
+        durations.append(time.monotonic() - t0)
+        if rc != 0:
+            fail(f"sharded reference: {label} exited {rc}:\n{text[-3000:]}")
+            return
+    if not compare_trees(tree(ws), ref_tree, "sharded run (uninterrupted) vs the single run"):
+        return
+    print(f"sharded reference: {len(cmds)} commands in {sum(durations):.2f}s, identical to the "
+          f"single run", flush=True)
+
+    landed = collections.Counter()
+    kills = trials = runs = 0
+    while kills < want_kills and time.monotonic() - t_part < budget:
+        trials += 1
+        shutil.rmtree(ws, ignore_errors=True)
+        kills_left = rng.choice([2, 3, 4])
+        stage_ids = {}  # stage -> manifest (inode, mtime) once complete
+        for attempt in range(1, 14):
+            if attempt == 13:
+                fail(f"sharded trial {trials}: did not complete after 12 passes")
+                return
+            # The command to kill in this pass: weighted by duration half the time (time spent),
+            # uniformly otherwise (short reduces and shards are hit too); its delay within it.
+            # Only commands with work left (a done one says "up to date" and exits at once).
+            todo = [n for n, (_, stage, done, _) in enumerate(cmds)
+                    if not os.path.exists(done) and
+                    not os.path.exists(os.path.join(ws, stage, "manifest.json"))] or [0]
+            mode, pick, u = rng.random(), rng.random(), rng.random()
+            if mode < 0.5:
+                target = rng.choices(todo, weights=[durations[n] for n in todo])[0]
+            else:
+                target = todo[int(pick * len(todo))]
+            killed_now = False
+            for n, (label, stage, done_manifest, argv) in enumerate(cmds):
+                runs += 1
+                done_before = os.path.exists(done_manifest) or \
+                    os.path.exists(os.path.join(ws, stage, "manifest.json"))
+                for s in STAGES:
+                    m = os.path.join(ws, s, "manifest.json")
+                    if os.path.exists(m):
+                        st = os.stat(m)
+                        if stage_ids.setdefault(s, (st.st_ino, st.st_mtime_ns)) != \
+                                (st.st_ino, st.st_mtime_ns):
+                            fail(f"sharded trial {trials}: {s}/manifest.json was rewritten after "
+                                 f"the stage had completed")
+                kill_after = None
+                if kills_left > 0 and n == target:
+                    kill_after = u * durations[n] * 1.1
+                part_dir = os.path.dirname(done_manifest)
+                listing = dir_listing(part_dir if "shards" in done_manifest else os.path.join(ws, stage))
+                rc, killed, text = run_one(argv, os.path.join(logs, f"t{trials:03d}-a{attempt}-{n:02d}.log"),
+                                           kill_after)
+                if done_before and not killed and "up to date, nothing to do" not in text:
+                    fail(f"sharded trial {trials}: {label} redid completed work:\n{text[-1500:]}")
+                if killed:
+                    kills += 1
+                    kills_left -= 1
+                    now = dir_listing(part_dir if "shards" in done_manifest else os.path.join(ws, stage))
+                    landed[f"{label} ({'mid' if now != listing else 'before its first write'})"] += 1
+                    for s in STAGES:
+                        m = os.path.join(ws, s, "manifest.json")
+                        if os.path.exists(m) and read(m) != ref_manifests[s]:
+                            fail(f"sharded trial {trials}: {s}/manifest.json after killing {label} "
+                                 f"differs from the reference's")
+                    killed_now = True
+                    break  # the chain stops here; the next pass re-runs it from the start
+                if rc != 0:
+                    fail(f"sharded trial {trials}: {label} exited {rc}:\n{text[-3000:]}")
+                    return
+            if not killed_now:
+                break
+        tmps = temporaries(ws)
+        if tmps:
+            fail(f"sharded trial {trials}: temporaries left: {tmps}")
+        compare_trees(tree(ws), ref_tree, f"sharded trial {trials}")
+    shutil.rmtree(ws, ignore_errors=True)
+    print(f"part 1b: {kills} kills of sharded runs in {trials} trials ({runs} commands), "
+          f"{time.monotonic() - t_part:.1f}s; where the kills landed:", flush=True)
+    for where in sorted(landed):
+        print(f"  {landed[where]:3d}  {where}")
+    if kills < min(8, want_kills):
+        fail(f"only {kills} kills of sharded runs (budget too small for this machine?)")
+
+
 # --- parts 2 and 3: full disk, read-only ---------------------------------------------------------
 def mount_tmpfs(d, size):
     return subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", d],
@@ -531,6 +680,7 @@ def main():
     tmp = tempfile.mkdtemp(prefix="lastcot_crash_")
     try:
         crash_test(lastcot_run, repo, tmp)
+        sharded_crash_test(lastcot_run, repo, tmp)
         why = can_mount(tmp)
         if why:
             print(f"SKIP: disk-full and read-only tests: {why}")
