@@ -10,6 +10,7 @@
 
 #include "pipeline/files.h"
 #include "pipeline/log.h"
+#include "pipeline/record_store.h"
 
 namespace lastcot {
 namespace fs = std::filesystem;
@@ -167,6 +168,69 @@ Result<StageStart> BeginStage(const CommonOptions& common, const std::string& st
 
 Json OutputEntry(const std::string& file, const FileInfo& info) {
   return {{"file", file}, {"bytes", info.num_bytes}, {"sha256", info.sha256}};
+}
+
+std::string ShardPart(const std::string& stage, const ShardSpec& shard, int64_t i) {
+  return stage + "/shards/" + shard.PartName(i);
+}
+
+Json ShardPartExtra(const ShardSpec& shard, int64_t i, const Json& stage_extra) {
+  Json e = stage_extra.is_object() ? stage_extra : Json::object();
+  e["shard"] = shard.PartName(i);
+  return e;
+}
+
+Result<Json> LoadFinishedPart(const CommonOptions& common, const std::string& stage,
+                              const Json& options, const std::vector<std::string>& upstream,
+                              int64_t i, const Json& stage_extra) {
+  const ShardSpec& shard = common.shard;
+  const std::string part = ShardPart(stage, shard, i);
+  LASTCOT_ASSIGN_OR_RETURN(std::string fp,
+                           StageFingerprint(common.workspace, part, options, upstream,
+                                            ShardPartExtra(shard, i, stage_extra)));
+  if (!StageUpToDate(common.workspace, part, fp, nullptr)) {
+    return NotFound(stage + ": shard " + shard.PartName(i) + " is missing, incomplete or from "
+                    "other options or inputs (run lastcot-" + stage + " --shard-index " +
+                    std::to_string(i) + " --num-shards " + std::to_string(shard.count) + " first)");
+  }
+  return LoadStageManifest(common.workspace, part);
+}
+
+Status WriteRecordPart(const CommonOptions& common, const std::string& part,
+                       const std::string& fingerprint, const Json& options,
+                       const std::vector<ShardFile>& files, int64_t episodes) {
+  Json outputs = Json::array(), shard_list = Json::array();
+  for (const ShardFile& s : files) {
+    outputs.push_back(OutputEntry(s.file, s.info));
+    shard_list.push_back({{"file", s.file}, {"records", s.num_records}});
+  }
+  Json manifest;
+  manifest["fingerprint"] = fingerprint;
+  manifest["options"] = options;
+  manifest["outputs"] = outputs;
+  manifest["shards"] = shard_list;
+  manifest["counts"] = {{"episodes", episodes}, {"failed", 0}};
+  return WriteStageManifest(common.workspace, part, manifest);
+}
+
+Status ReplayRecordParts(const CommonOptions& common, const std::string& stage,
+                         const Json& options, const std::vector<std::string>& upstream,
+                         const std::function<Status(const std::string& record,
+                                                    const std::string& where)>& fn) {
+  for (int64_t i = 0; i < common.shard.count; ++i) {
+    LASTCOT_ASSIGN_OR_RETURN(Json m, LoadFinishedPart(common, stage, options, upstream, i));
+    std::vector<std::string> files;
+    for (const Json& sh : m.at("shards")) files.push_back(sh.at("file").get<std::string>());
+    const std::string dir = StageDir(common.workspace, ShardPart(stage, common.shard, i));
+    ShardedRecordReader in(dir, files);
+    std::string record;
+    for (int64_t n = 0;; ++n) {
+      LASTCOT_ASSIGN_OR_RETURN(bool more, in.Next(&record));
+      if (!more) break;
+      LASTCOT_RETURN_IF_ERROR(fn(record, dir + " record " + std::to_string(n)));
+    }
+  }
+  return Status::Ok();
 }
 
 void RemoveShardParts(const std::string& stage_dir) {

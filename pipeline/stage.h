@@ -98,7 +98,30 @@ Json OutputEntry(const std::string& file, const FileInfo& info);
 
 int ExitCodeFor(const Result<StageOutcome>& r);
 
-// Sharded stages (pipeline/shard.h), once the stage manifest is written: RemoveShardParts removes
+// Sharded stages (pipeline/shard.h). Part i of `stage` is the stage "<stage>/shards/IIIII-of-NNNNN"
+// with the stage's options and upstream stages and, as extra inputs, the stage's own plus
+// {"shard": "IIIII-of-NNNNN"}.
+std::string ShardPart(const std::string& stage, const ShardSpec& shard, int64_t i);
+Json ShardPartExtra(const ShardSpec& shard, int64_t i, const Json& stage_extra = Json());
+// The reduce's check of part i: complete and made with these options and inputs (else NotFound
+// naming the shard and the command that makes it). Returns the part's manifest.
+Result<Json> LoadFinishedPart(const CommonOptions& common, const std::string& stage,
+                              const Json& options, const std::vector<std::string>& upstream,
+                              int64_t i, const Json& stage_extra = Json());
+
+// Stages whose shards keep one record per episode for the reduce to replay in order (validate,
+// assemble): the part manifest listing the record files, and the replay over all parts in shard
+// order (the episodes in order), `fn(record, where)` for each.
+struct ShardFile;
+Status WriteRecordPart(const CommonOptions& common, const std::string& part,
+                       const std::string& fingerprint, const Json& options,
+                       const std::vector<ShardFile>& files, int64_t episodes);
+Status ReplayRecordParts(const CommonOptions& common, const std::string& stage,
+                         const Json& options, const std::vector<std::string>& upstream,
+                         const std::function<Status(const std::string& record,
+                                                    const std::string& where)>& fn);
+
+// Once the stage manifest is written: RemoveShardParts removes
 // DIR/<stage>/shards (a single run's stale parts of an earlier sharded attempt); ReduceDone also
 // logs the merge and returns the reduce's outcome. The stage reads as complete without its parts.
 void RemoveShardParts(const std::string& stage_dir);

@@ -529,8 +529,6 @@ Result<Built> BuiltFromRecord(const std::string& record, const std::string& wher
   return b;
 }
 
-std::string PartStage(const ShardSpec& s, int64_t i) { return "assemble/shards/" + s.PartName(i); }
-Json PartExtra(const ShardSpec& s, int64_t i) { return {{"shard", s.PartName(i)}}; }
 
 }  // namespace
 
@@ -581,10 +579,10 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
   // packs them into the tar shards and the LaST0 export in episode order.
   const ShardSpec& shard_spec = common.shard;
   const bool shard_run = shard_spec.sharded();
-  const std::string run_stage = shard_run ? PartStage(shard_spec, shard_spec.index) : stage;
+  const std::string run_stage = shard_run ? ShardPart("assemble", shard_spec, shard_spec.index) : stage;
   LASTCOT_ASSIGN_OR_RETURN(StageStart start,
                            BeginStage(common, run_stage, options, upstream,
-                                      shard_run ? PartExtra(shard_spec, shard_spec.index) : Json()));
+                                      shard_run ? ShardPartExtra(shard_spec, shard_spec.index) : Json()));
   if (start.skipped) return *start.skipped;
   const std::string& dir = start.dir;
 
@@ -720,18 +718,8 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
                                          });
     LASTCOT_RETURN_IF_ERROR(run);
     LASTCOT_ASSIGN_OR_RETURN(std::vector<ShardFile> files, out.Finish());
-    Json outputs = Json::array(), shard_list = Json::array();
-    for (const ShardFile& s : files) {
-      outputs.push_back(OutputEntry(s.file, s.info));
-      shard_list.push_back({{"file", s.file}, {"records", s.num_records}});
-    }
-    Json manifest;
-    manifest["fingerprint"] = start.fingerprint;
-    manifest["options"] = options;
-    manifest["outputs"] = outputs;
-    manifest["shards"] = shard_list;
-    manifest["counts"] = {{"episodes", last - first}, {"failed", 0}};
-    LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, run_stage, manifest));
+    LASTCOT_RETURN_IF_ERROR(
+        WriteRecordPart(common, run_stage, start.fingerprint, options, files, last - first));
     progress.Finish(std::to_string(last - first) + " episodes built (the reduce packs them)");
     return StageOutcome{false, last - first, 0};
   }
@@ -849,31 +837,12 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
         return index_file->Write(DumpLine(line) + "\n");
       };
   if (shard_spec.reduce) {
-    // The shards' records in shard order are the episodes in order.
-    for (int64_t i = 0; i < shard_spec.count; ++i) {
-      const std::string part = PartStage(shard_spec, i);
-      LASTCOT_ASSIGN_OR_RETURN(std::string fp, StageFingerprint(common.workspace, part, options,
-                                                                upstream, PartExtra(shard_spec, i)));
-      if (!StageUpToDate(common.workspace, part, fp, nullptr)) {
-        return NotFound("assemble: shard " + shard_spec.PartName(i) + " is missing, incomplete or "
-                        "from other options or inputs (run lastcot-assemble --shard-index " +
-                        std::to_string(i) + " --num-shards " + std::to_string(shard_spec.count) +
-                        " first)");
-      }
-      LASTCOT_ASSIGN_OR_RETURN(Json m, LoadStageManifest(common.workspace, part));
-      std::vector<std::string> files;
-      for (const Json& sh : m.at("shards")) files.push_back(sh.at("file").get<std::string>());
-      const std::string part_dir = StageDir(common.workspace, part);
-      ShardedRecordReader in(part_dir, files);
-      std::string rec;
-      for (int64_t n = 0;; ++n) {
-        LASTCOT_ASSIGN_OR_RETURN(bool more, in.Next(&rec));
-        if (!more) break;
-        LASTCOT_ASSIGN_OR_RETURN(Built b,
-                                 BuiltFromRecord(rec, part_dir + " record " + std::to_string(n)));
-        LASTCOT_RETURN_IF_ERROR(consume(std::move(b)));
-      }
-    }
+    LASTCOT_RETURN_IF_ERROR(ReplayRecordParts(
+        common, stage, options, upstream,
+        [&](const std::string& record, const std::string& where) -> Status {
+          LASTCOT_ASSIGN_OR_RETURN(Built b, BuiltFromRecord(record, where));
+          return consume(std::move(b));
+        }));
   } else {
     Status run = RunOrdered<Item, Built>(threads, 2 * threads, produce, build, consume);
     LASTCOT_RETURN_IF_ERROR(run);

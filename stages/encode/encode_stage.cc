@@ -699,12 +699,6 @@ Json EncodeManifest(const std::string& fingerprint, const Json& options,
 // encoder description and the padding latent go to the part folder. Per episode, "computed" and
 // "reused" depend only on that episode's cache file, so from the same cache the shards' lines are
 // the single run's.
-std::string PartStage(const ShardSpec& s, int64_t i) { return "encode/shards/" + s.PartName(i); }
-Json PartExtra(const Json& extra, const ShardSpec& s, int64_t i) {
-  Json e = extra;
-  e["shard"] = s.PartName(i);
-  return e;
-}
 
 // A killed run can leave "<file>.tmp.<pid>" in the cache's sub-folders (BeginStage cleans only
 // the stage folder itself). Never while shards run: another shard's temporaries are live.
@@ -729,16 +723,8 @@ Result<StageOutcome> ReduceEncode(const CommonOptions& common, const Json& optio
   LASTCOT_ASSIGN_OR_RETURN(auto failed_file, AtomicFile::Create(dir + "/failed.jsonl"));
   Json counts = Json::object(), preview = Json::array();
   for (int64_t i = 0; i < shard.count; ++i) {
-    const std::string part = PartStage(shard, i);
-    LASTCOT_ASSIGN_OR_RETURN(std::string fp, StageFingerprint(common.workspace, part, options,
-                                                              upstream, PartExtra(extra, shard, i)));
-    if (!StageUpToDate(common.workspace, part, fp, nullptr)) {
-      return NotFound("encode: shard " + shard.PartName(i) + " is missing, incomplete or from "
-                      "other options, models or inputs (run lastcot-encode --shard-index " +
-                      std::to_string(i) + " --num-shards " + std::to_string(shard.count) +
-                      " first)");
-    }
-    LASTCOT_ASSIGN_OR_RETURN(Json m, LoadStageManifest(common.workspace, part));
+    const std::string part = ShardPart("encode", shard, i);
+    LASTCOT_ASSIGN_OR_RETURN(Json m, LoadFinishedPart(common, "encode", options, upstream, i, extra));
     const std::string part_dir = StageDir(common.workspace, part);
     LASTCOT_RETURN_IF_ERROR(AppendFileTo(part_dir + "/latents.jsonl", latents_file.get()));
     LASTCOT_RETURN_IF_ERROR(AppendFileTo(part_dir + "/failed.jsonl", failed_file.get()));
@@ -756,7 +742,7 @@ Result<StageOutcome> ReduceEncode(const CommonOptions& common, const Json& optio
       }
     }
   }
-  const std::string part0 = StageDir(common.workspace, PartStage(shard, 0));
+  const std::string part0 = StageDir(common.workspace, ShardPart("encode", shard, 0));
   for (Encoder* e : enc) {
     const std::string cache = dir + "/" + e->cache_rel;
     LASTCOT_RETURN_IF_ERROR(MakeDirs(cache));
@@ -816,10 +802,10 @@ Result<StageOutcome> RunEncode(const CommonOptions& common, const Json& recipe) 
   const ShardSpec& shard = common.shard;
   if (shard.reduce) return ReduceEncode(common, options, upstream, extra, enc);
   const bool shard_run = shard.sharded();
-  const std::string run_stage = shard_run ? PartStage(shard, shard.index) : stage;
+  const std::string run_stage = shard_run ? ShardPart("encode", shard, shard.index) : stage;
   LASTCOT_ASSIGN_OR_RETURN(StageStart start,
                            BeginStage(common, run_stage, options, upstream,
-                                      shard_run ? PartExtra(extra, shard, shard.index) : extra));
+                                      shard_run ? ShardPartExtra(shard, shard.index, extra) : extra));
   if (start.skipped) return *start.skipped;
   // The cache is the stage's, shared by the shards; the lines and the manifest are the run's.
   const std::string dir = StageDir(common.workspace, stage);

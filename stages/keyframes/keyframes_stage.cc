@@ -106,8 +106,6 @@ Result<std::pair<FileInfo, Counts>> ComputeRange(const CommonOptions& common,
   return std::make_pair(info, std::move(c));
 }
 
-std::string PartStage(const ShardSpec& s, int64_t i) { return "keyframes/shards/" + s.PartName(i); }
-Json PartExtra(const ShardSpec& s, int64_t i) { return {{"shard", s.PartName(i)}}; }
 
 // Merges the parts into keyframes.jsonl: their lines in shard order are the single run's lines.
 Result<StageOutcome> Reduce(const CommonOptions& common, const Json& options) {
@@ -118,15 +116,8 @@ Result<StageOutcome> Reduce(const CommonOptions& common, const Json& options) {
   LASTCOT_ASSIGN_OR_RETURN(auto out, AtomicFile::Create(start.dir + "/keyframes.jsonl"));
   Counts c;
   for (int64_t i = 0; i < shard.count; ++i) {
-    const std::string part = PartStage(shard, i);
-    LASTCOT_ASSIGN_OR_RETURN(std::string fp, StageFingerprint(common.workspace, part, options,
-                                                              {"ingest"}, PartExtra(shard, i)));
-    if (!StageUpToDate(common.workspace, part, fp, nullptr)) {
-      return NotFound("keyframes: shard " + shard.PartName(i) + " is missing, incomplete or from "
-                      "other options (run lastcot-keyframes --shard-index " + std::to_string(i) +
-                      " --num-shards " + std::to_string(shard.count) + " first)");
-    }
-    LASTCOT_ASSIGN_OR_RETURN(Json m, LoadStageManifest(common.workspace, part));
+    const std::string part = ShardPart("keyframes", shard, i);
+    LASTCOT_ASSIGN_OR_RETURN(Json m, LoadFinishedPart(common, "keyframes", options, {"ingest"}, i));
     c.Merge(m.at("counts"), m.value("failed_preview", Json::array()));
     LASTCOT_RETURN_IF_ERROR(
         AppendFileTo(StageDir(common.workspace, part) + "/keyframes.jsonl", out.get()));
@@ -146,9 +137,9 @@ Result<StageOutcome> RunKeyframes(const CommonOptions& common, const Json& recip
   const Json options = opts.ToJson();
   if (common.shard.reduce) return Reduce(common, options);
   if (common.shard.sharded()) {
-    const std::string part = PartStage(common.shard, common.shard.index);
+    const std::string part = ShardPart("keyframes", common.shard, common.shard.index);
     LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, part, options, {"ingest"},
-                                                          PartExtra(common.shard, common.shard.index)));
+                                                          ShardPartExtra(common.shard, common.shard.index)));
     if (start.skipped) return *start.skipped;
     LASTCOT_ASSIGN_OR_RETURN(auto r, ComputeRange(common, opts, start.dir, false, part));
     LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, part,

@@ -382,8 +382,6 @@ Json FullManifest(const std::string& fingerprint, const Json& options, const Opt
   return manifest;
 }
 
-std::string PartStage(const ShardSpec& s, int64_t i) { return "pointcloud/shards/" + s.PartName(i); }
-Json PartExtra(const ShardSpec& s, int64_t i) { return {{"shard", s.PartName(i)}}; }
 
 // Merges the parts in shard order: cloud records re-framed through the single run's writer,
 // failed.jsonl appended, inspect files moved into place, counts added, previews cut at 100.
@@ -403,16 +401,9 @@ Result<StageOutcome> Reduce(const CommonOptions& common, const Json& options, co
   Json warnings_preview = Json::array(), failed_preview = Json::array();
   std::set<std::string> inspect_files;
   for (int64_t i = 0; i < shard.count; ++i) {
-    const std::string part = PartStage(shard, i);
+    const std::string part = ShardPart("pointcloud", shard, i);
     const std::string part_dir = StageDir(common.workspace, part);
-    LASTCOT_ASSIGN_OR_RETURN(std::string fp, StageFingerprint(common.workspace, part, options,
-                                                              upstream, PartExtra(shard, i)));
-    if (!StageUpToDate(common.workspace, part, fp, nullptr)) {
-      return NotFound("pointcloud: shard " + shard.PartName(i) + " is missing, incomplete or "
-                      "from other options (run lastcot-pointcloud --shard-index " +
-                      std::to_string(i) + " --num-shards " + std::to_string(shard.count) + ")");
-    }
-    LASTCOT_ASSIGN_OR_RETURN(Json m, LoadStageManifest(common.workspace, part));
+    LASTCOT_ASSIGN_OR_RETURN(Json m, LoadFinishedPart(common, "pointcloud", options, upstream, i));
     AddCounts(&counts, m["counts"]);
     AppendPreview(&warnings_preview, m["warnings_preview"], kPreview);
     AppendPreview(&failed_preview, m["failed_preview"], kPreview);
@@ -471,9 +462,9 @@ Result<StageOutcome> RunPointcloud(const CommonOptions& common, const Json& reci
                     : std::vector<std::string>{"ingest"};
   if (common.shard.reduce) return Reduce(common, options, opts, upstream);
   if (common.shard.sharded()) {
-    const std::string part = PartStage(common.shard, common.shard.index);
+    const std::string part = ShardPart("pointcloud", common.shard, common.shard.index);
     LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, part, options, upstream,
-                                                          PartExtra(common.shard, common.shard.index)));
+                                                          ShardPartExtra(common.shard, common.shard.index)));
     if (start.skipped) return *start.skipped;
     LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes, IngestedEpisodes::Open(common.workspace, true));
     const auto [first, last] =

@@ -120,17 +120,15 @@ Status Accumulate(IngestedEpisodes* episodes, const Schema& schema, const std::s
   return Status::Ok();
 }
 
-std::string PartStage(const ShardSpec& s, int64_t i) { return "tokenize/shards/" + s.PartName(i); }
-Json PartExtra(const ShardSpec& s, int64_t i) { return {{"shard", s.PartName(i)}}; }
 
 // A shard: the statistics partials of its episodes (exact sums, min, max and the values, which the
 // quantiles need) in its part folder. The tokens need the whole dataset's statistics, so the
 // reduce writes them.
 Result<StageOutcome> RunShard(const CommonOptions& common, const Json& options) {
   const ShardSpec& shard = common.shard;
-  const std::string part = PartStage(shard, shard.index);
+  const std::string part = ShardPart("tokenize", shard, shard.index);
   LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, part, options, {"ingest"},
-                                                        PartExtra(shard, shard.index)));
+                                                        ShardPartExtra(shard, shard.index)));
   if (start.skipped) return *start.skipped;
   LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes, IngestedEpisodes::Open(common.workspace, true));
   LASTCOT_ASSIGN_OR_RETURN(Schema schema, ReadSchema(episodes));
@@ -167,15 +165,8 @@ Result<Statistics> MergeShardStatistics(const CommonOptions& common, const Json&
   std::vector<StatsPartial> state_parts, action_parts;
   Statistics s;
   for (int64_t i = 0; i < shard.count; ++i) {
-    const std::string part = PartStage(shard, i);
-    LASTCOT_ASSIGN_OR_RETURN(std::string fp, StageFingerprint(common.workspace, part, options,
-                                                              {"ingest"}, PartExtra(shard, i)));
-    if (!StageUpToDate(common.workspace, part, fp, nullptr)) {
-      return NotFound("tokenize: shard " + shard.PartName(i) + " is missing, incomplete or from "
-                      "other options (run lastcot-tokenize --shard-index " + std::to_string(i) +
-                      " --num-shards " + std::to_string(shard.count) + " first)");
-    }
-    LASTCOT_ASSIGN_OR_RETURN(Json m, LoadStageManifest(common.workspace, part));
+    const std::string part = ShardPart("tokenize", shard, i);
+    LASTCOT_ASSIGN_OR_RETURN(Json m, LoadFinishedPart(common, "tokenize", options, {"ingest"}, i));
     const std::string dir = StageDir(common.workspace, part);
     const Json& partials = m.at("statistics_partial");
     LASTCOT_ASSIGN_OR_RETURN(StatsPartial sp,

@@ -444,8 +444,6 @@ Result<Checked> CheckedFromRecord(const std::string& record, const std::string& 
   return c;
 }
 
-std::string PartStage(const ShardSpec& s, int64_t i) { return "validate/shards/" + s.PartName(i); }
-Json PartExtra(const ShardSpec& s, int64_t i) { return {{"shard", s.PartName(i)}}; }
 
 }  // namespace
 
@@ -477,10 +475,10 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
   // records; the reduce aggregates them in episode order (duplicates, statistics, the report).
   const ShardSpec& shard = common.shard;
   const bool shard_run = shard.sharded();
-  const std::string run_stage = shard_run ? PartStage(shard, shard.index) : stage;
+  const std::string run_stage = shard_run ? ShardPart("validate", shard, shard.index) : stage;
   LASTCOT_ASSIGN_OR_RETURN(StageStart start,
                            BeginStage(common, run_stage, options, upstream,
-                                      shard_run ? PartExtra(shard, shard.index) : Json()));
+                                      shard_run ? ShardPartExtra(shard, shard.index) : Json()));
   if (start.skipped && shard_run) return *start.skipped;
   if (start.skipped) {
     // The recorded run's gate decides again: a failing dataset keeps failing until it changes.
@@ -599,18 +597,8 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
                                            });
     LASTCOT_RETURN_IF_ERROR(run);
     LASTCOT_ASSIGN_OR_RETURN(std::vector<ShardFile> files, out.Finish());
-    Json outputs = Json::array(), shard_list = Json::array();
-    for (const ShardFile& s : files) {
-      outputs.push_back(OutputEntry(s.file, s.info));
-      shard_list.push_back({{"file", s.file}, {"records", s.num_records}});
-    }
-    Json manifest;
-    manifest["fingerprint"] = start.fingerprint;
-    manifest["options"] = options;
-    manifest["outputs"] = outputs;
-    manifest["shards"] = shard_list;
-    manifest["counts"] = {{"episodes", last - first}, {"failed", 0}};
-    LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, run_stage, manifest));
+    LASTCOT_RETURN_IF_ERROR(
+        WriteRecordPart(common, run_stage, start.fingerprint, options, files, last - first));
     progress.Finish(std::to_string(last - first) + " episodes checked (the reduce aggregates them)");
     return StageOutcome{false, last - first, 0};
   }
@@ -747,32 +735,12 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
         return Status::Ok();
       };
   if (shard.reduce) {
-    // The shards' records in shard order are the episodes in order.
-    for (int64_t i = 0; i < shard.count; ++i) {
-      const std::string part = PartStage(shard, i);
-      LASTCOT_ASSIGN_OR_RETURN(std::string fp, StageFingerprint(common.workspace, part, options,
-                                                                upstream, PartExtra(shard, i)));
-      if (!StageUpToDate(common.workspace, part, fp, nullptr)) {
-        return NotFound("validate: shard " + shard.PartName(i) + " is missing, incomplete or from "
-                        "other options or inputs (run lastcot-validate --shard-index " +
-                        std::to_string(i) + " --num-shards " + std::to_string(shard.count) +
-                        " first)");
-      }
-      LASTCOT_ASSIGN_OR_RETURN(Json m, LoadStageManifest(common.workspace, part));
-      std::vector<std::string> files;
-      for (const Json& sh : m.at("shards")) files.push_back(sh.at("file").get<std::string>());
-      const std::string part_dir = StageDir(common.workspace, part);
-      ShardedRecordReader in(part_dir, files);
-      std::string rec;
-      int64_t n = 0;
-      while (true) {
-        LASTCOT_ASSIGN_OR_RETURN(bool more, in.Next(&rec));
-        if (!more) break;
-        LASTCOT_ASSIGN_OR_RETURN(
-            Checked c, CheckedFromRecord(rec, part_dir + " record " + std::to_string(n++)));
-        LASTCOT_RETURN_IF_ERROR(consume(std::move(c)));
-      }
-    }
+    LASTCOT_RETURN_IF_ERROR(ReplayRecordParts(
+        common, stage, options, upstream,
+        [&](const std::string& record, const std::string& where) -> Status {
+          LASTCOT_ASSIGN_OR_RETURN(Checked c, CheckedFromRecord(record, where));
+          return consume(std::move(c));
+        }));
   } else {
     Status run = RunOrdered<Item, Checked>(threads, 2 * threads, produce, check, consume);
     LASTCOT_RETURN_IF_ERROR(run);

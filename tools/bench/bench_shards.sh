@@ -3,7 +3,9 @@
 # (two shards as two processes of 1 thread each, then --reduce), on the Bridge sample replicated
 # to N episodes (default 2000).
 #   tools/bench/bench_shards.sh [BUILD_DIR] [N]
-# Prints episodes/s of the shards alone and including the reduce, for ingest and keyframes.
+# Prints episodes/s of the shards alone and including the reduce, for every stage of the Bridge
+# recipe with validate (ingest, keyframes, validate, tokenize, assemble), and checks that each
+# stage's manifest is byte-identical between the two.
 # Scratch data: ${BENCH_DIR:-/tmp/lastcot-bench}.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -16,13 +18,13 @@ data="$WORK/bridge_x$N/1.0.0"
 [ -f "$data/features.json" ] || /usr/bin/python3 tools/bench/replicate_rlds.py \
     tests/data/bridge_debug/1.0.0 "$data" "$N" 16 >&2
 ws1="$WORK/ws_shards1_$N" ws2="$WORK/ws_shards2_$N"
-R=(--recipe configs/bridge.yaml --input "$data" -q -j 1)
+R=(--recipe configs/bridge.yaml --input "$data" --set validate.gate.max_errors=0 -q -j 1)
 now() { date +%s.%N; }
 rate() { /usr/bin/python3 -c "print(f'{$N / ($2 - $1):,.0f}')"; }
 rm -rf "$ws1" "$ws2"
 echo "| stage | workers | episodes/s (shards) | episodes/s (with reduce) |"
 echo "|---|---|---|---|"
-for stage in ingest keyframes; do
+for stage in ingest keyframes validate tokenize assemble; do
   args=()
   [ "$stage" = ingest ] && args=("${R[@]}") || args=(-q -j 1)
   t0=$(now); "$BIN/lastcot-$stage" -w "$ws1" "${args[@]}"; t1=$(now)
