@@ -123,6 +123,16 @@ std::string H5Message(const H5::Exception& e) {
   if (!inner.empty() && inner != m) m += " (" + inner + ")";
   return m;
 }
+std::filesystem::path NormalisedInput(const std::string& input) {
+  std::filesystem::path p = std::filesystem::absolute(std::filesystem::path(input)).lexically_normal();
+  if (p.filename().empty()) p = p.parent_path();
+  return p;
+}
+
+void AddUniqueKey(std::vector<std::string>* keys, const std::string& key) {
+  if (!key.empty() && std::find(keys->begin(), keys->end(), key) == keys->end()) keys->push_back(key);
+}
+
 bool HasHdf5Extension(const std::string& path) {
   const std::string ext = fs::path(path).extension().string();
   return ext == ".hdf5" || ext == ".h5";

@@ -20,6 +20,7 @@
 #include <utility>
 #include <mutex>
 #include <optional>
+#include <filesystem>
 #include <string>
 #include <vector>
 
@@ -39,6 +40,13 @@ std::string H5Message(const H5::Exception& e);
 
 // Is this a ".hdf5" / ".h5" path?
 bool HasHdf5Extension(const std::string& path);
+
+// The input path absolute and normalised, without a trailing '/' (the readers' file names are
+// relative to it).
+std::filesystem::path NormalisedInput(const std::string& input);
+
+// Appends a dataset key to the keys a reader needs, unless empty or already there.
+void AddUniqueKey(std::vector<std::string>* keys, const std::string& key);
 
 // Does `path` (relative to loc, '/'-separated) name an existing object? Checks each component,
 // since H5Lexists fails when an intermediate group is missing.

@@ -68,15 +68,9 @@ Result<std::vector<int64_t>> ListDemos(const std::string& file) {
 
 // ---- input layout ----
 
-fs::path Normalised(const std::string& input) {
-  fs::path p = fs::absolute(fs::path(input)).lexically_normal();
-  if (p.filename().empty()) p = p.parent_path();
-  return p;
-}
-
 // The .hdf5/.h5 files of the input (itself, or a folder's, sorted by name).
 Result<std::vector<std::string>> InputHdf5Files(const std::string& input) {
-  const fs::path root = Normalised(input);
+  const fs::path root = hdf5::NormalisedInput(input);
   std::error_code ec;
   if (fs::is_regular_file(root, ec)) return std::vector<std::string>{root.string()};
   if (!fs::is_directory(root, ec)) return NotFound(input + ": no such file or folder");
@@ -98,7 +92,7 @@ bool SniffFile(const fs::path& p) {
 }
 
 bool Sniff(const std::string& input) {
-  const fs::path root = Normalised(input);
+  const fs::path root = hdf5::NormalisedInput(input);
   std::error_code ec;
   if (fs::is_regular_file(root, ec)) return SniffFile(root);
   if (!fs::is_directory(root, ec)) return false;
@@ -183,9 +177,7 @@ class RobomimicReader : public EpisodeReader {
   // The numeric keys a demo needs, deduplicated.
   std::vector<std::string> NumericKeys() const {
     std::vector<std::string> keys;
-    auto add = [&](const std::string& k) {
-      if (!k.empty() && std::find(keys.begin(), keys.end(), k) == keys.end()) keys.push_back(k);
-    };
+    auto add = [&](const std::string& k) { hdf5::AddUniqueKey(&keys, k); };
     add(options_.action.key);
     for (const RobomimicKey& s : options_.state) add(s.key);
     add(options_.joint_velocities.key);

@@ -45,16 +45,10 @@ const Json& RobomindDefaults() {
   return j;
 }
 
-fs::path Normalised(const std::string& input) {
-  fs::path p = fs::absolute(fs::path(input)).lexically_normal();
-  if (p.filename().empty()) p = p.parent_path();
-  return p;
-}
-
 // The episode files: the input itself, or every .hdf5/.h5 below the folder, sorted by relative
 // path (a generic string sort, the same on every machine).
 Result<std::vector<std::string>> EpisodeFiles(const std::string& input) {
-  const fs::path root = Normalised(input);
+  const fs::path root = hdf5::NormalisedInput(input);
   std::error_code ec;
   if (fs::is_regular_file(root, ec)) return std::vector<std::string>{root.string()};
   if (!fs::is_directory(root, ec)) return NotFound(input + ": no such file or folder");
@@ -150,7 +144,7 @@ class TeleopReader : public EpisodeReader {
 
   Result<std::unique_ptr<ItemCursor>> Open(const std::string& input) const override {
     LASTCOT_ASSIGN_OR_RETURN(std::vector<std::string> files, EpisodeFiles(input));
-    const fs::path root = Normalised(input);
+    const fs::path root = hdf5::NormalisedInput(input);
     const bool single = files.size() == 1 && fs::path(files[0]) == root;
     std::vector<RawItem> items;
     for (const std::string& file : files) {
@@ -179,9 +173,7 @@ class TeleopReader : public EpisodeReader {
  private:
   std::vector<std::string> NumericKeys() const {
     std::vector<std::string> keys;
-    auto add = [&](const std::string& k) {
-      if (!k.empty() && std::find(keys.begin(), keys.end(), k) == keys.end()) keys.push_back(k);
-    };
+    auto add = [&](const std::string& k) { hdf5::AddUniqueKey(&keys, k); };
     add(options_.action.key);
     for (const Key& s : options_.state) add(s.key);
     add(options_.joint_velocities.key);

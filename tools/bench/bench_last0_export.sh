@@ -9,14 +9,9 @@
 # exported frame is decoded and PNG-encoded. Scratch data: ${BENCH_DIR:-/tmp/lastcot-bench}.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-BUILD=${1:-build}
-N=${2:-1000}
-WORK=${BENCH_DIR:-/tmp/lastcot-bench}
-BIN=$BUILD/tools
-mkdir -p "$WORK"
-data="$WORK/bridge_x$N/1.0.0"
-[ -f "$data/features.json" ] || /usr/bin/python3 tools/bench/replicate_rlds.py \
-    tests/data/bridge_debug/1.0.0 "$data" "$N" 16 >&2
+BENCH_N=1000
+# shellcheck source=tools/bench/bench_common.sh
+source tools/bench/bench_common.sh "$@"
 ws="$WORK/ws_last0_$N"
 rm -rf "$ws"
 "$BIN/lastcot-ingest" --workspace "$ws" --recipe configs/bridge.yaml --input "$data" -q

@@ -9,14 +9,9 @@
 # Scratch data: ${BENCH_DIR:-/tmp/lastcot-bench}.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-BUILD=${1:-build}
-N=${2:-2000}
-WORK=${BENCH_DIR:-/tmp/lastcot-bench}
-BIN=$BUILD/tools
-mkdir -p "$WORK"
-data="$WORK/bridge_x$N/1.0.0"
-[ -f "$data/features.json" ] || /usr/bin/python3 tools/bench/replicate_rlds.py \
-    tests/data/bridge_debug/1.0.0 "$data" "$N" 16 >&2
+BENCH_N=2000
+# shellcheck source=tools/bench/bench_common.sh
+source tools/bench/bench_common.sh "$@"
 ws1="$WORK/ws_shards1_$N" ws2="$WORK/ws_shards2_$N"
 R=(--recipe configs/bridge.yaml --input "$data" --set validate.gate.max_errors=0 -q -j 1)
 now() { date +%s.%N; }

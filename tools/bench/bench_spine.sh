@@ -6,24 +6,10 @@
 # show that peak memory does not grow with the episode count. Scratch data goes to ${BENCH_DIR:-/tmp/lastcot-bench}.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-BUILD=${1:-build}
-N=${2:-10000}
+BENCH_N=10000
+# shellcheck source=tools/bench/bench_common.sh
+source tools/bench/bench_common.sh "$@"
 M=${3:-$((N * 4))}
-WORK=${BENCH_DIR:-/tmp/lastcot-bench}
-BIN=$BUILD/tools
-mkdir -p "$WORK"
-
-replicate() {  # N -> dataset dir
-  local dir="$WORK/bridge_x$1/1.0.0"
-  [ -f "$dir/features.json" ] || /usr/bin/python3 tools/bench/replicate_rlds.py \
-      tests/data/bridge_debug/1.0.0 "$dir" "$1" 16 >&2
-  echo "$dir"
-}
-
-# field LOG STAGE -> "secs peak_mib"
-field() {
-  sed -n "s/.*$2: done: .* in \([0-9.]*\)s .*peak RSS \([0-9.]*\) MiB.*/\1 \2/p" "$1" | tail -1
-}
 
 run_one() {  # N THREADS
   local data ws log

@@ -6,19 +6,11 @@
 # Scratch data: ${BENCH_DIR:-/tmp/lastcot-bench}.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-BUILD=${1:-build}
-N=${2:-2000}
-WORK=${BENCH_DIR:-/tmp/lastcot-bench}
-BIN=$BUILD/tools
-mkdir -p "$WORK"
-data="$WORK/bridge_x$N/1.0.0"
-[ -f "$data/features.json" ] || /usr/bin/python3 tools/bench/replicate_rlds.py \
-    tests/data/bridge_debug/1.0.0 "$data" "$N" 16 >&2
+BENCH_N=2000
+# shellcheck source=tools/bench/bench_common.sh
+source tools/bench/bench_common.sh "$@"
 ws="$WORK/ws_validate_$N"
 
-field() {  # LOG STAGE -> "secs peak_mib"
-  sed -n "s/.*$2: done: .* in \([0-9.]*\)s .*peak RSS \([0-9.]*\) MiB.*/\1 \2/p" "$1" | tail -1
-}
 echo "| stage | threads | steps/s | peak RSS MiB |"
 echo "|---|---|---|---|"
 for threads in 1 2; do

@@ -4,7 +4,7 @@
 # (default <repo>/build-asan), then ctest. Exit status: ctest's (0 when every test passed with no
 # sanitizer report; any ASan error, leak or UB aborts the test that hit it).
 # Same compiler (g++) and options as the README's test command (tools/setup.sh), except the build
-# type (RelWithDebInfo: line numbers in the reports) and no benchmarks (they are not tests).
+# type (-O1 -g1: line numbers in the reports) and no benchmarks (they are not tests).
 # Environment: SANITIZE_JOBS (build and ctest parallelism, default 2), SANITIZE_NO_BUILD=1 (use
 # BUILD_DIR as it is), extra ctest arguments in CTEST_ARGS (e.g. CTEST_ARGS="-R tfrecord").
 set -euo pipefail
@@ -14,8 +14,10 @@ BUILD_DIR=${1:-$REPO/build-asan}
 JOBS=${SANITIZE_JOBS:-2}
 
 if [[ "${SANITIZE_NO_BUILD:-0}" != 1 ]]; then
-  cmake -S "$REPO" -B "$BUILD_DIR" -DCMAKE_BUILD_TYPE=RelWithDebInfo -DLASTCOT_SANITIZE=ON \
-    -DLASTCOT_BUILD_BENCH=OFF >/dev/null
+  # -O1 -g1: ASan's recommended optimisation, and line tables for the reports (function, file and
+  # line) without full debug info, which would double the build time on 2 cores.
+  cmake -S "$REPO" -B "$BUILD_DIR" -DCMAKE_BUILD_TYPE=Sanitize -DCMAKE_CXX_FLAGS_SANITIZE="-O1 -g1" \
+    -DCMAKE_C_FLAGS_SANITIZE="-O1 -g1" -DLASTCOT_SANITIZE=ON -DLASTCOT_BUILD_BENCH=OFF >/dev/null
   cmake --build "$BUILD_DIR" -j"$JOBS"
 fi
 
