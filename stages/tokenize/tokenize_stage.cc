@@ -100,9 +100,10 @@ struct Statistics {
 
 // Pass 1 over the episodes `episodes` reads (all of them, or a shard's range): every step into the
 // accumulators (which spill to disk past a memory cap, so memory does not grow with the dataset).
-Status Accumulate(IngestedEpisodes* episodes, const Schema& schema, const std::string& label,
-                  StatsAccumulator* state_acc, StatsAccumulator* action_acc, Statistics* s) {
-  Progress progress(label, "episodes", episodes->num_episodes());
+Status Accumulate(IngestedEpisodes* episodes, int64_t count, const Schema& schema,
+                  const std::string& label, StatsAccumulator* state_acc,
+                  StatsAccumulator* action_acc, Statistics* s) {
+  Progress progress(label, "episodes", count);
   std::string record;
   while (true) {
     LASTCOT_ASSIGN_OR_RETURN(bool more, episodes->NextRecord(&record));
@@ -137,7 +138,8 @@ Result<StageOutcome> RunShard(const CommonOptions& common, const Json& options) 
   StatsAccumulator state_acc(schema.sd, schema.state_names, start.dir);
   StatsAccumulator action_acc(std::max(schema.ad, 1), ActionStatNames(schema), start.dir);
   Statistics s;
-  LASTCOT_RETURN_IF_ERROR(Accumulate(&episodes, schema, part, &state_acc, &action_acc, &s));
+  LASTCOT_RETURN_IF_ERROR(
+      Accumulate(&episodes, last - first, schema, part, &state_acc, &action_acc, &s));
   Json outputs = Json::array(), partials;
   for (auto [name, acc] : {std::pair{"state", &state_acc}, std::pair{"action", &action_acc}}) {
     const std::string file = std::string(name) + ".f64";
@@ -216,7 +218,8 @@ Result<StageOutcome> RunTokenize(const CommonOptions& common, const Json& recipe
     StatsAccumulator state_acc(schema.sd, schema.state_names, start.dir);
     StatsAccumulator action_acc(std::max(schema.ad, 1), ActionStatNames(schema), start.dir);
     LASTCOT_RETURN_IF_ERROR(
-        Accumulate(&first, schema, "tokenize (statistics)", &state_acc, &action_acc, &st));
+        Accumulate(&first, first.num_episodes(), schema, "tokenize (statistics)", &state_acc,
+                   &action_acc, &st));
     LASTCOT_ASSIGN_OR_RETURN(st.state, state_acc.Finish());
     if (schema.ad) {
       LASTCOT_ASSIGN_OR_RETURN(st.action, action_acc.Finish());

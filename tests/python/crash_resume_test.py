@@ -410,10 +410,20 @@ def sharded_crash_test(lastcot_run, repo, tmp):
         shutil.rmtree(ws, ignore_errors=True)
         kills_left = rng.choice([2, 3, 4])
         stage_ids = {}  # stage -> manifest (inode, mtime) once complete
-        for attempt in range(1, 14):
-            if attempt == 13:
-                fail(f"sharded trial {trials}: did not complete after 12 passes")
+        for attempt in range(1, 15):
+            if attempt == 14:
+                fail(f"sharded trial {trials}: did not complete after 13 passes")
                 return
+            # A pass re-runs the chain from the first stage with work left (its finished shards
+            # must say "up to date"); the trial's last pass re-runs all of it, where every
+            # command, the complete stages' shards included, must do nothing.
+            first_todo = next((n for n, (_, stage, done, _) in enumerate(cmds)
+                               if not os.path.exists(done) and
+                               not os.path.exists(os.path.join(ws, stage, "manifest.json"))), None)
+            if first_todo is None:
+                start = 0
+            else:
+                start = next(n for n, cmd in enumerate(cmds) if cmd[1] == cmds[first_todo][1])
             # The command to kill in this pass: weighted by duration half the time (time spent),
             # uniformly otherwise (short reduces and shards are hit too); its delay within it.
             # Only commands with work left (a done one says "up to date" and exits at once).
@@ -425,8 +435,12 @@ def sharded_crash_test(lastcot_run, repo, tmp):
                 target = rng.choices(todo, weights=[durations[n] for n in todo])[0]
             else:
                 target = todo[int(pick * len(todo))]
+            if first_todo is None:
+                target = -1  # the final pass runs uninterrupted
             killed_now = False
             for n, (label, stage, done_manifest, argv) in enumerate(cmds):
+                if n < start:
+                    continue
                 runs += 1
                 done_before = os.path.exists(done_manifest) or \
                     os.path.exists(os.path.join(ws, stage, "manifest.json"))
@@ -462,8 +476,8 @@ def sharded_crash_test(lastcot_run, repo, tmp):
                 if rc != 0:
                     fail(f"sharded trial {trials}: {label} exited {rc}:\n{text[-3000:]}")
                     return
-            if not killed_now:
-                break
+            if not killed_now and first_todo is None:
+                break  # the full pass over a complete conversion
         tmps = temporaries(ws)
         if tmps:
             fail(f"sharded trial {trials}: temporaries left: {tmps}")

@@ -26,6 +26,13 @@ export LSAN_OPTIONS=suppressions=$REPO/tools/ci/lsan.supp:print_suppressions=0
 export UBSAN_OPTIONS=suppressions=$REPO/tools/ci/ubsan.supp:print_stacktrace=1:halt_on_error=1
 export ASAN_OPTIONS=detect_leaks=1:halt_on_error=1:abort_on_error=0:print_stacktrace=1:strict_string_checks=1:detect_stack_use_after_return=1:check_initialization_order=1
 
+# The crash test's kills land at random times within a time budget; under ASan every process
+# starts and runs 3-5x slower, so it converts fewer episodes and gets more time for the kills
+# (its minimum kill counts stay the same).
+export LASTCOT_CRASH_EPISODES=${LASTCOT_CRASH_EPISODES:-200}
+export LASTCOT_CRASH_BUDGET_S=${LASTCOT_CRASH_BUDGET_S:-150}
+export LASTCOT_CRASH_SHARD_BUDGET_S=${LASTCOT_CRASH_SHARD_BUDGET_S:-200}
+
 # Tests that cannot run under the sanitizers (each with its reason):
 EXCLUDE=(
   # Asserts bounds on peak RSS from 10,000 to 100,000 episodes: under ASan the RSS is the
