@@ -152,6 +152,9 @@ Result<StageStart> BeginStage(const CommonOptions& common, const std::string& st
       (!also_up_to_date || also_up_to_date())) {
     LogInfo(stage + ": up to date, nothing to do");
     start.skipped = StageOutcome{true, 0, recorded_failed};
+    // A reduce (or single run) killed after its manifest and before removing the parts leaves
+    // them behind; the complete stage never needs them again.
+    if (stage.find("/shards/") == std::string::npos) RemoveShardParts(start.dir);
     return start;
   }
   LASTCOT_RETURN_IF_ERROR(MakeDirs(start.dir));

@@ -54,6 +54,11 @@ TEST(KeyframesShardTest, ShardsThenReduceEqualTheSingleRun) {
     EXPECT_EQ(a, ReadFileToString(sharded + "/" + f).value()) << f;
   }
   EXPECT_FALSE(fs::exists(sharded + "/keyframes/shards"));
+  // A reduce killed after writing the manifest leaves its parts: the next (up-to-date) run
+  // removes them.
+  fs::create_directories(sharded + "/keyframes/shards/00000-of-00003");
+  ASSERT_EQ(Sh(kf + "--reduce --num-shards 3 -q"), 0);
+  EXPECT_FALSE(fs::exists(sharded + "/keyframes/shards"));
   // Once the stage is complete, its shards have nothing to do (a re-submitted job chain).
   fs::remove(log);
   ASSERT_EQ(Sh(kf + "--shard-index 1 --num-shards 3 2>>" + log), 0);
