@@ -6,6 +6,14 @@ namespace lastcot {
 
 Result<cv::Mat> DecodeImage(std::string_view bytes, int flags) {
   if (bytes.empty()) return DataLoss("image is empty");
+  // Only the formats lastcot reads reach imdecode: it picks a decoder by signature among all
+  // OpenCV was built with, and Debian's DICOM one (GDCM) aborts the process on a malformed file
+  // (found by fuzz_image: a non-JPEG buffer with "DICM" at byte 128).
+  const bool png = bytes.substr(0, 8) == std::string_view("\x89PNG\r\n\x1a\n", 8);
+  const bool jpeg = bytes.substr(0, 3) == std::string_view("\xff\xd8\xff", 3);
+  const bool tiff = bytes.substr(0, 4) == std::string_view("II*\0", 4) ||
+                    bytes.substr(0, 4) == std::string_view("MM\0*", 4);
+  if (!png && !jpeg && !tiff) return DataLoss("image is not a PNG, JPEG or TIFF (no signature)");
   cv::Mat img;
   try {
     // imdecode only reads the buffer; the const_cast is for cv::Mat's constructor.
