@@ -417,25 +417,25 @@ def sharded_crash_test(lastcot_run, repo, tmp):
             # A pass re-runs the chain from the first stage with work left (its finished shards
             # must say "up to date"); the trial's last pass re-runs all of it, where every
             # command, the complete stages' shards included, must do nothing.
-            first_todo = next((n for n, (_, stage, done, _) in enumerate(cmds)
+            first_pending = next((n for n, (_, stage, done, _) in enumerate(cmds)
                                if not os.path.exists(done) and
                                not os.path.exists(os.path.join(ws, stage, "manifest.json"))), None)
-            if first_todo is None:
+            if first_pending is None:
                 start = 0
             else:
-                start = next(n for n, cmd in enumerate(cmds) if cmd[1] == cmds[first_todo][1])
+                start = next(n for n, cmd in enumerate(cmds) if cmd[1] == cmds[first_pending][1])
             # The command to kill in this pass: weighted by duration half the time (time spent),
             # uniformly otherwise (short reduces and shards are hit too); its delay within it.
             # Only commands with work left (a done one says "up to date" and exits at once).
-            todo = [n for n, (_, stage, done, _) in enumerate(cmds)
+            with_work = [n for n, (_, stage, done, _) in enumerate(cmds)
                     if not os.path.exists(done) and
                     not os.path.exists(os.path.join(ws, stage, "manifest.json"))] or [0]
             mode, pick, u = rng.random(), rng.random(), rng.random()
             if mode < 0.5:
-                target = rng.choices(todo, weights=[durations[n] for n in todo])[0]
+                target = rng.choices(with_work, weights=[durations[n] for n in with_work])[0]
             else:
-                target = todo[int(pick * len(todo))]
-            if first_todo is None:
+                target = with_work[int(pick * len(with_work))]
+            if first_pending is None:
                 target = -1  # the final pass runs uninterrupted
             killed_now = False
             for n, (label, stage, done_manifest, argv) in enumerate(cmds):
@@ -476,7 +476,7 @@ def sharded_crash_test(lastcot_run, repo, tmp):
                 if rc != 0:
                     fail(f"sharded trial {trials}: {label} exited {rc}:\n{text[-3000:]}")
                     return
-            if not killed_now and first_todo is None:
+            if not killed_now and first_pending is None:
                 break  # the full pass over a complete conversion
         tmps = temporaries(ws)
         if tmps:
