@@ -1,6 +1,8 @@
-# RLBench demos as LaST0 uses them: front camera, PerAct keyframes, H = 4, 7-d state
-# (gripper xyz, Euler xyz of the gripper quaternion wrapped to [0, 2 pi), gripper_open) and the
-# 7-d keyframe action (delta xyz, absolute Euler, gripper).
+# RLBench demos as LaST0 prepares them: front camera, PerAct keyframes, H = 4, 7-d state
+# (gripper xyz, Euler xyz of the gripper quaternion wrapped to [0, 2 pi), gripper_open), the
+# 7-d keyframe action (delta xyz, absolute Euler, gripper) and LaST0's point clouds. Runs on the
+# shipped data alone: the samples carry the state latents z^s; configs/rlbench-encode.yaml adds
+# the frozen-encoder latents z^v and z^p (it needs exported encoder models).
 name: rlbench
 input:
   format: rlbench
@@ -17,8 +19,8 @@ tokenize:
   state: {mode: bounds_q99}
   action: {mode: bounds_q99}
 assemble:
-  # LaST0's interleaving per future step: [z^v_k, z^p_k, z^s_k].
-  modalities: [visual, geometric, state]
+  # Only the state latents: z^v and z^p need the encode stage (configs/rlbench-encode.yaml).
+  modalities: [state]
   latent_dtype: float16
   cameras: [front]
   action: {mode: keyframe_delta, chunk: 1, delta_dims: [0, 1, 2]}
@@ -31,26 +33,3 @@ pointcloud:
   crop: {min: [-1.5, -1.5, 0.76], max: [1.5, 1.5, 3.0], bounds: open}
   num_points: 1024
   padding: zeros
-encode:
-  # LaST0's frozen targets: Janus-Pro-1B's SigLIP-L/16-384 (final layer after the final
-  # LayerNorm) + Janus' aligner MLP, mean of the 576 tokens -> 2048-d; Uni3D-B group tokens of the
-  # 1,024-point cloud (xyz only, raw coordinates, 512 FPS centres x 64 neighbours) -> mean 1024-d,
-  # all 512 tokens kept too (float16) for LaST0's trainable projector. Export the model files
-  # once with tools/export_encoders.py --janus DIR --uni3d FILE --out models (README, "Encoders");
-  # the tests point these at the random-weight fixtures in tests/data/encoders.
-  frames: keyframes
-  batch_size: 16
-  dtype: fp32            # LaST0 computes its targets in bf16: --set encode.dtype=bf16
-  visual:
-    model: models/janus_pro_1b_siglip_aligner.pt
-    cameras: [front]
-    dim: 2048
-    num_tokens: 576
-    preprocess: {mode: janus, image_size: 384, mean: [0.5, 0.5, 0.5], std: [0.5, 0.5, 0.5]}
-  geometric:
-    model: models/uni3d_b_xyz.pt
-    dim: 1024
-    num_group: 512
-    group_size: 64
-    input: xyz
-    store_tokens: true

@@ -85,6 +85,6 @@ lastcot_fuzz_target(tfrecord LIBS lastcot_tfrecord)
 lastcot_fuzz_target(example LIBS lastcot_rlds)
 lastcot_fuzz_target(unpickler LIBS lastcot_pickle)
 lastcot_fuzz_target(rosbag LIBS lastcot_rosbag)
-lastcot_fuzz_target(image LIBS lastcot_pipeline ${OpenCV_LIBS})
+lastcot_fuzz_target(image LIBS lastcot_pipeline lastcot_image ${OpenCV_LIBS})
 lastcot_fuzz_target(recipe LIBS lastcot_pipeline lastcot_keyframes lastcot_tokenize
                     lastcot_assemble_stage lastcot_last0 lastcot_rlds lastcot_rosbag lastcot_hdf5)

@@ -2,7 +2,10 @@
 
 #include <CLI/CLI.hpp>
 
+#include <unistd.h>
+
 #include <cerrno>
+#include <cstdlib>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
@@ -51,6 +54,13 @@ Result<Json> LoadRecipe(const CommonOptions& opts) {
   }
   if (!recipe.is_object()) return InvalidArgument("recipe must be a mapping");
   for (const std::string& o : opts.overrides) LASTCOT_RETURN_IF_ERROR(ApplyOverride(&recipe, o));
+  // A top-level section set to null (`--set encode=null`, or `encode: ~` in the YAML) is a
+  // section the recipe does not have: its optional stage (pointcloud, validate, encode) does not
+  // run, and the other sections fall back to their defaults. Only top-level keys: inside a
+  // section null can mean something of its own (`pointcloud.crop: null` = no crop).
+  for (auto it = recipe.begin(); it != recipe.end();) {
+    it = it->is_null() ? recipe.erase(it) : std::next(it);
+  }
   return recipe;
 }
 
@@ -249,13 +259,57 @@ StageOutcome ReduceDone(const std::string& stage, const std::string& stage_dir, 
   return StageOutcome{false, ok, failed};
 }
 
+namespace {
+// Writes the outcome line to the fd lastcot-run gave (best effort: lastcot-run treats a missing
+// line as an error of its own).
+void ReportOutcome(const StageOutcome& o) {
+  const char* fd_text = std::getenv(kOutcomeFdEnv);
+  if (fd_text == nullptr || *fd_text == '\0') return;
+  char* end = nullptr;
+  const long fd = std::strtol(fd_text, &end, 10);
+  if (*end != '\0' || fd < 0) return;
+  const std::string line = DumpLine(Json{{"skipped", o.skipped},
+                                         {"processed", o.processed},
+                                         {"failed", o.failed},
+                                         {"gate_failed", o.gate_failed}}) + "\n";
+  size_t done = 0;
+  while (done < line.size()) {
+    const ssize_t n = ::write(static_cast<int>(fd), line.data() + done, line.size() - done);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) return;
+    done += static_cast<size_t>(n);
+  }
+}
+}  // namespace
+
 int ExitCodeFor(const Result<StageOutcome>& r) {
   if (!r.ok()) {
     LogError(r.status().ToString());
     return kExitFatal;
   }
+  ReportOutcome(*r);
   if (r->gate_failed) return kExitGateFailed;
   return r->failed > 0 ? kExitEpisodesFailed : kExitOk;
+}
+
+Result<StageOutcome> ParseOutcome(const std::string& line) {
+  Json j;
+  try {
+    j = Json::parse(line);
+  } catch (const std::exception&) {
+    return InvalidData("not a stage outcome line: '" + line + "'");
+  }
+  if (!j.is_object()) return InvalidData("not a stage outcome line: '" + line + "'");
+  StageOutcome o;
+  try {
+    o.skipped = j.at("skipped").get<bool>();
+    o.processed = j.at("processed").get<int64_t>();
+    o.failed = j.at("failed").get<int64_t>();
+    o.gate_failed = j.at("gate_failed").get<bool>();
+  } catch (const std::exception& e) {
+    return InvalidData("not a stage outcome line: '" + line + "': " + e.what());
+  }
+  return o;
 }
 
 }  // namespace lastcot

@@ -51,7 +51,9 @@ struct CommonOptions {
 
 void AddCommonFlags(CLI::App* app, CommonOptions* opts);
 
-// Loads the recipe (YAML) from opts.recipe or DIR/recipe.json, applies --set overrides.
+// Loads the recipe (YAML) from opts.recipe or DIR/recipe.json, applies --set overrides, then
+// drops every top-level key whose value is null: `--set encode=null` switches a section (and so
+// its optional stage) off.
 Result<Json> LoadRecipe(const CommonOptions& opts);
 // Writes DIR/recipe.json (only when it changed).
 Status SaveRecipe(const std::string& workspace, const Json& recipe);
@@ -96,7 +98,14 @@ Result<StageStart> BeginStage(const CommonOptions& common, const std::string& st
 // {"file": name, "bytes": ..., "sha256": ...}: an entry of a manifest's "outputs".
 Json OutputEntry(const std::string& file, const FileInfo& info);
 
+// The exit status of a stage executable for its outcome (logging the error when there is one).
+// When the environment has LASTCOT_OUTCOME_FD (lastcot-run starts every stage as a child process,
+// tools/stage_process.h), the outcome is also written there as one JSON line, e.g.
+// {"skipped":false,"processed":25,"failed":0,"gate_failed":false}, for lastcot-run's summary.
 int ExitCodeFor(const Result<StageOutcome>& r);
+inline constexpr char kOutcomeFdEnv[] = "LASTCOT_OUTCOME_FD";
+// That line back; an error when it is not one.
+Result<StageOutcome> ParseOutcome(const std::string& line);
 
 // Sharded stages (pipeline/shard.h). Part i of `stage` is the stage "<stage>/shards/IIIII-of-NNNNN"
 // with the stage's options and upstream stages and, as extra inputs, the stage's own plus

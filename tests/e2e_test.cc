@@ -281,6 +281,18 @@ TEST_F(E2e, MissingFeatureKeyAndWrongFeatureLengthFailThoseEpisodesOnly) {
   ExpectNoTemporaries(ws);
 }
 
+// `--set <section>=null` switches an optional stage off (pipeline/stage.h, LoadRecipe): validate
+// here, pointcloud and encode in RlbenchE2e.NullSectionsSwitchPointcloudAndEncodeOff.
+TEST_F(E2e, NullSectionSwitchesValidateOff) {
+  const std::string on = (tmp_ / "on").string(), off = (tmp_ / "off").string();
+  ASSERT_EQ(RunBridge(on, "--set validate.gate.max_errors=1000"), 0) << Log();
+  EXPECT_TRUE(fs::exists(on + "/validate/manifest.json"));
+  ASSERT_EQ(RunBridge(off, "--set validate.gate.max_errors=1000 --set validate=null"), 0) << Log();
+  EXPECT_FALSE(fs::exists(off + "/validate")) << Log();
+  EXPECT_TRUE(fs::exists(off + "/assemble/manifest.json"));
+  EXPECT_FALSE(LoadJsonFile(off + "/recipe.json").value().contains("validate"));
+}
+
 TEST_F(E2e, UnknownRecipeOptionIsAFatalErrorNamingIt) {
   const std::string ws = (tmp_ / "ws").string();
   EXPECT_EQ(RunBridge(ws, "--set keyframes.strid=4"), 2);
@@ -296,7 +308,7 @@ class RlbenchE2e : public E2e {
   // The shipped recipe with the random-weight encoder fixtures instead of the real models.
   int RunRlbench(const std::string& ws, const std::string& input, const std::string& extra = "") {
     const std::string models = kRepo + "/tests/data/encoders/";
-    return Run(kBin + "lastcot-run " + kRepo + "/configs/rlbench.yaml --workspace " + ws +
+    return Run(kBin + "lastcot-run " + kRepo + "/configs/rlbench-encode.yaml --workspace " + ws +
                " --input " + input + " --set encode.visual.model=" + models +
                "tiny_random_siglip_aligner.pt --set encode.visual.dim=128"
                " --set encode.geometric.model=" + models +
@@ -362,6 +374,30 @@ TEST_F(RlbenchE2e, Last0ExportCarriesPrecomputedLatentsAndClouds) {
   const std::string cloud = ReadFileToString(dir + list[0]["input_pointcloud"].get<std::string>()).value();
   EXPECT_NE(cloud.find("'shape': (1024, 3)"), std::string::npos);
   ExpectNoTemporaries(ws);
+}
+
+TEST_F(RlbenchE2e, NullSectionsSwitchPointcloudAndEncodeOff) {
+  const std::string ws = (tmp_ / "ws").string();
+  // encode off: the samples carry only the state latents.
+  ASSERT_EQ(RunRlbench(ws, kRlbench, "--set encode=null --set 'assemble.modalities=[state]'"), 0)
+      << Log();
+  EXPECT_FALSE(fs::exists(ws + "/encode")) << Log();
+  EXPECT_TRUE(fs::exists(ws + "/pointcloud/manifest.json"));
+  EXPECT_EQ(Manifest(ws, "assemble")["schema"]["modality_order"], Json::array({"state"}));
+  // pointcloud off as well.
+  const std::string ws2 = (tmp_ / "ws2").string();
+  ASSERT_EQ(RunRlbench(ws2, kRlbench,
+                       "--set pointcloud=null --set encode=null --set 'assemble.modalities=[state]'"),
+            0)
+      << Log();
+  EXPECT_FALSE(fs::exists(ws2 + "/pointcloud")) << Log();
+  EXPECT_FALSE(fs::exists(ws2 + "/encode"));
+  EXPECT_TRUE(fs::exists(ws2 + "/assemble/manifest.json"));
+  // encode off while assemble still asks for its latents: a fatal error that names the stage.
+  const std::string ws3 = (tmp_ / "ws3").string();
+  EXPECT_EQ(RunRlbench(ws3, kRlbench, "--set encode=null"), 2);
+  EXPECT_NE(Log().find("lastcot-encode"), std::string::npos) << Log();
+  EXPECT_FALSE(fs::exists(ws3 + "/assemble/manifest.json"));
 }
 
 TEST_F(RlbenchE2e, MissingDepthPngFailsThatEpisodeOnly) {

@@ -1,5 +1,6 @@
-// lastcot-run RECIPE --workspace DIR [--input PATH]: runs the recipe's stages in order, skipping
-// each stage whose outputs are up to date for its inputs and options. Changing only the keyframe
+// lastcot-run RECIPE --workspace DIR [--input PATH]: runs the recipe's stages in order, each as its
+// own executable (lastcot-<stage>, beside this one; tools/stage_process.h), each skipping itself
+// when its outputs are up to date for its inputs and options. Changing only the keyframe
 // policy or stride re-runs keyframes and assemble; nothing else.
 // Exit status: 0 ok, 1 finished but some episodes failed, 2 fatal, 3 the validation gate failed
 // (recipes with a validate: section; the stages after validate do not run).
@@ -13,19 +14,7 @@
 #include "pipeline/log.h"
 #include "pipeline/stage.h"
 #include "tools/run_slurm.h"
-#include "stages/assemble/assemble_stage.h"
-#include "stages/ingest/ingest_stage.h"
-#include "stages/keyframes/keyframes_stage.h"
-#include "stages/tokenize/tokenize_stage.h"
-#if defined(LASTCOT_HAVE_POINTCLOUD)
-#include "stages/pointcloud/pointcloud_stage.h"
-#endif
-#if defined(LASTCOT_HAVE_ENCODE)
-#include "stages/encode/encode_stage.h"
-#endif
-#if defined(LASTCOT_HAVE_VALIDATE)
-#include "stages/validate/validate_stage.h"
-#endif
+#include "tools/stage_process.h"
 
 namespace lastcot {
 namespace {
@@ -78,12 +67,63 @@ Result<std::vector<std::string>> PlanStages(const Json& recipe_json, std::vector
   return stages;
 }
 
+// Runs the stages here, one child process each, in order. A stage that exits 2 (it logged why),
+// dies of a signal or fails the validation gate (3) stops the run; one whose episodes partly
+// failed (1) does not: the later stages convert the episodes that did.
+int RunLocally(const CommonOptions& common, const std::string& input,
+               const std::vector<std::string>& stages) {
+  Result<std::string> tools = ToolsDir();
+  if (!tools.ok()) {
+    LogError("lastcot-run: " + tools.status().message());
+    return kExitFatal;
+  }
+  int64_t failed = 0;
+  int ran = 0, skipped = 0;
+  for (const std::string& s : stages) {
+    std::vector<std::string> argv = {*tools + "/lastcot-" + s, "--workspace", common.workspace};
+    for (std::vector<std::string> more : {StageArgs(common, input, s), CommonStageArgs(common)}) {
+      argv.insert(argv.end(), more.begin(), more.end());
+    }
+    Result<Spawned> child = Spawn(argv, SpawnCapture::kOutcome);
+    if (!child.ok()) {
+      LogError("lastcot-run: stage " + s + ": " + child.status().message() +
+               " (build the stage executables)");
+      return kExitFatal;
+    }
+    if (child->exit_code == kExitGateFailed) {
+      LogError("lastcot-run: the validation gate failed (DIR/validate/report.html); the later "
+               "stages did not run");
+      return kExitGateFailed;
+    }
+    if (child->exit_code != kExitOk && child->exit_code != kExitEpisodesFailed) {
+      LogError("lastcot-run: stage " + s + " " +
+               (child->signal != 0 ? "was killed by signal " + std::to_string(child->signal)
+                                   : "exited " + std::to_string(child->exit_code)) +
+               "; the later stages did not run");
+      return kExitFatal;
+    }
+    Result<StageOutcome> r = ParseOutcome(child->out);
+    if (!r.ok()) {
+      LogError("lastcot-run: stage " + s + " exited " + std::to_string(child->exit_code) +
+               " without reporting its outcome: " + r.status().message());
+      return kExitFatal;
+    }
+    r->skipped ? ++skipped : ++ran;
+    failed = std::max(failed, r->failed);
+  }
+  LogInfo("lastcot-run: " + std::to_string(ran) + " stage(s) ran, " + std::to_string(skipped) +
+          " up to date; " + std::to_string(failed) + " episode(s) failed");
+  return failed > 0 ? kExitEpisodesFailed : kExitOk;
+}
+
 }  // namespace
 }  // namespace lastcot
 
 int main(int argc, char** argv) {
   using namespace lastcot;
-  CLI::App app{"lastcot-run: run a recipe's stages (ingest, keyframes, tokenize, assemble)"};
+  CLI::App app{"lastcot-run: run a recipe's stages in order (ingest, keyframes, validate, "
+               "pointcloud, encode, tokenize, assemble: those the recipe has), each skipped when "
+               "up to date"};
   CommonOptions common;
   std::string recipe_path, input;
   SlurmOptions slurm;
@@ -144,35 +184,5 @@ int main(int argc, char** argv) {
   }
   const std::vector<std::string>& stages = *planned;
   if (slurm.enabled) return RunOnSlurm(common, input, stages, slurm);
-  int64_t failed = 0;
-  int ran = 0, skipped = 0;
-  for (const std::string& s : stages) {
-    Result<StageOutcome> r = s == "ingest"      ? RunIngest(common, *recipe, input)
-                             : s == "keyframes" ? RunKeyframes(common, *recipe)
-                             : s == "tokenize"  ? RunTokenize(common, *recipe)
-#if defined(LASTCOT_HAVE_POINTCLOUD)
-                             : s == "pointcloud" ? RunPointcloud(common, *recipe)
-#endif
-#if defined(LASTCOT_HAVE_ENCODE)
-                             : s == "encode"     ? RunEncode(common, *recipe)
-#endif
-#if defined(LASTCOT_HAVE_VALIDATE)
-                             : s == "validate"   ? RunValidate(common, *recipe)
-#endif
-                                                : RunAssemble(common, *recipe);
-    if (!r.ok()) {
-      LogError("stage " + s + ": " + r.status().ToString());
-      return kExitFatal;
-    }
-    r->skipped ? ++skipped : ++ran;
-    failed = std::max(failed, r->failed);
-    if (r->gate_failed) {
-      LogError("lastcot-run: the validation gate failed (DIR/validate/report.html); the later "
-               "stages did not run");
-      return kExitGateFailed;
-    }
-  }
-  LogInfo("lastcot-run: " + std::to_string(ran) + " stage(s) ran, " + std::to_string(skipped) +
-          " up to date; " + std::to_string(failed) + " episode(s) failed");
-  return failed > 0 ? kExitEpisodesFailed : kExitOk;
+  return RunLocally(common, input, stages);
 }

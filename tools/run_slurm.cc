@@ -1,6 +1,5 @@
 #include "tools/run_slurm.h"
 
-#include <spawn.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -16,56 +15,11 @@
 #include "pipeline/files.h"
 #include "pipeline/log.h"
 #include "pipeline/shard.h"
-
-extern char** environ;
+#include "tools/stage_process.h"
 
 namespace lastcot {
 namespace {
 namespace fs = std::filesystem;
-
-struct Spawned {
-  int exit_code = -1;  // -1: killed by a signal or could not start
-  std::string out;     // its stdout (stderr stays ours)
-};
-
-// Runs argv[0] (found on PATH) with our environment, captures stdout. No shell is involved.
-Result<Spawned> Spawn(const std::vector<std::string>& argv) {
-  int fds[2];
-  if (::pipe(fds) != 0) return IoError(std::string("pipe: ") + std::strerror(errno));
-  posix_spawn_file_actions_t fa;
-  posix_spawn_file_actions_init(&fa);
-  posix_spawn_file_actions_adddup2(&fa, fds[1], STDOUT_FILENO);
-  posix_spawn_file_actions_addclose(&fa, fds[0]);
-  posix_spawn_file_actions_addclose(&fa, fds[1]);
-  std::vector<char*> args;
-  for (const std::string& a : argv) args.push_back(const_cast<char*>(a.c_str()));
-  args.push_back(nullptr);
-  pid_t pid = 0;
-  const int rc = posix_spawnp(&pid, args[0], &fa, nullptr, args.data(), environ);
-  posix_spawn_file_actions_destroy(&fa);
-  ::close(fds[1]);
-  if (rc != 0) {
-    ::close(fds[0]);
-    return NotFound("cannot run " + argv[0] + ": " + std::strerror(rc) +
-                    " (is Slurm installed and on PATH?)");
-  }
-  Spawned s;
-  char buf[4096];
-  for (;;) {
-    const ssize_t n = ::read(fds[0], buf, sizeof(buf));
-    if (n > 0) {
-      s.out.append(buf, static_cast<size_t>(n));
-    } else if (n == 0 || errno != EINTR) {
-      break;
-    }
-  }
-  ::close(fds[0]);
-  int status = 0;
-  while (::waitpid(pid, &status, 0) < 0 && errno == EINTR) {
-  }
-  s.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  return s;
-}
 
 std::string Joined(const std::vector<std::string>& v) {
   std::string s;
@@ -82,7 +36,9 @@ struct Job {
 };
 
 Result<std::string> Submit(const std::vector<std::string>& argv) {
-  LASTCOT_ASSIGN_OR_RETURN(Spawned s, Spawn(argv));
+  Result<Spawned> spawned = Spawn(argv, SpawnCapture::kStdout);
+  if (!spawned.ok()) return NotFound(spawned.status().message() + " (is Slurm installed and on PATH?)");
+  const Spawned& s = *spawned;
   // --parsable: "jobid" or "jobid;cluster".
   std::string id = s.out.substr(0, s.out.find_first_of(";\n"));
   const bool numeric = !id.empty() && std::all_of(id.begin(), id.end(), ::isdigit);
@@ -97,7 +53,7 @@ void Cancel(const std::vector<Job>& jobs) {
   if (jobs.empty()) return;
   std::vector<std::string> argv = {"scancel"};
   for (const Job& j : jobs) argv.push_back(j.id);
-  (void)Spawn(argv);
+  (void)Spawn(argv, SpawnCapture::kStdout);
 }
 
 // A job's state from `scontrol show job -o ID` (one line per array task; no accounting needed).
@@ -124,7 +80,7 @@ std::string Field(const std::string& line, const std::string& key) {
 
 JobState Query(const std::string& id) {
   JobState js;
-  Result<Spawned> s = Spawn({"scontrol", "show", "job", "-o", id});
+  Result<Spawned> s = Spawn({"scontrol", "show", "job", "-o", id}, SpawnCapture::kStdout);
   if (!s.ok() || s->exit_code != 0) return js;
   js.ended = js.completed = true;
   size_t start = 0;
@@ -242,13 +198,12 @@ Result<std::vector<std::string>> SplitArgs(const std::string& text) {
 int RunOnSlurm(const CommonOptions& common, const std::string& input,
                const std::vector<std::string>& stages, const SlurmOptions& opts) {
   std::error_code ec;
-  // The stage executables sit beside lastcot-run (the build's tools/ or the install's bin/).
-  const fs::path self = fs::read_symlink("/proc/self/exe", ec);
-  if (ec) {
-    LogError("lastcot-run: cannot read /proc/self/exe: " + ec.message());
+  Result<std::string> tools_dir = ToolsDir();
+  if (!tools_dir.ok()) {
+    LogError("lastcot-run: " + tools_dir.status().message());
     return kExitFatal;
   }
-  const fs::path tools = self.parent_path();
+  const fs::path tools = *tools_dir;
   const std::string script = opts.script.empty() ? (tools / "slurm" / "stage.sbatch").string()
                                                  : fs::absolute(opts.script).string();
   if (!fs::is_regular_file(script)) {
@@ -277,10 +232,7 @@ int RunOnSlurm(const CommonOptions& common, const std::string& input,
 
   // What every stage job passes besides --workspace (the recipe is DIR/recipe.json, saved with
   // the --set overrides applied; ingest gets --recipe/--set/--input as the local mode gives them).
-  std::vector<std::string> common_args;
-  if (common.threads != 0) common_args.insert(common_args.end(), {"--threads", std::to_string(common.threads)});
-  if (common.force) common_args.push_back("--force");
-  if (common.quiet) common_args.push_back("--quiet");
+  const std::vector<std::string> common_args = CommonStageArgs(common);
 
   std::vector<Job> jobs;
   const auto submit = [&](const std::string& stage, const std::string& name,
@@ -316,12 +268,7 @@ int RunOnSlurm(const CommonOptions& common, const std::string& input,
   };
 
   for (const std::string& s : stages) {
-    std::vector<std::string> args;
-    if (s == "ingest") {
-      if (!common.recipe.empty()) args.insert(args.end(), {"--recipe", common.recipe});
-      for (const std::string& o : common.overrides) args.insert(args.end(), {"--set", o});
-      if (!input.empty()) args.insert(args.end(), {"--input", input});
-    }
+    std::vector<std::string> args = StageArgs(common, input, s);
     if (opts.num_shards > 1) {
       // The array tasks take their shard from SLURM_ARRAY_TASK_ID/_MIN/_COUNT (pipeline/shard.h).
       if (!submit(s, s, args, opts.num_shards)) return kExitFatal;

@@ -16,7 +16,7 @@ find_package(OpenCV REQUIRED COMPONENTS core imgcodecs imgproc)
 
 include(${CMAKE_CURRENT_SOURCE_DIR}/preprocess.cmake)
 add_library(lastcot_encode options.cc group.cc torch_module.cc ${LASTCOT_ENCODE_PREPROCESS_SOURCES})
-target_link_libraries(lastcot_encode PUBLIC lastcot_pipeline ${TORCH_LIBRARIES} opencv_core
+target_link_libraries(lastcot_encode PUBLIC lastcot_pipeline lastcot_image ${TORCH_LIBRARIES} opencv_core
                       opencv_imgcodecs opencv_imgproc)
 # Grouping distances and preprocessing: plain multiply-then-add, so the results do not depend on
 # whether the compiler fuses them (they are compared bit for bit with the Python references).

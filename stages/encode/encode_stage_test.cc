@@ -323,7 +323,7 @@ TEST_F(EncodeE2e, RlbenchSamplesCarryVisualGeometricAndStateInLast0Order) {
   if (!fs::exists(kRlbench)) GTEST_SKIP() << "RLBench sample not found at " << kRlbench;
   if (!fs::exists(kBin + "lastcot-pointcloud")) GTEST_SKIP() << "built without PCL (no clouds)";
   const std::string ws = (tmp_ / "ws").string();
-  ASSERT_EQ(Run(kBin + "lastcot-run " + kRepo + "/configs/rlbench.yaml --workspace " + ws +
+  ASSERT_EQ(Run(kBin + "lastcot-run " + kRepo + "/configs/rlbench-encode.yaml --workspace " + ws +
                 " --input " + kRlbench + " --set encode.visual.model=" + kModels +
                 "tiny_random_siglip_aligner.pt --set encode.visual.dim=128"
                 " --set encode.geometric.model=" + kModels +

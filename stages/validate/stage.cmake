@@ -2,7 +2,7 @@
 find_package(OpenCV REQUIRED COMPONENTS core imgcodecs imgproc)
 add_library(lastcot_validate_stage checks.cc validate_stage.cc)
 target_include_directories(lastcot_validate_stage PUBLIC ${LASTCOT_SOURCE_DIR})
-target_link_libraries(lastcot_validate_stage PUBLIC lastcot_pipeline
+target_link_libraries(lastcot_validate_stage PUBLIC lastcot_pipeline lastcot_image
                       PRIVATE lastcot_validate_report lastcot_validate_diagnostics ${OpenCV_LIBS})
 
 lastcot_test(checks_test SOURCES checks_test.cc LIBS lastcot_validate_stage ${OpenCV_LIBS})

@@ -94,7 +94,7 @@ def main():
         if os.path.isdir(a.rlbench) and os.path.exists(os.path.join(a.build, "tools",
                                                                     "lastcot-pointcloud")):
             gws = os.path.join(tmp, "rlbench")
-            run([run_bin, os.path.join(REPO, "configs", "rlbench.yaml"), "--workspace", gws,
+            run([run_bin, os.path.join(REPO, "configs", "rlbench-encode.yaml"), "--workspace", gws,
                  "--input", a.rlbench, "--set", "stages=[ingest,keyframes,pointcloud,encode]",
                  "--set", "pointcloud.frames=all", "--set", "encode.frames=all",
                  "--set", "encode.visual.model=", "--set", "encode.geometric.model=" +
