@@ -1,8 +1,47 @@
 #include "pipeline/image.h"
 
+#include <dlfcn.h>
+
+#include <cstdlib>
 #include <string>
 
 namespace lastcot {
+namespace {
+
+// liblastcot_codecs.so (image_codecs.cc), opened once, on first use.
+struct Codecs {
+  int (*decode)(const void*, size_t, int, cv::Mat*, std::string*) = nullptr;
+  int (*encode)(const char*, const cv::Mat*, const std::vector<int>*, std::vector<uchar>*,
+                std::string*) = nullptr;
+  std::string error;  // why they could not be loaded
+};
+
+const Codecs& LoadCodecs() {
+  static const Codecs codecs = [] {
+    Codecs c;
+    const char* env = std::getenv("LASTCOT_CODECS_MODULE");
+    const std::string path = env != nullptr && *env != '\0' ? env : LASTCOT_CODECS_MODULE;
+    // RTLD_LOCAL: OpenCV's codecs and what they pull in stay out of the global symbol scope.
+    void* h = ::dlopen(path.c_str(), RTLD_NOW | RTLD_LOCAL);
+    if (h == nullptr) {
+      const char* why = ::dlerror();
+      c.error = "cannot load the image codecs module " + path + ": " + (why ? why : "?") +
+                " (set LASTCOT_CODECS_MODULE to liblastcot_codecs.so of this build)";
+      return c;
+    }
+    c.decode = reinterpret_cast<decltype(c.decode)>(::dlsym(h, "lastcot_codecs_decode"));
+    c.encode = reinterpret_cast<decltype(c.encode)>(::dlsym(h, "lastcot_codecs_encode"));
+    if (c.decode == nullptr || c.encode == nullptr) {
+      c.decode = nullptr;
+      c.encode = nullptr;
+      c.error = "the image codecs module " + path + " lacks lastcot_codecs_decode/_encode";
+    }
+    return c;
+  }();
+  return codecs;
+}
+
+}  // namespace
 
 Result<cv::Mat> DecodeImage(std::string_view bytes, int flags) {
   if (bytes.empty()) return DataLoss("image is empty");
@@ -14,17 +53,27 @@ Result<cv::Mat> DecodeImage(std::string_view bytes, int flags) {
   const bool tiff = bytes.substr(0, 4) == std::string_view("II*\0", 4) ||
                     bytes.substr(0, 4) == std::string_view("MM\0*", 4);
   if (!png && !jpeg && !tiff) return DataLoss("image is not a PNG, JPEG or TIFF (no signature)");
+  const Codecs& codecs = LoadCodecs();
+  if (codecs.decode == nullptr) return Internal(codecs.error);
   cv::Mat img;
-  try {
-    // imdecode only reads the buffer; the const_cast is for cv::Mat's constructor.
-    img = cv::imdecode(
-        cv::Mat(1, static_cast<int>(bytes.size()), CV_8UC1, const_cast<char*>(bytes.data())),
-        flags);
-  } catch (const cv::Exception& e) {
-    return DataLoss(std::string("image decode failed: ") + e.what());
+  std::string error;
+  if (codecs.decode(bytes.data(), bytes.size(), flags, &img, &error) != 0) {
+    return DataLoss("image decode failed: " + error);
   }
   if (img.empty()) return DataLoss("image decode failed (not a readable PNG/JPEG/TIFF)");
   return img;
+}
+
+Result<std::string> EncodeImage(const std::string& ext, const cv::Mat& img,
+                                const std::vector<int>& params) {
+  const Codecs& codecs = LoadCodecs();
+  if (codecs.encode == nullptr) return Internal(codecs.error);
+  std::vector<uchar> out;
+  std::string error;
+  if (codecs.encode(ext.c_str(), &img, &params, &out, &error) != 0) {
+    return Internal(ext + " encoding failed: " + error);
+  }
+  return std::string(out.begin(), out.end());
 }
 
 namespace {

@@ -137,6 +137,25 @@ Result<StageStart> BeginStage(const CommonOptions& common, const std::string& st
                               const Json& options, const std::vector<std::string>& upstream,
                               const Json& extra_inputs,
                               const std::function<bool()>& also_up_to_date) {
+  LASTCOT_ASSIGN_OR_RETURN(StageStart start, CheckUpToDate(common, stage, options, upstream,
+                                                           extra_inputs, also_up_to_date));
+  if (start.skipped) return start;
+  LASTCOT_RETURN_IF_ERROR(MakeDirs(start.dir));
+  LASTCOT_RETURN_IF_ERROR(RemoveStaleTemporaries(start.dir));
+  // The old manifest is moved aside first: if this run dies half-way, the shards it already
+  // renamed must not pass for the old run's outputs, so the stage reads as not run until it
+  // completes. WriteStageManifest puts an identical old manifest back (keeping its mtime).
+  const std::string manifest = start.dir + "/manifest.json";
+  if (fs::exists(manifest) && std::rename(manifest.c_str(), (manifest + ".old").c_str()) != 0) {
+    return IoError("cannot move " + manifest + " aside: " + std::strerror(errno));
+  }
+  return start;
+}
+
+Result<StageStart> CheckUpToDate(const CommonOptions& common, const std::string& stage,
+                                 const Json& options, const std::vector<std::string>& upstream,
+                                 const Json& extra_inputs,
+                                 const std::function<bool()>& also_up_to_date) {
   StageStart start;
   start.dir = StageDir(common.workspace, stage);
   LASTCOT_ASSIGN_OR_RETURN(start.fingerprint, StageFingerprint(common.workspace, stage, options,
@@ -166,15 +185,6 @@ Result<StageStart> BeginStage(const CommonOptions& common, const std::string& st
     // them behind; the complete stage never needs them again.
     if (stage.find("/shards/") == std::string::npos) RemoveShardParts(start.dir);
     return start;
-  }
-  LASTCOT_RETURN_IF_ERROR(MakeDirs(start.dir));
-  LASTCOT_RETURN_IF_ERROR(RemoveStaleTemporaries(start.dir));
-  // The old manifest is moved aside first: if this run dies half-way, the shards it already
-  // renamed must not pass for the old run's outputs, so the stage reads as not run until it
-  // completes. WriteStageManifest puts an identical old manifest back (keeping its mtime).
-  const std::string manifest = start.dir + "/manifest.json";
-  if (fs::exists(manifest) && std::rename(manifest.c_str(), (manifest + ".old").c_str()) != 0) {
-    return IoError("cannot move " + manifest + " aside: " + std::strerror(errno));
   }
   return start;
 }

@@ -94,6 +94,13 @@ Result<StageStart> BeginStage(const CommonOptions& common, const std::string& st
                               const Json& options, const std::vector<std::string>& upstream,
                               const Json& extra_inputs = Json(),
                               const std::function<bool()>& also_up_to_date = nullptr);
+// BeginStage's first half: the fingerprint and, when the stage (or shard) is up to date, the
+// skipped outcome (logged as BeginStage logs it); it prepares nothing. For an executable that
+// decides whether to load its heavy half at all (lastcot-encode and libtorch).
+Result<StageStart> CheckUpToDate(const CommonOptions& common, const std::string& stage,
+                                 const Json& options, const std::vector<std::string>& upstream,
+                                 const Json& extra_inputs = Json(),
+                                 const std::function<bool()>& also_up_to_date = nullptr);
 
 // {"file": name, "bytes": ..., "sha256": ...}: an entry of a manifest's "outputs".
 Json OutputEntry(const std::string& file, const FileInfo& info);

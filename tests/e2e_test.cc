@@ -332,6 +332,10 @@ class RlbenchE2e : public E2e {
 TEST_F(RlbenchE2e, ReachTargetKeyframesAndKeyframeActions) {
   const std::string ws = (tmp_ / "ws").string();
   ASSERT_EQ(RunRlbench(ws, kRlbench), 0) << Log();
+  // The recipe has encode and pointcloud sections but no validate section: validate does not run
+  // (it used to, with any encode section).
+  EXPECT_TRUE(fs::exists(ws + "/encode/manifest.json"));
+  EXPECT_FALSE(fs::exists(ws + "/validate")) << Log();
   Json ds = Manifest(ws, "assemble");
   // The sample's gripper never toggles and the arm never stops: PerAct keyframes only the last
   // frame, so the single slow step 0 has futures [69, 69, 69, 69], only the first valid.

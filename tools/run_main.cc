@@ -23,38 +23,27 @@ namespace {
 // decision both modes share: run here, or submit as a Slurm job chain (--slurm).
 Result<std::vector<std::string>> PlanStages(const Json& recipe_json, std::vector<std::string>* all_out) {
   const Json* recipe = &recipe_json;
-  std::vector<std::string> all = {"ingest", "keyframes", "tokenize", "assemble"};
-  std::vector<std::string> stages = all;
-#if defined(LASTCOT_HAVE_POINTCLOUD)
-  // Runs by default only for recipes that configure it (it needs depth).
-  all.insert(all.begin() + 2, "pointcloud");
-  if (recipe->contains("pointcloud")) stages = all;
-#endif
+  // Every stage this build has, in run order: validate after keyframes (it checks their count
+  // and spacing) and before anything spends compute on the data; pointcloud before encode
+  // (geometric latents read its clouds); encode before tokenize and assemble.
+  std::vector<std::string> all = {"ingest", "keyframes"};
 #if defined(LASTCOT_HAVE_VALIDATE)
-  // After keyframes (it checks their count and spacing), before anything spends compute on the
-  // data; only for recipes with a validate: section.
-  {
-    auto pos = std::find(all.begin(), all.end(), "keyframes") + 1;
-    all.insert(pos, "validate");
-    if (recipe->contains("validate")) {
-      auto spos = std::find(stages.begin(), stages.end(), "keyframes") + 1;
-      stages.insert(spos, "validate");
-    }
-  }
+  all.push_back("validate");
+#endif
+#if defined(LASTCOT_HAVE_POINTCLOUD)
+  all.push_back("pointcloud");
 #endif
 #if defined(LASTCOT_HAVE_ENCODE)
-  // After pointcloud (geometric latents read its clouds), before tokenize and assemble.
-  {
-    auto pos = std::find(all.begin(), all.end(), "tokenize");
-    all.insert(pos, "encode");
-    if (recipe->contains("encode")) {
-      stages.clear();
-      for (const std::string& s : all) {
-        if (s != "pointcloud" || recipe->contains("pointcloud")) stages.push_back(s);
-      }
-    }
-  }
+  all.push_back("encode");
 #endif
+  all.insert(all.end(), {"tokenize", "assemble"});
+  // The optional stages run only for recipes with their section (pointcloud needs depth, encode
+  // models; `--set <section>=null` removes a section).
+  std::vector<std::string> stages;
+  for (const std::string& s : all) {
+    const bool optional = s == "validate" || s == "pointcloud" || s == "encode";
+    if (!optional || recipe->contains(s)) stages.push_back(s);
+  }
   if (recipe->contains("stages")) stages = recipe->at("stages").get<std::vector<std::string>>();
   for (const std::string& s : stages) {
     if (std::find(all.begin(), all.end(), s) == all.end()) {

@@ -33,8 +33,19 @@
 #include "stages/pointcloud/pointcloud_stage.h"
 #define STAGE_NAME "pointcloud"
 #define STAGE_HELP "point clouds of the selected frames from depth: clean, colour, FPS to N points"
-#elif defined(LASTCOT_STAGE_encode)
+#elif defined(LASTCOT_STAGE_encode) && defined(LASTCOT_ENCODE_TORCH)
 #include "stages/encode/encode_stage.h"
+#define STAGE_NAME "encode"
+#define STAGE_HELP "frozen-encoder latents (SigLIP + Janus aligner, Uni3D) of the selected frames"
+#elif defined(LASTCOT_STAGE_encode)
+// lastcot-encode: the up-to-date check without libtorch, then lastcot-encode-torch (above).
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstring>
+#include <filesystem>
+
+#include "stages/encode/encode_plan.h"
 #define STAGE_NAME "encode"
 #define STAGE_HELP "frozen-encoder latents (SigLIP + Janus aligner, Uni3D) of the selected frames"
 #elif defined(LASTCOT_STAGE_validate)
@@ -87,8 +98,23 @@ int main(int argc, char** argv) {
   return lastcot::ExitCodeFor(lastcot::RunAssemble(common, *recipe));
 #elif defined(LASTCOT_STAGE_pointcloud)
   return lastcot::ExitCodeFor(lastcot::RunPointcloud(common, *recipe));
-#elif defined(LASTCOT_STAGE_encode)
+#elif defined(LASTCOT_STAGE_encode) && defined(LASTCOT_ENCODE_TORCH)
   return lastcot::ExitCodeFor(lastcot::RunEncode(common, *recipe));
+#elif defined(LASTCOT_STAGE_encode)
+  if (!common.force) {
+    lastcot::Result<std::optional<lastcot::StageOutcome>> done =
+        lastcot::EncodeUpToDate(common, *recipe);
+    if (!done.ok()) return lastcot::ExitCodeFor(done.status());
+    if (*done) return lastcot::ExitCodeFor(**done);
+  }
+  // There is work: the same command line, in the executable that links libtorch.
+  std::error_code ec;
+  const std::filesystem::path self = std::filesystem::read_symlink("/proc/self/exe", ec);
+  const std::string torch_exe = (self.parent_path() / "lastcot-encode-torch").string();
+  argv[0] = const_cast<char*>(torch_exe.c_str());
+  ::execv(torch_exe.c_str(), argv);
+  lastcot::LogError("lastcot-encode: cannot run " + torch_exe + ": " + std::strerror(errno));
+  return lastcot::kExitFatal;
 #elif defined(LASTCOT_STAGE_validate)
   return lastcot::ExitCodeFor(lastcot::RunValidate(common, *recipe));
 #endif

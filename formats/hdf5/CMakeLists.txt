@@ -9,7 +9,7 @@ if(NOT LASTCOT_COMPONENTS OR "urdf" IN_LIST LASTCOT_COMPONENTS)
   target_link_libraries(lastcot_hdf5 PRIVATE lastcot_kinematics)
   target_compile_definitions(lastcot_hdf5 PRIVATE LASTCOT_HAVE_KINEMATICS)
 endif()
-target_link_libraries(lastcot_hdf5 PUBLIC lastcot_pipeline lastcot_image PRIVATE ${HDF5_LIBRARIES} ${OpenCV_LIBS})
+target_link_libraries(lastcot_hdf5 PUBLIC lastcot_pipeline lastcot_image PRIVATE ${HDF5_LIBRARIES} opencv_core)
 target_include_directories(lastcot_hdf5 PUBLIC ${LASTCOT_SOURCE_DIR} ${HDF5_INCLUDE_DIRS})
 target_compile_definitions(lastcot_hdf5 PUBLIC ${HDF5_DEFINITIONS})
 

@@ -9,6 +9,7 @@
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 
+#include "pipeline/image.h"
 #include "pipeline/json_util.h"
 
 namespace lastcot::hdf5 {
@@ -655,13 +656,7 @@ Result<std::string> EncodePng(const Images& im, int64_t t, bool flip_x, bool fli
       }
     }
   }
-  std::vector<uchar> png;
-  try {
-    if (!cv::imencode(".png", out, png)) return Internal("PNG encoding failed");
-  } catch (const cv::Exception& e) {
-    return Internal(std::string("PNG encoding failed: ") + e.what());
-  }
-  return std::string(png.begin(), png.end());
+  return EncodeImage(".png", out);
 }
 
 }  // namespace lastcot::hdf5

@@ -435,9 +435,9 @@ class TeleopReader : public EpisodeReader {
       cv::Mat swapped(img->size(), img->type());
       const int from_to[] = {0, 2, 1, 1, 2, 0};  // B <-> R (core, no imgproc needed)
       cv::mixChannels(&*img, 1, &swapped, 1, from_to, 3);
-      std::vector<uchar> png;
-      if (!cv::imencode(".png", swapped, png)) return Internal(where + ": PNG encoding failed");
-      s->rgb.emplace_back(png.begin(), png.end());
+      Result<std::string> png = EncodeImage(".png", swapped);
+      if (!png.ok()) return png.status().WithContext(where);
+      s->rgb.push_back(std::move(*png));
       s->rgb_encoding = "png";
     }
     return Status::Ok();

@@ -2,7 +2,7 @@
 # LaST0's layout), written by the assemble stage (assemble.writers: [last0]).
 add_library(lastcot_last0 last0_export.cc)
 target_include_directories(lastcot_last0 PUBLIC ${LASTCOT_SOURCE_DIR})
-target_link_libraries(lastcot_last0 PUBLIC lastcot_pipeline lastcot_image PRIVATE lastcot_webdataset ${OpenCV_LIBS})
+target_link_libraries(lastcot_last0 PUBLIC lastcot_pipeline lastcot_image PRIVATE lastcot_webdataset opencv_core)
 
 lastcot_test(last0_export_test SOURCES last0_export_test.cc LIBS lastcot_last0 ${OpenCV_LIBS})
 if(TARGET last0_export_test)

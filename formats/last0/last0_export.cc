@@ -89,15 +89,7 @@ bool IsRgb8Png(const std::string& b) {
 }
 
 Result<std::string> EncodePng(const cv::Mat& bgr, int level) {
-  std::vector<uchar> out;
-  try {
-    if (!cv::imencode(".png", bgr, out, {cv::IMWRITE_PNG_COMPRESSION, level})) {
-      return Internal("PNG encoding failed");
-    }
-  } catch (const cv::Exception& e) {
-    return Internal(std::string("PNG encoding failed: ") + e.what());
-  }
-  return std::string(out.begin(), out.end());
+  return EncodeImage(".png", bgr, {cv::IMWRITE_PNG_COMPRESSION, level});
 }
 
 // The frame as a 3-channel 8-bit PNG (JPEG, grey, RGBA or 16-bit sources are decoded first).

@@ -12,7 +12,7 @@ if(NOT _tinyxml2_global)
 endif()
 
 add_library(lastcot_rgbd rgbd_common.cc tum_reader.cc open3d_reader.cc pcl_grabber_reader.cc)
-target_link_libraries(lastcot_rgbd PUBLIC lastcot_pipeline lastcot_image ${OpenCV_LIBS} PRIVATE tinyxml2::tinyxml2)
+target_link_libraries(lastcot_rgbd PUBLIC lastcot_pipeline lastcot_image opencv_core PRIVATE tinyxml2::tinyxml2)
 target_include_directories(lastcot_rgbd PUBLIC ${LASTCOT_SOURCE_DIR} ${OpenCV_INCLUDE_DIRS})
 
 lastcot_test(rgbd_reader_test SOURCES rgbd_reader_test.cc LIBS lastcot_rgbd)

@@ -275,17 +275,9 @@ class PclGrabberReader : public rgbd::FolderReader {
       return InvalidData("colour TIFF with " + std::to_string(img.channels()) +
                          " channel(s) of a sample type PNG cannot hold losslessly");
     }
-    std::vector<uint8_t> png;
-    try {
-      if (!cv::imencode(".png", img, png, {cv::IMWRITE_PNG_COMPRESSION, 3})) {
-        return Internal("PNG encode failed");
-      }
-    } catch (const cv::Exception& e) {
-      return Internal(std::string("PNG encode failed: ") + e.what());
-    }
     *w = img.cols;
     *h = img.rows;
-    return std::string(png.begin(), png.end());
+    return EncodeImage(".png", img, {cv::IMWRITE_PNG_COMPRESSION, 3});
   }
 
   PclGrabberOptions options_;

@@ -25,7 +25,7 @@ add_library(lastcot_rosbag rosbag_reader.cc)
 target_include_directories(lastcot_rosbag PUBLIC ${LASTCOT_SOURCE_DIR})
 target_include_directories(lastcot_rosbag SYSTEM PRIVATE ${LASTCOT_ROS_INCLUDE_DIRS})
 target_link_libraries(lastcot_rosbag PUBLIC lastcot_pipeline
-                      PRIVATE ${OpenCV_LIBS} ${LASTCOT_ROS_LIBRARIES})
+                      PRIVATE lastcot_image opencv_core ${LASTCOT_ROS_LIBRARIES})
 
 if(LASTCOT_BUILD_TESTS)
   # Test bags written with Debian's real sensor_msgs / geometry_msgs / std_msgs types. Their

@@ -22,6 +22,7 @@
 #include <sstream>
 
 #include "pipeline/geometry.h"
+#include "pipeline/image.h"
 #include "pipeline/json_util.h"
 #include "pipeline/log.h"
 
@@ -725,15 +726,7 @@ Result<std::string> EncodePng(const ImageMsg& img) {
       for (uint32_t c = 0; c < img.width; ++c) std::swap(dst[c * ch], dst[c * ch + 2]);
     }
   }
-  std::vector<uchar> png;
-  try {
-    if (!cv::imencode(".png", mat, png, {cv::IMWRITE_PNG_COMPRESSION, 3})) {
-      return Internal("PNG encoding failed");
-    }
-  } catch (const cv::Exception& e) {
-    return Internal(std::string("PNG encoding failed: ") + e.what());
-  }
-  return std::string(png.begin(), png.end());
+  return EncodeImage(".png", mat, {cv::IMWRITE_PNG_COMPRESSION, 3});
 }
 
 // The camera info for a frame received at bag_ns: the last one received at or before it, else

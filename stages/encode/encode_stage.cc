@@ -24,6 +24,7 @@
 #include "pipeline/ordered_pipeline.h"
 #include "pipeline/shard.h"
 #include "pipeline/record_store.h"
+#include "stages/encode/encode_plan.h"
 #include "stages/encode/group.h"
 #include "stages/encode/options.h"
 #include "stages/encode/preprocess.h"
@@ -38,46 +39,12 @@ using encode::EncoderOptions;
 
 static_assert(std::endian::native == std::endian::little, "latents.proto bytes are little-endian");
 
-constexpr int kVisual = 0, kGeometric = 1;
-constexpr const char* kModality[2] = {"visual", "geometric"};
-
-// One configured encoder: its options, loaded module and identity.
-struct Encoder {
-  int modality = kVisual;
+// One configured encoder: its identity (encode_plan.h), options and loaded module.
+struct Encoder : EncoderPlan {
   const EncoderOptions* opts = nullptr;
   std::unique_ptr<encode::TorchModule> module;
-  std::string model_sha256;
-  Json identity;
-  std::string key;        // sha256(identity)[:16]
-  std::string cache_rel;  // "cache/<modality>-<key>", relative to the stage dir
   std::string padding_sha256;  // of cache_rel/padding.pb (the latent of a black image / zero cloud)
 };
-
-Json Identity(int modality, const EncodeOptions& o, const std::string& sha) {
-  const EncoderOptions& e = modality == kVisual ? static_cast<const EncoderOptions&>(o.visual)
-                                                : static_cast<const EncoderOptions&>(o.geometric);
-  Json id = {{"modality", kModality[modality]},
-             {"model_sha256", sha},
-             {"architecture", e.architecture},
-             {"layer", e.layer},
-             {"projection", e.projection},
-             {"pooling", e.pooling},
-             {"tokens_per_modality", e.tokens_per_modality},
-             {"dim", e.dim},
-             {"num_tokens", e.num_tokens},
-             {"dtype", o.dtype}};
-  const Json all = o.ToJson();
-  if (modality == kVisual) {
-    id["preprocess"] = all["visual"]["preprocess"];
-  } else {
-    const Json& g = all["geometric"];
-    id["grouping"] = {{"num_group", g["num_group"]}, {"group_size", g["group_size"]},
-                      {"input", g["input"]},         {"normalize", g["normalize"]},
-                      {"fps_start", g["fps_start"]}, {"output", g["output"]},
-                      {"arithmetic", "float32 (dx*dx + dy*dy) + dz*dz, ties to the lowest index"}};
-  }
-  return id;
-}
 
 // A frame to compute: where its input is, then its result. The input is decoded and
 // preprocessed (or grouped) only inside its batch, so memory holds at most the batches in flight
@@ -764,48 +731,26 @@ Result<StageOutcome> ReduceEncode(const CommonOptions& common, const Json& optio
 
 Result<StageOutcome> RunEncode(const CommonOptions& common, const Json& recipe) {
   const std::string stage = "encode";
-  LASTCOT_ASSIGN_OR_RETURN(EncodeOptions opts, EncodeOptions::FromJson(recipe.value(stage, Json())));
-  const Json options = opts.ToJson();
-
-  // Encoders: identity first (the fingerprint needs the model files' hashes).
+  LASTCOT_ASSIGN_OR_RETURN(const EncodePlan plan, PlanEncode(common, recipe));
+  const EncodeOptions& opts = plan.opts;
+  const Json& options = plan.options;
   std::vector<std::unique_ptr<Encoder>> owned;
   std::vector<Encoder*> enc;
-  Json extra = Json::object();
-  for (int m : {kVisual, kGeometric}) {
-    const EncoderOptions& eo = m == kVisual ? static_cast<const EncoderOptions&>(opts.visual)
-                                            : static_cast<const EncoderOptions&>(opts.geometric);
-    if (!eo.enabled()) continue;
+  for (const EncoderPlan& p : plan.encoders) {
     auto e = std::make_unique<Encoder>();
-    e->modality = m;
-    e->opts = &eo;
-    std::error_code ec;
-    if (!fs::is_regular_file(eo.model, ec)) {
-      return NotFound(std::string("encode.") + kModality[m] + ".model " + eo.model +
-                      ": no such file (export it with tools/export_encoders.py)");
-    }
-    LASTCOT_ASSIGN_OR_RETURN(e->model_sha256, Sha256OfFile(eo.model));
-    if (!eo.sha256.empty() && eo.sha256 != e->model_sha256) {
-      return InvalidData(std::string("encode.") + kModality[m] + ".model " + eo.model +
-                         " has sha256 " + e->model_sha256 + " but the recipe expects " + eo.sha256);
-    }
-    e->identity = Identity(m, opts, e->model_sha256);
-    e->key = Sha256Hex(DumpLine(e->identity)).substr(0, 16);
-    e->cache_rel = std::string("cache/") + kModality[m] + "-" + e->key;
-    extra[kModality[m]] = {{"model_sha256", e->model_sha256}, {"key", e->key}};
+    static_cast<EncoderPlan&>(*e) = p;
+    e->opts = &EncoderOptionsOf(opts, p.modality);
     enc.push_back(e.get());
     owned.push_back(std::move(e));
   }
   const bool use_keyframes = opts.frames == "keyframes";
-  std::vector<std::string> upstream = {"ingest"};
-  if (use_keyframes) upstream.push_back("keyframes");
-  if (opts.geometric.enabled()) upstream.push_back("pointcloud");
+  const std::vector<std::string>& upstream = plan.upstream;
   const ShardSpec& shard = common.shard;
-  if (shard.reduce) return ReduceEncode(common, options, upstream, extra, enc);
+  if (shard.reduce) return ReduceEncode(common, options, upstream, plan.extra, enc);
   const bool shard_run = shard.sharded();
-  const std::string run_stage = shard_run ? ShardPart("encode", shard, shard.index) : stage;
+  const std::string& run_stage = plan.run_stage;
   LASTCOT_ASSIGN_OR_RETURN(StageStart start,
-                           BeginStage(common, run_stage, options, upstream,
-                                      shard_run ? ShardPartExtra(shard, shard.index, extra) : extra));
+                           BeginStage(common, run_stage, options, upstream, plan.run_extra));
   if (start.skipped) return *start.skipped;
   // The cache is the stage's, shared by the shards; the lines and the manifest are the run's.
   const std::string dir = StageDir(common.workspace, stage);

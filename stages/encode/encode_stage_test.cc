@@ -162,6 +162,22 @@ TEST_F(EncodeE2e, BridgeSamplesCarryVisualLatents) {
   EXPECT_EQ(Manifest(ws, "encode")["counts"]["visual"]["reused"], 50);
 }
 
+// lastcot-encode loads libtorch only when it has work (encode_plan.h): an up-to-date run checks
+// without it, a forced run execs lastcot-encode-torch. LD_DEBUG=files logs every library the
+// dynamic loader opens, in this process and in what it execs.
+TEST_F(EncodeE2e, UpToDateEncodeNeverLoadsLibtorch) {
+  const std::string ws = (tmp_ / "ws").string();
+  ASSERT_EQ(RunBridge(ws, ""), 0) << Log();
+  ASSERT_EQ(Run("LD_DEBUG=files " + kBin + "lastcot-encode --workspace " + ws), 0) << Log();
+  EXPECT_NE(Log().find("encode: up to date"), std::string::npos) << Log();
+  EXPECT_EQ(Log().find("libtorch"), std::string::npos) << "an up-to-date run loaded libtorch";
+  EXPECT_EQ(Log().find("lastcot-encode-torch"), std::string::npos);
+  ASSERT_EQ(Run("LD_DEBUG=files " + kBin + "lastcot-encode --workspace " + ws + " --force"), 0)
+      << Log();
+  EXPECT_NE(Log().find("libtorch"), std::string::npos) << "a forced run did not reach libtorch";
+  EXPECT_EQ(Manifest(ws, "encode")["counts"]["visual"]["reused"], 50);
+}
+
 TEST_F(EncodeE2e, ZeroPaddedFuturesGetZerosOrTheBlackImageLatent) {
   UseSmallBridge();
   const std::string ws = (tmp_ / "ws").string();

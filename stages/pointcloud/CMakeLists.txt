@@ -24,7 +24,7 @@ target_include_directories(lastcot_pointcloud SYSTEM PRIVATE ${PCL_INCLUDE_DIRS}
 target_compile_definitions(lastcot_pointcloud PRIVATE ${PCL_DEFINITIONS})
 target_link_libraries(lastcot_pointcloud
   PUBLIC lastcot_pipeline lastcot_image lastcot_pointcloud_fusion protobuf::libprotobuf
-  PRIVATE ${PCL_LIBRARIES} opencv_core opencv_imgcodecs opencv_imgproc)
+  PRIVATE ${PCL_LIBRARIES} opencv_core opencv_imgproc)
 # FPS distances and the back-projection: plain multiply-then-add, so results do not depend on
 # whether the compiler fuses them (reproducible against NumPy references).
 set_source_files_properties(fps.cc backproject.cc PROPERTIES COMPILE_OPTIONS -ffp-contract=off)

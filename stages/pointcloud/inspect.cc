@@ -14,6 +14,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "pipeline/files.h"
+#include "pipeline/image.h"
 
 namespace lastcot::pointcloud {
 
@@ -127,9 +128,7 @@ Result<std::string> RenderPreviewPng(const SampledCloud& s, const std::optional<
       cv::rectangle(panel, cv::Point(px, py), cv::Point(px + 1, py + 1), bgr, cv::FILLED);
     }
   }
-  std::vector<uchar> png;
-  if (!cv::imencode(".png", img, png)) return Internal("PNG encoding of the preview failed");
-  return std::string(png.begin(), png.end());
+  return EncodeImage(".png", img);
 }
 
 }  // namespace lastcot::pointcloud

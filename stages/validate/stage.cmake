@@ -3,7 +3,7 @@ find_package(OpenCV REQUIRED COMPONENTS core imgcodecs imgproc)
 add_library(lastcot_validate_stage checks.cc validate_stage.cc)
 target_include_directories(lastcot_validate_stage PUBLIC ${LASTCOT_SOURCE_DIR})
 target_link_libraries(lastcot_validate_stage PUBLIC lastcot_pipeline lastcot_image
-                      PRIVATE lastcot_validate_report lastcot_validate_diagnostics ${OpenCV_LIBS})
+                      PRIVATE lastcot_validate_report lastcot_validate_diagnostics opencv_core opencv_imgproc)
 
 lastcot_test(checks_test SOURCES checks_test.cc LIBS lastcot_validate_stage ${OpenCV_LIBS})
 # End to end on the Bridge / RLBench samples and on defect-injected teleop files.

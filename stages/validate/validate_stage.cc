@@ -186,12 +186,11 @@ Json Section(const Episode& ep, int64_t ordinal, const std::vector<Finding>& fin
       const double scale = static_cast<double>(kThumbnailWidth) / std::max(img->cols, 1);
       cv::resize(*img, small, cv::Size(), std::min(scale, 1.0), std::min(scale, 1.0),
                  cv::INTER_AREA);
-      std::vector<uchar> jpg;
-      if (!cv::imencode(".jpg", small, jpg, {cv::IMWRITE_JPEG_QUALITY, 80})) continue;
+      Result<std::string> jpg = EncodeImage(".jpg", small, {cv::IMWRITE_JPEG_QUALITY, 80});
+      if (!jpg.ok()) continue;
       thumbs.push_back({{"step", t},
                         {"camera", cam->name},
-                        {"data_uri", "data:image/jpeg;base64," +
-                                         Base64(std::string(jpg.begin(), jpg.end()))}});
+                        {"data_uri", "data:image/jpeg;base64," + Base64(*jpg)}});
       ++shown;
     }
   }
