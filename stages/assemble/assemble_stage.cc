@@ -888,6 +888,18 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
   schema["cot_layout"] = "for k in range(horizon): for m in modality_order: z_<m>[k]";
   schema["latents"] = {{"state", {{"file", "z_state.npy"}, {"dtype", "<i4"}, {"shape", {horizon, d}},
                                   {"meaning", "OpenVLA token ids of the normalised future states"}}}};
+  // What fills a padded future step (future_valid false) depends on the keyframes stage's
+  // padding as much as on padded_latents, so the schema says it for this dataset.
+  const std::string future_padding = kf_manifest["options"].value("padding", "repeat_last");
+  const std::string padding_text =
+      future_padding == "repeat_last"
+          ? "the latent of the repeated step (keyframes.padding: repeat_last: the last valid "
+            "future step, or the episode's last frame)"
+      : future_padding == "drop"
+          ? "none (keyframes.padding: drop writes no sample with a padded future step)"
+      : opts.padded_latents == "zeros"
+          ? "zeros where the future step is zero-padded (index -1)"
+          : "the encoder's latent of a black image / zero cloud at index -1";
   for (const LatentSpec& spec : latents) {
     Json l;
     if (spec.pooled) {
@@ -896,9 +908,7 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
       l = {{"file", "z_" + spec.modality + ".npy"},
            {"dtype", opts.latent_dtype == "float16" ? "<f2" : "<f4"},
            {"shape", shape},
-           {"padding", opts.padded_latents == "zeros"
-                           ? "zeros where the future step is zero-padded (index -1)"
-                           : "the encoder's latent of a black image / zero cloud at index -1"}};
+           {"padding", padding_text}};
     }
     if (spec.tokens) {
       l["tokens"] = {{"file", "z_" + spec.modality + "_tokens.npy"},

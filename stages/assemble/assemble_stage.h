@@ -20,8 +20,10 @@
 //                                       (H, chunks, Dv) with tokens_per_modality > 1)
 //   K.z_geometric.npy  float16 (H, Dg)  geometric latents of the future clouds
 //   K.z_<m>_tokens.npy float16 (H, T, D) every token, when encode stored them (store_tokens)
-// Latents of padded future steps (future_valid false, index -1) are zeros, or the encoder's
-// latent of a black image / zero cloud (padded_latents: encoder). float32 by option.
+// A padded future step (future_valid false) holds, in every array, what the repeated step holds
+// (keyframes.padding: repeat_last), or, at index -1 (padding: zeros), a zero state, the tokens of
+// the zero state, and zero latents or the encoder's latent of a black image / zero cloud
+// (padded_latents: encoder). README, "Padded futures". Latents float32 by option.
 // The CoT sequence is, for k in 0..H-1, for m in manifest["schema"]["modality_order"]: z_m[k].
 //
 // Episodes the validate stage found errors in are left out when its recipe has
@@ -50,7 +52,8 @@ struct AssembleOptions {
   std::string latent_dtype = "float16";
   // Latents of zero-padded future steps (index -1, future_valid false): "zeros", or "encoder":
   // the encoder's latent of a black image / an all-zero cloud, which is what LaST0 pads with and
-  // trains on (with keyframes.padding: zeros).
+  // trains on (with keyframes.padding: zeros). No effect with padding repeat_last (a padded step
+  // repeats a real frame and gets its latent) or drop.
   std::string padded_latents = "zeros";
   // The camera whose visual latents fill z_visual; empty = the one camera encode encoded.
   std::string visual_camera;

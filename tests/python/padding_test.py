@@ -232,6 +232,9 @@ def check_bridge(lastcot_run, repo, tmp, eager):
         stats = man["statistics"]["bridge"]
         zero_tokens = json.load(open(os.path.join(ws, "tokenize", "manifest.json")))["zero_state_tokens"]
         l0dir, l0 = last0_lines(ws, "bridge")
+        text = man["schema"]["latents"]["visual"]["padding"]
+        assert {"repeat_last": "repeated step", "drop": "none", "zeros": "index -1"}[mode] in text, text
+        assert (padded_latents == "encoder" and mode == "zeros") == ("black image" in text), text
         # The padding latent in the cache is the encoder's latent of a black image.
         close(f32(pad["latent"]), eager["visual"][0], label + ": padding latent vs eager")
         close(f16(pad["tokens"]), eager["visual"][1], label + ": padding tokens vs eager")
