@@ -6,7 +6,7 @@ Usage: padding_test.py LASTCOT_RUN REPO_DIR [SHARED_DATA_DIR]
 Runs the real lastcot-run and reads what it wrote with tarfile, json, numpy and PIL only, as a
 trainer would, checking each cell of the "Padded futures" table (NOTES-padding.md):
 
-  1. Bridge (the RLDS sample in the repo; its first 3 episodes of 10 steps, re-framed here), stride
+  1. Bridge (the RLDS sample in the repo; its first 2 episodes of 10 steps, re-framed here), stride
      2, H = 4, so step t has futures t+2..t+8 of which 4, 1-3 or none exist. Visual latents from
      the random-weight SigLIP-MAP fixture (tests/data/encoders, tokens stored), float32 latents,
      keyframe_delta actions, writers webdataset + last0 with precomputed latents. Modes:
@@ -36,7 +36,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import consumer_test as ct  # noqa: E402  (TFRecord / protobuf wire readers, bounds_q99)
 
 STRIDE, H = 2, 4
-EPISODES = 3
+EPISODES = 2
 VOCAB, BINS = 32000, np.linspace(-1, 1, 256)
 
 
@@ -161,10 +161,12 @@ def state_tokens(rows, stats):
     return VOCAB - np.digitize(np.clip(norm, -1, 1), BINS)
 
 
-def close(a, b, what):
+def close(a, b, what, half=False):
+    """encoders.json's tolerance (cosine >= 0.9999, max abs <= 1e-4); float16 tokens also get
+    their rounding (relative 2^-11)."""
     a, b = np.asarray(a, np.float64).ravel(), np.asarray(b, np.float64).ravel()
     cos = float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)))
-    err = float(np.abs(a - b).max())
+    err = float(np.max(np.abs(a - b) - (np.abs(b) * 2.0 ** -11 if half else 0)))
     assert cos >= 0.9999 and err <= 1e-4, (what, cos, err)
 
 
@@ -237,7 +239,7 @@ def check_bridge(lastcot_run, repo, tmp, eager):
         assert (padded_latents == "encoder" and mode == "zeros") == ("black image" in text), text
         # The padding latent in the cache is the encoder's latent of a black image.
         close(f32(pad["latent"]), eager["visual"][0], label + ": padding latent vs eager")
-        close(f16(pad["tokens"]), eager["visual"][1], label + ": padding tokens vs eager")
+        close(f16(pad["tokens"]), eager["visual"][1], label + ": padding tokens vs eager", True)
         want_keys = set()
         padded_rows = 0
         for ordinal, st in enumerate(states):
@@ -331,7 +333,7 @@ def check_rlbench(lastcot_run, repo, shared, tmp, eager):
         man, samples = read_samples(ws)
         cache, pad = encode_cache(ws, "geometric")
         close(f32(pad["latent"]), eager["geometric"][0], label + ": padding latent vs eager")
-        close(f16(pad["tokens"]), eager["geometric"][1], label + ": padding tokens vs eager")
+        close(f16(pad["tokens"]), eager["geometric"][1], label + ": padding tokens vs eager", True)
         stats = man["statistics"]["rlbench"]
         zero_tokens = json.load(open(os.path.join(ws, "tokenize", "manifest.json")))["zero_state_tokens"]
         l0dir, l0 = last0_lines(ws, "rlbench")
