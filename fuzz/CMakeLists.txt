@@ -32,7 +32,7 @@
 #
 #   CC=clang CXX=clang++ cmake -S . -B build-fuzz -DLASTCOT_FUZZ=ON \
 #     -DLASTCOT_BUILD_TESTS=OFF -DLASTCOT_BUILD_BENCH=OFF -DCMAKE_BUILD_TYPE=RelWithDebInfo \
-#     -DLASTCOT_COMPONENTS="tfrecord;rlds;pickle;rosbag;hdf5;keyframes;tokenize;assemble;webdataset;last0" \
+#     -DLASTCOT_COMPONENTS="rlds;pickle;rosbag;hdf5;keyframes;tokenize;assemble;webdataset;last0" \
 #     -DCMAKE_CXX_FLAGS="-fsanitize=address,undefined -fsanitize=fuzzer-no-link"
 #   cmake --build build-fuzz -j2 --target lastcot_fuzz
 #

@@ -1,4 +1,4 @@
-// fuzz_tfrecord: TFRecord framing (formats/tfrecord) on arbitrary bytes. The input is written to
+// fuzz_tfrecord: TFRecord framing (pipeline/tfrecord.h) on arbitrary bytes. The input is written to
 // a scratch file and read back with TfRecordReader, record by record, both CRCs checked. After a
 // payload-CRC error the reader says it may continue (can_continue()); the harness then continues,
 // as RldsCursor does. Also checks that FrameTfRecord output reads back as the same payload.
@@ -10,8 +10,8 @@
 #include <string>
 #include <string_view>
 
-#include "formats/tfrecord/tfrecord.h"
 #include "fuzz/fuzz_util.h"
+#include "pipeline/tfrecord.h"
 
 namespace {
 

@@ -38,7 +38,7 @@ fi
 if [[ "${FUZZ_NO_BUILD:-0}" != 1 ]]; then
   CC=clang CXX=clang++ cmake -S "$REPO" -B "$BUILD_DIR" -DLASTCOT_FUZZ=ON \
     -DLASTCOT_BUILD_TESTS=OFF -DLASTCOT_BUILD_BENCH=OFF -DCMAKE_BUILD_TYPE=RelWithDebInfo \
-    -DLASTCOT_COMPONENTS="tfrecord;rlds;pickle;rosbag;hdf5;keyframes;tokenize;assemble;webdataset;last0" \
+    -DLASTCOT_COMPONENTS="rlds;pickle;rosbag;hdf5;keyframes;tokenize;assemble;webdataset;last0" \
     -DCMAKE_CXX_FLAGS="-fsanitize=address,undefined -fsanitize=fuzzer-no-link" >/dev/null
   cmake --build "$BUILD_DIR" -j"$JOBS" --target lastcot_fuzz
 fi

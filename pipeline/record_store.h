@@ -12,9 +12,9 @@
 #include <string>
 #include <vector>
 
-#include "formats/tfrecord/tfrecord.h"
 #include "pipeline/files.h"
 #include "pipeline/status.h"
+#include "pipeline/tfrecord.h"
 
 namespace lastcot {
 

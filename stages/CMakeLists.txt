@@ -1,5 +1,5 @@
 # Each subfolder with a CMakeLists.txt is one component (a format, a stage, ...).
-# -DLASTCOT_COMPONENTS="tfrecord;rlds" configures only those (for working on one piece while
+# -DLASTCOT_COMPONENTS="rlds;ingest" configures only those (for working on one piece while
 # another is half-written); empty = all.
 file(GLOB _children LIST_DIRECTORIES true RELATIVE ${CMAKE_CURRENT_SOURCE_DIR} ${CMAKE_CURRENT_SOURCE_DIR}/*)
 list(SORT _children)

@@ -11,9 +11,9 @@
 #include <sstream>
 
 #include "example.pb.h"
-#include "formats/tfrecord/tfrecord.h"
 #include "pipeline/files.h"
 #include "pipeline/json_util.h"
+#include "pipeline/tfrecord.h"
 
 namespace lastcot {
 namespace {

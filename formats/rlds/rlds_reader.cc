@@ -11,8 +11,8 @@
 
 #include "example.pb.h"
 #include "formats/rlds/features_spec.h"
-#include "formats/tfrecord/tfrecord.h"
 #include "pipeline/json_util.h"
+#include "pipeline/tfrecord.h"
 
 namespace lastcot {
 namespace {

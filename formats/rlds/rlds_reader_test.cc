@@ -12,7 +12,7 @@
 #include <thread>
 
 #include "example.pb.h"
-#include "formats/tfrecord/tfrecord.h"
+#include "pipeline/tfrecord.h"
 
 namespace lastcot {
 namespace {

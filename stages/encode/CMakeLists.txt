@@ -5,7 +5,7 @@
 #   lastcot_encode_stage: the stage, used by tools/lastcot-encode and lastcot-run.
 # Dependencies are libtorch, the pipeline core and OpenCV's image codecs only, so the stage also
 # builds against PyTorch's own CMake package on a CUDA machine:
-#   cmake -DLASTCOT_COMPONENTS="tfrecord;encode" \
+#   cmake -DLASTCOT_COMPONENTS=encode \
 #         -DCMAKE_PREFIX_PATH=$(python -c 'import torch; print(torch.utils.cmake_prefix_path)')
 find_package(Torch QUIET)
 if(NOT Torch_FOUND)
@@ -27,7 +27,7 @@ add_library(lastcot_encode_stage encode_stage.cc)
 target_link_libraries(lastcot_encode_stage PUBLIC lastcot_pipeline PRIVATE lastcot_encode)
 
 # Tests need the .npy decoder (webdataset) and, end to end, the other stages' executables; a
-# build of only this stage (-DLASTCOT_COMPONENTS="tfrecord;encode") skips them.
+# build of only this stage (-DLASTCOT_COMPONENTS=encode) skips them.
 if(TARGET lastcot_webdataset)
   lastcot_test(encode_test SOURCES group_test.cc torch_module_test.cc
                ${LASTCOT_ENCODE_PREPROCESS_TESTS} LIBS lastcot_encode lastcot_webdataset)

@@ -13,11 +13,11 @@
 #include <map>
 
 #include "example.pb.h"
-#include "formats/tfrecord/tfrecord.h"
 #include "formats/webdataset/npy.h"
 #include "pipeline/files.h"
 #include "pipeline/json_util.h"
 #include "pipeline/latents.pb.h"
+#include "pipeline/tfrecord.h"
 
 namespace lastcot {
 namespace {

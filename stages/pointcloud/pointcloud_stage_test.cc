@@ -14,12 +14,12 @@
 #include <set>
 #include <sstream>
 
-#include "formats/tfrecord/tfrecord.h"
 #include "pipeline/episode_io.h"
 #include "pipeline/files.h"
 #include "pipeline/ingested.h"
 #include "pipeline/json_util.h"
 #include "pipeline/cloud.pb.h"
+#include "pipeline/tfrecord.h"
 
 namespace lastcot {
 namespace {

@@ -3,7 +3,8 @@
 //   uint64 length (little endian) | uint32 masked_crc32c(length bytes) | payload |
 //   uint32 masked_crc32c(payload)
 // with mask(crc) = ((crc >> 15) | (crc << 17)) + 0xa282ead8. Both CRCs are always checked.
-// lastcot also uses this framing for its own workspace shards (one protobuf per record).
+// It is part of the core (pipeline/) because it is also the framing of the workspace's own shards
+// (record_store.h: one protobuf per record); formats/rlds reads RLDS/TFDS shards with it.
 //
 // Usage:
 //   LASTCOT_ASSIGN_OR_RETURN(auto reader, TfRecordReader::Open(path));

@@ -1,4 +1,4 @@
-#include "formats/tfrecord/tfrecord.h"
+#include "pipeline/tfrecord.h"
 
 #include <gtest/gtest.h>
 #include <unistd.h>
