@@ -1,14 +1,23 @@
 // What every stage shares: the workspace layout, the recipe, stage manifests, the up-to-date
 // check and exit codes. Stages meet only through these files; a stage never includes another
-// stage's headers.
+// stage's headers (tests/python/layering_test.py checks it).
 //
-// Workspace layout (DIR is --workspace):
+// Workspace layout (DIR is --workspace; the stages in lastcot-run's order, each stage's header
+// describes its files):
 //   DIR/recipe.json            the effective recipe of the last run (stages run alone read it)
 //   DIR/<stage>/manifest.json  what the stage produced, from what, with which options
-//   DIR/ingest/                episodes-NNNNN.tfrecord, lowdim-NNNNN.tfrecord, episodes.jsonl
+//   DIR/<stage>/shards/IIIII-of-NNNNN/  shard I's partial output and manifest (--shard-index,
+//                              --num-shards); the reduce (--reduce) merges them, then removes them
+//   DIR/ingest/                episodes-NNNNN.tfrecord, lowdim-NNNNN.tfrecord (sharded runs:
+//                              episodes-UUUUU-KKK.tfrecord ...), episodes.jsonl, failed.jsonl
 //   DIR/keyframes/             keyframes.jsonl
+//   DIR/validate/              findings.jsonl, report.json, report.html, quarantine.json
+//   DIR/pointcloud/            clouds-NNNNN.tfrecord, failed.jsonl, inspect/
+//   DIR/encode/                cache/<modality>-<key>/ (the latent cache), latents.jsonl,
+//                              failed.jsonl
 //   DIR/tokenize/              dataset_statistics.json, tokens-NNNNN.tfrecord
-//   DIR/dataset/               the assembled WebDataset shards and dataset manifest
+//   DIR/assemble/              <dataset>-<split>-NNNNNN.tar (WebDataset shards), episodes.jsonl,
+//                              dataset_statistics.json, last0/ (writers: [..., last0])
 //
 // A stage is up to date when its manifest exists, its fingerprint equals the one computed now
 // (stage name, tool version, effective options, and the sha256 of each upstream manifest) and

@@ -18,7 +18,7 @@ namespace lastcot {
 
 struct SlurmOptions {
   bool enabled = false;     // --slurm
-  int64_t num_shards = 1;   // --num-shards N: array tasks for each shardable stage
+  int64_t num_shards = 1;   // --num-shards N >= 1: array tasks for every stage (1: no arrays)
   std::string sbatch_args;  // --sbatch-args "...": extra options for every sbatch call
   std::string script;       // --sbatch-script FILE; default <dir of lastcot-run>/slurm/stage.sbatch
   bool wait = false;        // --wait: block until the last job ends, exit with the chain's outcome

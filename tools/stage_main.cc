@@ -1,10 +1,12 @@
-// One executable per stage, each runnable alone on a workspace:
-//   lastcot-ingest    --workspace DIR --recipe R [--input PATH]
-//   lastcot-keyframes --workspace DIR [--recipe R] [--set keyframes.policy=stride]
-//   lastcot-tokenize  --workspace DIR
-//   lastcot-assemble  --workspace DIR
+// One executable per stage, each runnable alone on a workspace (in lastcot-run's order):
+//   lastcot-ingest     --workspace DIR --recipe R [--input PATH]
+//   lastcot-keyframes  --workspace DIR [--recipe R] [--set keyframes.policy=stride]
+//   lastcot-validate   --workspace DIR [--set validate.gate.max_errors=0]
 //   lastcot-pointcloud --workspace DIR [--set pointcloud.num_points=2048]
-//   lastcot-validate  --workspace DIR [--set validate.gate.max_errors=0]
+//   lastcot-encode     --workspace DIR [--set encode.device=cuda]
+//   lastcot-tokenize   --workspace DIR
+//   lastcot-assemble   --workspace DIR
+// Each also takes --shard-index I --num-shards N (one shard) and --reduce (merge the shards).
 // Exit status: 0 ok, 1 finished but some episodes failed (see the stage manifest), 2 fatal,
 // 3 the validation gate failed.
 #include <CLI/CLI.hpp>
@@ -20,7 +22,9 @@
 #elif defined(LASTCOT_STAGE_keyframes)
 #include "stages/keyframes/keyframes_stage.h"
 #define STAGE_NAME "keyframes"
-#define STAGE_HELP "choose slow steps and their future steps (PerAct keyframes or a stride)"
+#define STAGE_HELP \
+  "choose slow steps and their future steps (keyframe policy peract, peract_clamped, lift3d, or " \
+  "a fixed stride)"
 #elif defined(LASTCOT_STAGE_tokenize)
 #include "stages/tokenize/tokenize_stage.h"
 #define STAGE_NAME "tokenize"
@@ -28,7 +32,9 @@
 #elif defined(LASTCOT_STAGE_assemble)
 #include "stages/assemble/assemble_stage.h"
 #define STAGE_NAME "assemble"
-#define STAGE_HELP "write the sharded, interleaved CoT dataset (WebDataset tar shards)"
+#define STAGE_HELP \
+  "write the sharded, interleaved CoT dataset (WebDataset tar shards; LaST0's own layout with " \
+  "writers: [..., last0])"
 #elif defined(LASTCOT_STAGE_pointcloud)
 #include "stages/pointcloud/pointcloud_stage.h"
 #define STAGE_NAME "pointcloud"

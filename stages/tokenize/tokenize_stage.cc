@@ -117,7 +117,9 @@ Status Accumulate(IngestedEpisodes* episodes, int64_t count, const Schema& schem
     ++s->trajectories;
     progress.Add();
   }
-  progress.Finish(std::to_string(s->transitions) + " steps");
+  // The progress counts episodes (its rate is episodes/s); the steps are what was accumulated.
+  progress.Finish(std::to_string(s->trajectories) + " episodes, " +
+                  std::to_string(s->transitions) + " steps");
   return Status::Ok();
 }
 
@@ -184,10 +186,14 @@ Result<Statistics> MergeShardStatistics(const CommonOptions& common, const Json&
   Progress progress("tokenize (merging " + std::to_string(shard.count) + " shards' statistics)",
                     "dims", schema.sd + schema.ad);
   LASTCOT_ASSIGN_OR_RETURN(s.state, MergeStats(schema.state_names, state_parts));
+  progress.Add(schema.sd);
   if (schema.ad) {
     LASTCOT_ASSIGN_OR_RETURN(s.action, MergeStats(schema.action_names, action_parts));
+    progress.Add(schema.ad);
   }
-  progress.Finish(std::to_string(s.transitions) + " steps");
+  progress.Finish(std::to_string(schema.sd + schema.ad) + " dims over " +
+                  std::to_string(s.trajectories) + " episodes, " + std::to_string(s.transitions) +
+                  " steps");
   return s;
 }
 

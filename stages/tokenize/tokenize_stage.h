@@ -7,9 +7,11 @@
 //
 // Recipe section (every key optional):
 //   tokenize:
-//     state:  {mode: bounds_q99, mask: [true, ..., false]}   # default mask: not "gripper" dims
-//     action: {mode: bounds_q99, mask: [...]}
+//     state:  {mode: bounds_q99, mask: [true, ..., false], zero_constant_unmasked: false}
+//     action: {mode: bounds_q99, mask: [...], zero_constant_unmasked: false}
 //     tokenizer: {n_bins: 256, vocab_size: 32000}
+// (the defaults shown; mode: bounds_q99 | normal; default mask: every dim not named "gripper";
+// normalize.h and tokenizer.h describe each key)
 #pragma once
 
 #include "pipeline/json_util.h"

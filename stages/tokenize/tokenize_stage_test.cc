@@ -6,8 +6,10 @@
 
 #include <cstdlib>
 #include <filesystem>
+#include <regex>
 
 #include "pipeline/files.h"
+#include "pipeline/json_util.h"
 
 namespace lastcot {
 namespace {
@@ -77,6 +79,51 @@ TEST(TokenizeShardTest, ShardsThenReduceEqualTheSingleRun) {
   // Up to date afterwards, like the single run.
   ASSERT_EQ(Sh(tok + "2>" + log), 0);
   EXPECT_NE(ReadFileToString(log).value().find("up to date"), std::string::npos);
+  fs::remove_all(root);
+}
+
+// The closing progress lines say what they counted, in the unit of their rate: the statistics
+// pass counts episodes (episodes/s) and also reports the steps it accumulated; the reduce's merge
+// counts dimensions (dims/s, not a rate of 0 for work never counted).
+TEST(TokenizeShardTest, ProgressLinesCountInTheirRateUnit) {
+  const fs::path root = fs::temp_directory_path() / ("lastcot_tok_progress_" + std::to_string(::getpid()));
+  fs::remove_all(root);
+  const std::string single = (root / "single").string(), sharded = (root / "sharded").string();
+  const std::string log = (root / "log.txt").string();
+  for (const std::string& ws : {single, sharded}) {
+    ASSERT_EQ(Sh(kTools + "lastcot-ingest -q -w " + ws + " -r " + kRecipe + " -i " + kBridge), 0);
+  }
+  ASSERT_EQ(Sh(kTools + "lastcot-tokenize -w " + single + " 2>" + log), 0);
+  const Json manifest = LoadJsonFile(single + "/tokenize/manifest.json").value();
+  const int64_t episodes = manifest.at("counts").at("episodes").get<int64_t>();
+  const int64_t steps = manifest.at("counts").at("steps").get<int64_t>();
+  ASSERT_GT(steps, episodes);  // so that a count of steps where episodes belong shows
+  std::string text = ReadFileToString(log).value();
+  std::smatch m;
+  ASSERT_TRUE(std::regex_search(
+      text, m, std::regex(R"(tokenize \(statistics\): done: (\d+) episodes, (\d+) steps in )"
+                          R"([0-9.]+s \([0-9.]+ episodes/s\))")))
+      << text;
+  EXPECT_EQ(std::stoll(m[1]), episodes);
+  EXPECT_EQ(std::stoll(m[2]), steps);
+
+  const Json ingest = LoadJsonFile(single + "/ingest/manifest.json").value();
+  const int64_t dims = static_cast<int64_t>(ingest.at("schema").at("state_names").size() +
+                                            ingest.at("schema").at("action_names").size());
+  const std::string tok = kTools + "lastcot-tokenize -w " + sharded + " ";
+  for (int i = 0; i < 2; ++i) {
+    ASSERT_EQ(Sh(tok + "-q --shard-index " + std::to_string(i) + " --num-shards 2"), 0);
+  }
+  ASSERT_EQ(Sh(tok + "--reduce --num-shards 2 2>" + log), 0);
+  text = ReadFileToString(log).value();
+  ASSERT_TRUE(std::regex_search(
+      text, m, std::regex(R"(tokenize \(merging 2 shards' statistics\): done: (\d+) dims over )"
+                          R"((\d+) episodes, (\d+) steps in [0-9.]+s \(([0-9.]+) dims/s\))")))
+      << text;
+  EXPECT_EQ(std::stoll(m[1]), dims);
+  EXPECT_EQ(std::stoll(m[2]), episodes);
+  EXPECT_EQ(std::stoll(m[3]), steps);
+  EXPECT_GT(std::stod(m[4]), 0.0);
   fs::remove_all(root);
 }
 

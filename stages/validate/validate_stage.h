@@ -16,8 +16,8 @@
 //
 // The checks and their thresholds are in checks.h (ValidateOptions). Exit status: 0, 1 when
 // episodes could not be read, 3 when the gate fails (`validate.gate.max_errors` error findings or
-// `max_error_fraction` of episodes with errors exceeded); lastcot-run then stops before tokenize
-// and assemble. Memory: one episode per worker plus the report's bounded parts (the worst
+// `max_error_fraction` of episodes with errors exceeded); lastcot-run then stops before the stages
+// after it (pointcloud, encode, tokenize, assemble). Memory: one episode per worker plus the report's bounded parts (the worst
 // `report.episodes` episodes, exact quantiles with spilling, the diagnostics' covariance).
 #pragma once
 

@@ -9,8 +9,8 @@ own; munged is started only when none answers), waits for the node to be idle, r
     lastcot-run configs/bridge.yaml -w WS --input tests/data/bridge_debug/1.0.0 --slurm --num-shards 4 --wait
 
 and checks that
-  * the chain is one job per stage, each shardable stage (keyframes at least) as a 4-task
-    array plus a reduce job, each job afterok on the one before (scontrol, while pending);
+  * the chain is one job per stage, every stage as a 4-task array plus a reduce job, each job
+    afterok on the one before (scontrol, while pending);
   * keyframes really ran as 4 array tasks: each task's log names its shard (0000I-of-00004) and
     slurmctld's log shows the 4 tasks JobId=A_0 .. A_3 ending with status 0 (the same for any
     other array stage), and its reduce merged 4 shards;

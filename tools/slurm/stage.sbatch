@@ -9,8 +9,9 @@
 #          LASTCOT_WORKSPACE=ws,LASTCOT_ARGS="--reduce --num-shards 4" stage.sbatch
 #
 # runs TOOLS_DIR/lastcot-STAGE --workspace WORKSPACE STAGE ARGS... (the second form splits
-# LASTCOT_ARGS on blanks). A shardable stage (keyframes) submitted with --array=0-(N-1) takes its
-# shard from SLURM_ARRAY_TASK_ID/_MIN/_COUNT; its reduce job gets "--reduce --num-shards N".
+# LASTCOT_ARGS on blanks). Any stage submitted with --array=0-(N-1) takes its shard from
+# SLURM_ARRAY_TASK_ID/_MIN/_COUNT (every stage runs sharded); its reduce job gets
+# "--reduce --num-shards N".
 #
 # Exit status (so that --dependency=afterok chains stop where they must):
 #   0  the stage converted everything
