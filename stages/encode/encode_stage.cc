@@ -872,7 +872,6 @@ Result<StageOutcome> RunEncode(const CommonOptions& common, const Json& recipe) 
   Batcher batcher(opts, enc, dir, latents_file.get(), failed_file.get(),
                   cuda ? std::max(2, threads) : threads, /*serialize_forward=*/cuda);
   int64_t ordinal = first;
-  const auto t0 = std::chrono::steady_clock::now();
   Status run = RunOrdered<Item, Prepared>(
       threads, 2 * threads,
       [&](Item* it) -> Result<bool> {
@@ -899,8 +898,6 @@ Result<StageOutcome> RunEncode(const CommonOptions& common, const Json& recipe) 
       });
   LASTCOT_RETURN_IF_ERROR(run);
   LASTCOT_RETURN_IF_ERROR(batcher.Finish());
-  const double seconds =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   LASTCOT_ASSIGN_OR_RETURN(FileInfo latents_info, latents_file->Commit());
   LASTCOT_ASSIGN_OR_RETURN(FileInfo failed_info, failed_file->Commit());
 
@@ -944,7 +941,7 @@ Result<StageOutcome> RunEncode(const CommonOptions& common, const Json& recipe) 
   LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, run_stage, manifest));
   if (!shard_run) RemoveShardParts(dir);
   progress.Finish(std::to_string(batcher.ok) + " episodes (" + summary + "), " +
-                  std::to_string(batcher.failed) + " failed, " + std::to_string(seconds) + " s");
+                  std::to_string(batcher.failed) + " failed");
   return StageOutcome{false, batcher.ok, batcher.failed};
 }
 
