@@ -7,8 +7,10 @@
 #include <limits>
 #include <map>
 #include <optional>
+#include <set>
 #include <string>
 #include <string_view>
+#include <tuple>
 #include <vector>
 
 namespace lastcot {
@@ -416,13 +418,21 @@ std::string Figure(const std::string& svg, const std::string& caption_html) {
 constexpr const char* kStyle = R"(<style>
 body{font-family:sans-serif;margin:1.5em;color:#222;max-width:1400px}
 h1{margin-bottom:.2em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:1.6em}
+h3{margin:1.2em 0 .3em}
 table{border-collapse:collapse;margin:.4em 0 1em}td,th{border:1px solid #ccc;padding:2px 6px;
-text-align:left;vertical-align:top;font-size:13px}th{background:#f0f0f0}
-.sev{padding:0 6px;border-radius:3px;color:#fff;font-size:12px}
+text-align:left;vertical-align:top;font-size:13px}th{background:#f0f0f0}td.n{text-align:right}
+.sev{padding:0 6px;border-radius:3px;color:#fff;font-size:12px;white-space:nowrap}
 .sev-error{background:#c0392b}.sev-warning{background:#d68910}.sev-info{background:#2e86c1}
 .sev-other{background:#777}
 .gate{padding:.6em 1em;font-size:1.3em;font-weight:bold;border-radius:4px;color:#fff}
 .gate-pass{background:#27ae60}.gate-fail{background:#c0392b}.gate-none{background:#777}
+.stats{display:flex;flex-wrap:wrap;gap:.6em;margin:.8em 0}
+.stat{border:1px solid #ccc;border-radius:4px;padding:.3em .8em;min-width:6em;font-size:13px}
+.stat b{display:block;font-size:1.6em}.stat.bad b{color:#c0392b}.stat.warn b{color:#b9770e}
+p.sub{color:#555;font-size:13px;margin:.3em 0}
+table.findings td.msg{max-width:640px}
+details.clean{margin:.6em 0 1em;font-size:13px}details.clean>summary{cursor:pointer;color:#444}
+details>summary{cursor:pointer}
 figure{display:inline-block;margin:4px;vertical-align:top}figcaption{font-size:12px;color:#444}
 svg.chart{font-size:9px;font-family:sans-serif}
 img.thumb{max-width:240px;max-height:180px;border:1px solid #ccc}
@@ -435,13 +445,231 @@ const char* kNone = "<span class=\"none\">none</span>";
 
 std::string EpisodeAnchor(int64_t ordinal) { return "ep-" + std::to_string(ordinal); }
 
-// A link to an episode section when the ordinal is an integer, else the escaped id.
-std::string EpisodeLink(const Json& episode_id, const Json& ordinal) {
+// What every section needs to know about the others: which ordinals have an episode section (the
+// report keeps the worst report.episodes; ingest's failures, at negative ordinals, have none), so
+// that a link never points at a section the page does not have.
+struct Page {
+  std::set<int64_t> sections;
+};
+
+// The escaped id, linked to its episode section when the page has one.
+std::string EpisodeLink(const Json& episode_id, const Json& ordinal, const Page& page) {
   const std::string label = episode_id.is_null() ? Text(ordinal) : Text(episode_id);
-  if (auto o = AsInt(ordinal)) {
+  if (auto o = AsInt(ordinal); o && page.sections.count(*o)) {
     return "<a href=\"#" + EpisodeAnchor(*o) + "\">" + Esc(label) + "</a>";
   }
   return Esc(label);
+}
+
+int64_t IntOr(const Json& v, int64_t fallback) { return AsInt(v).value_or(fallback); }
+
+// "1 episode", "3 episodes".
+std::string Plural(int64_t n, const char* one, const char* many) {
+  return std::to_string(n) + " " + (n == 1 ? one : many);
+}
+
+// Worse first: error, warning, info, anything else.
+int SeverityRank(const Json& sev) {
+  const std::string s = sev.is_string() ? sev.get<std::string>() : "";
+  if (s == "error") return 3;
+  if (s == "warning") return 2;
+  if (s == "info") return 1;
+  return 0;
+}
+
+std::string CheckAnchor(const Json& name) { return "check-" + Esc(Text(name)); }
+
+// The verdict first: the gate banner, the counts a reader came for, what was checked.
+void RenderGate(const Json& report, std::string& out) {
+  const Json& gate = Field(report, "gate");
+  const Json& passed = Field(gate, "passed");
+  out += "<section id=\"gate\">";
+  if (passed.is_boolean()) {
+    const bool ok = passed.get<bool>();
+    out += std::string("<div class=\"gate ") + (ok ? "gate-pass\">PASSED" : "gate-fail\">FAILED");
+  } else {
+    out += "<div class=\"gate gate-none\">no gate result";
+  }
+  if (!Field(gate, "reason").is_null()) out += ": " + EscText(Field(gate, "reason"));
+  out += "</div><div class=\"stats\">";
+  const Json& summary = Field(report, "summary");
+  // {key, label, class when > 0}
+  const std::tuple<const char*, const char*, const char*> stats[] = {
+      {"errors", "errors", "bad"},
+      {"warnings", "warnings", "warn"},
+      {"infos", "infos", ""},
+      {"episodes_with_errors", "episodes with errors", "bad"},
+      {"quarantined", "quarantined", "bad"}};
+  for (const auto& [key, label, cls] : stats) {
+    const Json& v = Field(summary, key);
+    const bool hot = IntOr(v, 0) > 0 && *cls;
+    out += std::string("<div class=\"stat") + (hot ? std::string(" ") + cls : "") + "\"><b>" +
+           (v.is_null() ? std::string(kNone) : EscText(v)) + "</b>" + label + "</div>";
+  }
+  out += "</div>";
+  const Json& ds = Field(report, "dataset");
+  std::string checked = EscText(Field(ds, "episodes")) + " episodes checked";
+  if (IntOr(Field(ds, "failed_to_read"), 0) > 0) {
+    checked += ", " + EscText(Field(ds, "failed_to_read")) + " failed to read";
+  }
+  if (!Field(ds, "steps").is_null()) checked += ", " + EscText(Field(ds, "steps")) + " steps";
+  out += "<p class=\"sub\">" + (ds.is_object() ? checked : std::string(kNone)) +
+         " &middot; gate limits: ";
+  bool first = true;
+  for (const char* key : {"max_errors", "max_error_fraction"}) {
+    const Json& v = Field(gate, key);
+    out += std::string(first ? "" : ", ") + key + " " + (v.is_null() ? kNone : EscText(v));
+    first = false;
+  }
+  out += " (-1: off)</p></section>";
+}
+
+// The checks that found something, worst first (severity, then episodes and findings affected),
+// as one table; the rest in one collapsed line; then each finding check's worst findings.
+void RenderChecks(const Json& report, const Page& page, std::string& out) {
+  const Json& checks = Items(report, "checks");
+  out += "<section id=\"checks\"><h2>Findings</h2>";
+  if (checks.empty()) {
+    out += "<p>checks: " + std::string(kNone) + "</p></section>";
+    return;
+  }
+  std::vector<const Json*> found, clean, disabled;
+  for (const Json& c : checks) {
+    if (IntOr(Field(c, "findings"), 0) > 0) {
+      found.push_back(&c);
+    } else if (Field(c, "enabled").is_boolean() && !Field(c, "enabled").get<bool>()) {
+      disabled.push_back(&c);
+    } else {
+      clean.push_back(&c);
+    }
+  }
+  // Stable: equal checks keep the report's (documented) check order.
+  std::stable_sort(found.begin(), found.end(), [](const Json* a, const Json* b) {
+    const int ra = SeverityRank(Field(*a, "severity")), rb = SeverityRank(Field(*b, "severity"));
+    if (ra != rb) return ra > rb;
+    const int64_t ea = IntOr(Field(*a, "episodes"), 0), eb = IntOr(Field(*b, "episodes"), 0);
+    if (ea != eb) return ea > eb;
+    return IntOr(Field(*a, "findings"), 0) > IntOr(Field(*b, "findings"), 0);
+  });
+  if (found.empty()) {
+    out += "<p>No check has a finding.</p>";
+  } else {
+    out += "<table class=\"findings\"><tr><th>check</th><th>severity</th><th>episodes</th>"
+           "<th>findings</th><th>first listed finding</th></tr>";
+    for (const Json* c : found) {
+      const Json& worst = Items(*c, "worst");
+      std::string first = kNone;
+      if (!worst.empty()) {
+        const Json& w = worst[0];
+        first = EpisodeLink(Field(w, "episode"), Field(w, "ordinal"), page);
+        if (IntOr(Field(w, "step"), -1) >= 0) first += ", step " + EscText(Field(w, "step"));
+        first += ": " + EscText(Field(w, "message"));
+      }
+      out += "<tr><td><a href=\"#" + CheckAnchor(Field(*c, "name")) + "\">" +
+             EscText(Field(*c, "name")) + "</a></td><td>" + Badge(Field(*c, "severity")) +
+             "</td><td class=\"n\">" + EscText(Field(*c, "episodes")) + "</td><td class=\"n\">" +
+             EscText(Field(*c, "findings")) + "</td><td class=\"msg\">" + first + "</td></tr>";
+    }
+    out += "</table>";
+  }
+  // One line for everything that found nothing; opened, what each of them checks.
+  if (!clean.empty() || !disabled.empty()) {
+    out += "<details class=\"clean\" id=\"checks-clean\"><summary>";
+    std::vector<std::pair<const char*, const std::vector<const Json*>*>> groups;
+    if (!clean.empty()) groups.push_back({"without findings", &clean});
+    if (!disabled.empty()) groups.push_back({"disabled", &disabled});
+    for (size_t g = 0; g < groups.size(); ++g) {
+      const auto& [label, list] = groups[g];
+      out += std::string(g ? "; " : "") + "<b>" + std::to_string(list->size()) + " " +
+             (list->size() == 1 ? "check " : "checks ") + label + "</b>: ";
+      for (size_t i = 0; i < list->size(); ++i) {
+        out += (i ? ", " : "") + EscText(Field(*(*list)[i], "name"));
+      }
+    }
+    out += "</summary><table><tr><th>check</th><th>severity</th><th>what it looks for</th>"
+           "<th>threshold</th></tr>";
+    for (const auto& group : groups) {
+      for (const Json* c : *group.second) {
+        const Json& threshold = Field(*c, "threshold");
+        const bool no_threshold = threshold.is_null() || (threshold.is_object() && threshold.empty());
+        out += "<tr><td>" + EscText(Field(*c, "name")) + "</td><td>" + Badge(Field(*c, "severity")) +
+               "</td><td>" + EscText(Field(*c, "description")) + "</td><td>" +
+               (no_threshold ? std::string(kNone)
+                             : "<code>" +
+                                   Esc(threshold.dump(-1, ' ', false,
+                                                      Json::error_handler_t::replace)) +
+                                   "</code>") +
+               "</td></tr>";
+      }
+    }
+    out += "</table></details>";
+  }
+  for (const Json* c : found) {
+    const Json& threshold = Field(*c, "threshold");
+    const bool no_threshold = threshold.is_null() || (threshold.is_object() && threshold.empty());
+    out += "<section class=\"check\" id=\"" + CheckAnchor(Field(*c, "name")) + "\"><h3>" +
+           EscText(Field(*c, "name")) + " " + Badge(Field(*c, "severity")) + "</h3>";
+    out += "<p class=\"sub\">" + EscText(Field(*c, "description")) + " &middot; " +
+           EscText(Field(*c, "findings")) + " findings in " +
+           Plural(IntOr(Field(*c, "episodes"), 0), "episode", "episodes");
+    if (!no_threshold) {
+      out += " &middot; threshold <code>" +
+             Esc(threshold.dump(-1, ' ', false, Json::error_handler_t::replace)) + "</code>";
+    }
+    out += "</p>";
+    const Json& worst = Items(*c, "worst");
+    if (!worst.empty()) {
+      const int64_t total = IntOr(Field(*c, "findings"), 0);
+      if (total > static_cast<int64_t>(worst.size())) {
+        out += "<p class=\"sub\">" + std::to_string(worst.size()) + " of " +
+               std::to_string(total) + " findings listed; every one is in validate/findings.jsonl</p>";
+      }
+      out += "<table><tr><th>episode</th><th>step</th><th>value</th><th>message</th></tr>";
+      for (const Json& w : worst) {
+        out += "<tr><td>" + EpisodeLink(Field(w, "episode"), Field(w, "ordinal"), page) +
+               "</td><td class=\"n\">" + EscText(Field(w, "step")) + "</td><td class=\"n\">" +
+               EscText(Field(w, "value")) + "</td><td>" + EscText(Field(w, "message")) +
+               "</td></tr>";
+      }
+      out += "</table>";
+    }
+    out += "</section>";
+  }
+  out += "</section>";
+}
+
+void RenderQuarantine(const Json& report, const Page& page, std::string& out) {
+  const Json& q = Field(report, "quarantine");
+  out += "<section id=\"quarantine\"><h2>Quarantine</h2>";
+  const Json& enabled = Field(q, "enabled");
+  const Json& eps = Items(q, "episodes");
+  if (eps.empty()) {
+    out += "<p>No episode has an error finding";
+    if (enabled.is_boolean()) {
+      out += enabled.get<bool>() ? " (validate.quarantine is on)" : " (validate.quarantine is off)";
+    }
+    out += ".</p></section>";
+    return;
+  }
+  if (enabled.is_boolean() && enabled.get<bool>()) {
+    out += "<p>" + Plural(static_cast<int64_t>(eps.size()), "episode has", "episodes have") +
+           " error findings and " + (eps.size() == 1 ? "is" : "are") +
+           " left out of assembly (validate.quarantine is on):</p>";
+  } else if (enabled.is_boolean()) {
+    out += "<p>" + Plural(static_cast<int64_t>(eps.size()), "episode has", "episodes have") +
+           " error findings; validate.quarantine is off, so assembly keeps them:</p>";
+  } else {
+    out += "<p>episodes with error findings:</p>";
+  }
+  out += "<table><tr><th>episode</th><th>reasons</th></tr>";
+  for (const Json& e : eps) {
+    out += "<tr><td>" + EpisodeLink(Field(e, "episode"), Field(e, "ordinal"), page) + "</td><td>";
+    const Json& reasons = Items(e, "reasons");
+    if (reasons.empty()) out += kNone;
+    for (size_t i = 0; i < reasons.size(); ++i) out += (i ? "<br>" : "") + EscText(reasons[i]);
+    out += "</td></tr>";
+  }
+  out += "</table></section>";
 }
 
 void RenderDataset(const Json& report, std::string& out) {
@@ -469,7 +697,7 @@ void RenderDataset(const Json& report, std::string& out) {
   if (instr.empty()) {
     out += "<p>" + std::string(kNone) + "</p>";
   } else {
-    out += "<details open><summary>" + std::to_string(instr.size()) +
+    out += "<details><summary>" + std::to_string(instr.size()) +
            " distinct instructions</summary><table><tr><th>instruction</th><th>episodes</th></tr>";
     for (const Json& in : instr) {
       const Json& text = in.is_object() ? Field(in, "text") : in;
@@ -477,91 +705,6 @@ void RenderDataset(const Json& report, std::string& out) {
           "<tr><td>" + EscText(text) + "</td><td>" + EscText(Field(in, "episodes")) + "</td></tr>";
     }
     out += "</table></details>";
-  }
-  out += "</section>";
-}
-
-void RenderGate(const Json& report, std::string& out) {
-  const Json& gate = Field(report, "gate");
-  const Json& passed = Field(gate, "passed");
-  out += "<section id=\"gate\"><h2>Gate</h2>";
-  if (passed.is_boolean()) {
-    const bool ok = passed.get<bool>();
-    out += std::string("<div class=\"gate ") + (ok ? "gate-pass\">PASSED" : "gate-fail\">FAILED");
-  } else {
-    out += "<div class=\"gate gate-none\">no gate result";
-  }
-  if (!Field(gate, "reason").is_null()) out += ": " + EscText(Field(gate, "reason"));
-  out += "</div><table>";
-  for (const char* key : {"max_errors", "max_error_fraction"}) {
-    const Json& v = Field(gate, key);
-    out += "<tr><th>" + std::string(key) + "</th><td>" + (v.is_null() ? kNone : EscText(v)) +
-           "</td></tr>";
-  }
-  out += "</table><h3>Summary</h3><table><tr>";
-  const char* keys[] = {"errors", "warnings", "infos", "episodes_with_errors", "quarantined"};
-  for (const char* key : keys) out += "<th>" + std::string(key) + "</th>";
-  out += "</tr><tr>";
-  const Json& summary = Field(report, "summary");
-  for (const char* key : keys) {
-    const Json& v = Field(summary, key);
-    out += "<td>" + (v.is_null() ? std::string(kNone) : EscText(v)) + "</td>";
-  }
-  out += "</tr></table></section>";
-}
-
-void RenderChecks(const Json& report, std::string& out) {
-  const Json& checks = Items(report, "checks");
-  out += "<section id=\"checks\"><h2>Checks</h2>";
-  if (checks.empty()) out += "<p>" + std::string(kNone) + "</p>";
-  for (const Json& c : checks) {
-    const Json& threshold = Field(c, "threshold");
-    out += "<table class=\"check\"><tr><th>" + EscText(Field(c, "name")) + "</th><td>" +
-           Badge(Field(c, "severity")) + " " + EscText(Field(c, "description")) + "</td></tr>";
-    out += "<tr><th>threshold</th><td>" +
-           (threshold.is_null()
-                ? std::string(kNone)
-                : "<code>" + Esc(threshold.dump(-1, ' ', false, Json::error_handler_t::replace)) +
-                      "</code>") +
-           "</td></tr>";
-    out += "<tr><th>findings</th><td>" + EscText(Field(c, "findings")) + " in " +
-           EscText(Field(c, "episodes")) + " episodes</td></tr>";
-    const Json& worst = Items(c, "worst");
-    out += "<tr><th>worst</th><td>";
-    if (worst.empty()) {
-      out += kNone;
-    } else {
-      out += "<table><tr><th>episode</th><th>step</th><th>value</th><th>message</th></tr>";
-      for (const Json& w : worst) {
-        out += "<tr><td>" + EpisodeLink(Field(w, "episode"), Field(w, "ordinal")) + "</td><td>" +
-               EscText(Field(w, "step")) + "</td><td>" + EscText(Field(w, "value")) + "</td><td>" +
-               EscText(Field(w, "message")) + "</td></tr>";
-      }
-      out += "</table>";
-    }
-    out += "</td></tr></table>";
-  }
-  out += "</section>";
-}
-
-void RenderQuarantine(const Json& report, std::string& out) {
-  const Json& q = Field(report, "quarantine");
-  out += "<section id=\"quarantine\"><h2>Quarantine</h2>";
-  const Json& enabled = Field(q, "enabled");
-  out += "<p>enabled: " + (enabled.is_null() ? std::string(kNone) : EscText(enabled)) + "</p>";
-  const Json& eps = Items(q, "episodes");
-  if (eps.empty()) {
-    out += "<p>quarantined episodes: " + std::string(kNone) + "</p>";
-  } else {
-    out += "<table><tr><th>episode</th><th>reasons</th></tr>";
-    for (const Json& e : eps) {
-      out += "<tr><td>" + EpisodeLink(Field(e, "episode"), Field(e, "ordinal")) + "</td><td>";
-      const Json& reasons = Items(e, "reasons");
-      if (reasons.empty()) out += kNone;
-      for (size_t i = 0; i < reasons.size(); ++i) out += (i ? "<br>" : "") + EscText(reasons[i]);
-      out += "</td></tr>";
-    }
-    out += "</table>";
   }
   out += "</section>";
 }
@@ -710,9 +853,12 @@ void RenderTraceGroup(const Json& traces, const char* group, const std::vector<d
 
 void RenderEpisode(const Json& ep, size_t index, std::string& out) {
   const int64_t ordinal = AsInt(Field(ep, "ordinal")).value_or(static_cast<int64_t>(index));
-  out += "<section class=\"episode\" id=\"" + EpisodeAnchor(ordinal) + "\"><h3>Episode " +
-         std::to_string(ordinal) + ": " + EscText(Field(ep, "id")) + "</h3>";
-  out += "<p>steps: " + EscText(Field(ep, "steps")) +
+  // Named by id: the ordinal (its line in ingest's output) is not the id's number once an
+  // earlier episode failed to ingest.
+  out += "<section class=\"episode\" id=\"" + EpisodeAnchor(ordinal) + "\"><h3>" +
+         EscText(Field(ep, "id")) + "</h3>";
+  out += "<p class=\"sub\">ordinal " + std::to_string(ordinal) +
+         " &middot; steps: " + EscText(Field(ep, "steps")) +
          " &middot; errors: " + EscText(Field(ep, "errors")) +
          " &middot; warnings: " + EscText(Field(ep, "warnings")) +
          "<br>instruction: " + EscText(Field(ep, "instruction")) + "</p>";
@@ -793,19 +939,23 @@ void RenderEpisode(const Json& ep, size_t index, std::string& out) {
   out += "</section>";
 }
 
-void RenderEpisodes(const Json& report, std::string& out) {
+void RenderEpisodes(const Json& report, const Page& page, std::string& out) {
   const Json& eps = Items(report, "episodes");
   out += "<section id=\"episodes\"><h2>Episodes</h2>";
   if (eps.empty()) {
     out += "<p>" + std::string(kNone) + "</p></section>";
     return;
   }
-  out += "<table><tr><th>episode</th><th>steps</th><th>errors</th><th>warnings</th></tr>";
+  out += "<p class=\"sub\">" + Plural(static_cast<int64_t>(eps.size()), "episode", "episodes") +
+         " shown (validate.report.episodes: the worst first, then in ingest order)</p>";
+  out += "<table><tr><th>episode</th><th>ordinal</th><th>steps</th><th>errors</th>"
+         "<th>warnings</th></tr>";
   for (size_t i = 0; i < eps.size(); ++i) {
     const Json& ep = eps[i];
     const int64_t ordinal = AsInt(Field(ep, "ordinal")).value_or(static_cast<int64_t>(i));
-    out += "<tr><td>" + EpisodeLink(Field(ep, "id"), Json(ordinal)) + "</td><td>" +
-           EscText(Field(ep, "steps")) + "</td><td>" + EscText(Field(ep, "errors")) + "</td><td>" +
+    out += "<tr><td>" + EpisodeLink(Field(ep, "id"), Json(ordinal), page) + "</td><td class=\"n\">" +
+           std::to_string(ordinal) + "</td><td class=\"n\">" + EscText(Field(ep, "steps")) +
+           "</td><td class=\"n\">" + EscText(Field(ep, "errors")) + "</td><td class=\"n\">" +
            EscText(Field(ep, "warnings")) + "</td></tr>";
   }
   out += "</table>";
@@ -824,17 +974,25 @@ std::string RenderReportHtml(const Json& report) {
          "</title>";
   out += kStyle;
   out += "</head><body><h1>" + title + "</h1>";
+  // Sections link to episode sections by ordinal; the same fallback as RenderEpisode.
+  Page page;
+  const Json& eps = Items(report, "episodes");
+  for (size_t i = 0; i < eps.size(); ++i) {
+    page.sections.insert(AsInt(Field(eps[i], "ordinal")).value_or(static_cast<int64_t>(i)));
+  }
   out +=
-      "<nav><a href=\"#dataset\">dataset</a><a href=\"#gate\">gate</a><a href=\"#checks\">"
-      "checks</a><a href=\"#quarantine\">quarantine</a><a href=\"#histograms\">histograms</a>"
-      "<a href=\"#diagnostics\">diagnostics</a><a href=\"#episodes\">episodes</a></nav>";
-  RenderDataset(report, out);
+      "<nav><a href=\"#gate\">gate</a><a href=\"#checks\">findings</a>"
+      "<a href=\"#quarantine\">quarantine</a><a href=\"#dataset\">dataset</a>"
+      "<a href=\"#histograms\">histograms</a><a href=\"#diagnostics\">diagnostics</a>"
+      "<a href=\"#episodes\">episodes</a></nav>";
+  // What is wrong first, then what the data looks like, then the episodes.
   RenderGate(report, out);
-  RenderChecks(report, out);
-  RenderQuarantine(report, out);
+  RenderChecks(report, page, out);
+  RenderQuarantine(report, page, out);
+  RenderDataset(report, out);
   RenderHistograms(report, out);
   RenderDiagnostics(report, out);
-  RenderEpisodes(report, out);
+  RenderEpisodes(report, page, out);
   out += "</body></html>\n";
   return out;
 }

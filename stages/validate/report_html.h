@@ -19,11 +19,17 @@
 //   std::string html = RenderReportHtml(report);
 //   // write html to <workspace>/validate/report.html (temporary name, then rename)
 //
-// Page order: title and dataset summary; gate banner and summary counts; one table per check with
-// its worst findings linked to the episode sections (#ep-<ordinal>); quarantine list; state and
-// action histograms (q01 / q99 marked); stride / keyframe diagnostics (table, mean distance vs k,
-// PCA scatter); one <section id="ep-<ordinal>"> per episode (findings, traces, gripper signal with
-// keyframes, thumbnails, point-cloud previews).
+// Page order, what is wrong first: the gate banner and summary counts (errors, warnings, infos,
+// episodes with errors, quarantined; episodes checked, gate limits); "Findings": one table of the
+// checks with findings, worst first (severity error > warning > info, then episodes affected, then
+// findings; ties keep the report's check order), each row with its first listed finding; the
+// checks without findings (and the disabled ones) in one collapsed <details> line that opens to
+// what each looks for; then per check with findings its worst findings; the quarantine list; the
+// dataset (counts, cameras, rate, instructions); state and action histograms (q01 / q99 marked);
+// stride / keyframe diagnostics (table, mean distance vs k, PCA scatter); last, one
+// <section id="ep-<ordinal>"> per episode the report keeps, headed by its id (findings, traces,
+// gripper signal with keyframes, thumbnails, point-cloud previews). Episodes are linked
+// (#ep-<ordinal>) only where the page has their section.
 #pragma once
 
 #include <string>

@@ -244,10 +244,10 @@ TEST(ReportHtml, RichReportHasEverySectionInOrder) {
   ASSERT_EQ(html.rfind("<!DOCTYPE html>", 0), 0u);
   EXPECT_NE(html.find("</html>"), std::string::npos);
   std::vector<std::string> in_order = {"<h1>lastcot validation: bridge</h1>",
-                                       "id=\"dataset\"",
                                        "id=\"gate\"",
                                        "id=\"checks\"",
                                        "id=\"quarantine\"",
+                                       "id=\"dataset\"",
                                        "id=\"histograms\"",
                                        "id=\"diagnostics\"",
                                        "id=\"episodes\"",
@@ -275,6 +275,132 @@ TEST(ReportHtml, RichReportHasEverySectionInOrder) {
   EXPECT_EQ(Count(html, "<img class=\"thumb\""), 2u);  // one per episode
   EXPECT_NE(html.find("src=\"data:image/png;base64,"), std::string::npos);
   EXPECT_NE(html.find("step 3 &middot; primary"), std::string::npos);
+}
+
+// A check entry of the report JSON with `findings` findings in `episodes` episodes, the first
+// listed one in episode `ordinal`.
+Json CheckJson(const std::string& name, const std::string& severity, int findings, int episodes,
+               int ordinal = 3) {
+  Json worst = Json::array();
+  if (findings > 0) {
+    worst.push_back({{"episode", "bridge/" + std::to_string(ordinal)},
+                     {"ordinal", ordinal},
+                     {"step", 2},
+                     {"value", 1.5},
+                     {"message", name + " message"}});
+  }
+  return {{"name", name},         {"severity", severity},
+          {"enabled", true},      {"description", name + " description"},
+          {"threshold", Json::object()}, {"findings", findings},
+          {"episodes", episodes}, {"worst", worst}};
+}
+
+// The position of `what` in `html` (npos fails the test with `what` named).
+size_t At(const std::string& html, const std::string& what, size_t from = 0) {
+  const size_t p = html.find(what, from);
+  EXPECT_NE(p, std::string::npos) << what;
+  return p;
+}
+
+// What a reader came for comes first: the checks with findings, worst first (errors, then
+// episodes affected, then findings), the checks without findings in one collapsed line, the
+// episode sections last.
+TEST(ReportHtml, FindingsComeFirstWorstFirstAndCleanChecksCollapse) {
+  Json report = RichReport();
+  Json checks = Json::array();
+  checks.push_back(CheckJson("clean_a", "error", 0, 0));
+  checks.push_back(CheckJson("warn_few", "warning", 9, 2));
+  checks.push_back(CheckJson("info_many", "info", 40, 20));
+  checks.push_back(CheckJson("clean_b", "warning", 0, 0));
+  checks.push_back(CheckJson("warn_many", "warning", 3, 3));
+  checks.push_back(CheckJson("err_one", "error", 1, 1));
+  checks.push_back(CheckJson("warn_tie", "warning", 5, 2));  // ties warn_few on episodes
+  Json off = CheckJson("off_c", "warning", 0, 0);
+  off["enabled"] = false;
+  checks.push_back(off);
+  checks.push_back(CheckJson("clean_d", "info", 0, 0));
+  report["checks"] = checks;
+  const std::string html = RenderReportHtml(report);
+
+  // Summary table rows in this order, all before the collapsed line, the per-check details and
+  // the episode sections.
+  const size_t table = At(html, "<table class=\"findings\">");
+  size_t pos = table;
+  for (const char* name : {"err_one", "warn_many", "warn_few", "warn_tie", "info_many"}) {
+    const size_t p = At(html, "<tr><td><a href=\"#check-" + std::string(name) + "\">", pos);
+    ASSERT_NE(p, std::string::npos);
+    pos = p;
+  }
+  const size_t table_end = At(html, "</table>", table);
+  EXPECT_GT(table_end, pos);
+  // The first listed finding, linked to its episode section, is in the row.
+  EXPECT_NE(html.substr(table, table_end - table).find("<a href=\"#ep-3\">bridge/3</a>, step 2: "
+                                                       "err_one message"),
+            std::string::npos);
+  // The clean checks and the disabled one: named in one <summary> line, after the table.
+  const size_t clean = At(html, "<details class=\"clean\"");
+  EXPECT_GT(clean, table_end);
+  const size_t summary_end = At(html, "</summary>", clean);
+  const std::string line = html.substr(clean, summary_end - clean);
+  EXPECT_EQ(line.find("<br"), std::string::npos);
+  EXPECT_NE(line.find("<b>3 checks without findings</b>: clean_a, clean_b, clean_d"),
+            std::string::npos)
+      << line;
+  EXPECT_NE(line.find("<b>1 check disabled</b>: off_c"), std::string::npos) << line;
+  for (const char* name : {"err_one", "warn_many", "warn_few", "info_many"}) {
+    EXPECT_EQ(line.find(name), std::string::npos) << name;
+  }
+  EXPECT_EQ(Count(html, "<details class=\"clean\""), 1u);
+  // Only the checks with findings get a section of their own, in the same order, after the line.
+  EXPECT_EQ(Count(html, "<section class=\"check\""), 5u);
+  pos = summary_end;
+  for (const char* name : {"err_one", "warn_many", "warn_few", "warn_tie", "info_many"}) {
+    const size_t p = At(html, "<section class=\"check\" id=\"check-" + std::string(name) + "\">", pos);
+    ASSERT_NE(p, std::string::npos);
+    pos = p;
+  }
+  for (const char* name : {"clean_a", "clean_b", "off_c", "clean_d"}) {
+    EXPECT_EQ(html.find("id=\"check-" + std::string(name) + "\""), std::string::npos) << name;
+  }
+  // The gate and its counts above the findings; every episode section below them.
+  EXPECT_LT(At(html, "FAILED"), table);
+  EXPECT_LT(At(html, "episodes with errors"), table);
+  EXPECT_GT(At(html, "<section class=\"episode\""), pos);
+  EXPECT_GT(At(html, "id=\"histograms\""), pos);
+}
+
+TEST(ReportHtml, NoFindingsSaysSoInOneLine) {
+  Json report = RichReport();
+  Json checks = Json::array();
+  for (const char* name : {"a", "b", "c"}) checks.push_back(CheckJson(name, "warning", 0, 0));
+  report["checks"] = checks;
+  const std::string html = RenderReportHtml(report);
+  EXPECT_NE(html.find("<p>No check has a finding.</p>"), std::string::npos);
+  EXPECT_EQ(html.find("<table class=\"findings\">"), std::string::npos);
+  EXPECT_NE(html.find("<summary><b>3 checks without findings</b>: a, b, c</summary>"),
+            std::string::npos);
+  EXPECT_EQ(Count(html, "<section class=\"check\""), 0u);
+}
+
+// Episode sections are headed by the id (the ordinal shifts when an earlier episode failed to
+// ingest), and a finding links only to sections the page has.
+TEST(ReportHtml, EpisodesAreNamedByIdAndLinkedOnlyWhenShown) {
+  Json report = RichReport();
+  report["checks"].push_back(CheckJson("elsewhere", "warning", 1, 1, /*ordinal=*/99));
+  report["checks"].push_back(CheckJson("unreadable", "error", 1, 1, /*ordinal=*/-1));
+  const std::string html = RenderReportHtml(report);
+  EXPECT_NE(html.find("<section class=\"episode\" id=\"ep-7\"><h3>bridge/7</h3>"),
+            std::string::npos);
+  EXPECT_NE(html.find("ordinal 7 &middot; steps: 10"), std::string::npos);
+  EXPECT_EQ(html.find("href=\"#ep-99\""), std::string::npos);
+  EXPECT_EQ(html.find("href=\"#ep--1\""), std::string::npos);
+  EXPECT_NE(html.find("<td class=\"msg\">bridge/99, step 2: elsewhere message"), std::string::npos);
+  // Every in-page link has its target.
+  for (size_t p = html.find("href=\"#"); p != std::string::npos; p = html.find("href=\"#", p + 1)) {
+    const size_t e = html.find('"', p + 7);
+    const std::string target = html.substr(p + 7, e - p - 7);
+    EXPECT_NE(html.find("id=\"" + target + "\""), std::string::npos) << target;
+  }
 }
 
 TEST(ReportHtml, EscapesAllTextFromTheData) {

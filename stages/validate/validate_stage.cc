@@ -4,6 +4,7 @@
 #include <array>
 #include <cmath>
 #include <cstring>
+#include <fstream>
 #include <map>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
@@ -349,7 +350,8 @@ struct CheckSummary {
 
 // The duplicate-episode check keeps one entry per distinct episode for the whole run: the raw
 // 32-byte sha256 of its states and actions and its ordinal (~80 bytes with the hash table's node,
-// 8 MB per 100,000 episodes), not the hex digest and the episode id.
+// 8 MB per 100,000 episodes), not the hex digest and the episode id; a duplicate's finding reads
+// the first episode's id back from ingest's index (IngestIds).
 using ContentDigest = std::array<unsigned char, 32>;
 struct ContentDigestHash {
   size_t operator()(const ContentDigest& d) const {
@@ -366,6 +368,44 @@ ContentDigest DigestFromHex(const std::string& hex) {
   }
   return d;
 }
+
+// Episode ids by ordinal, from ingest/episodes.jsonl (one line per episode, in ordinal order),
+// for a finding that names another episode (a duplicate names the first one by id: its ordinal
+// alone reads like an id's number, and it shifts when an earlier episode failed to ingest). The
+// line offsets are read on first use: a dataset without duplicates pays nothing, one with them
+// 8 bytes per episode instead of every id.
+class IngestIds {
+ public:
+  explicit IngestIds(std::string path) : path_(std::move(path)) {}
+
+  Result<std::string> Id(int64_t ordinal) {
+    if (!in_.is_open()) {
+      in_.open(path_, std::ios::binary);
+      if (!in_) return NotFound("cannot open " + path_ + " (re-run lastcot-ingest)");
+      std::string line;
+      for (std::streamoff at = 0; std::getline(in_, line); at = in_.tellg()) offsets_.push_back(at);
+    }
+    if (ordinal < 0 || ordinal >= static_cast<int64_t>(offsets_.size())) {
+      return Internal(path_ + " has " + std::to_string(offsets_.size()) +
+                      " lines, no line for episode ordinal " + std::to_string(ordinal) +
+                      " (re-run lastcot-ingest)");
+    }
+    in_.clear();
+    in_.seekg(offsets_[ordinal]);
+    std::string line;
+    std::getline(in_, line);
+    const Json j = Json::parse(line, nullptr, false);
+    if (!j.is_object() || !j.contains("id") || !j["id"].is_string()) {
+      return DataLoss(path_ + " line " + std::to_string(ordinal + 1) + ": no episode id");
+    }
+    return j["id"].get<std::string>();
+  }
+
+ private:
+  std::string path_;
+  std::ifstream in_;
+  std::vector<std::streamoff> offsets_;
+};
 
 // A shard's checked episodes, one record each (CBOR; the doubles as raw little-endian bytes),
 // replayed by the reduce through the same aggregation as a single run: the reduce's outputs are
@@ -656,6 +696,7 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
   StatsAccumulator action_stats(std::max<int>(1, action_names.size()), action_names, dir);
   StrideDiagnostics diagnostics(static_cast<int>(state_names.size()), dopts);
   std::unordered_map<ContentDigest, int64_t, ContentDigestHash> hashes;  // -> first ordinal
+  IngestIds ingest_ids(StageDir(common.workspace, "ingest") + "/episodes.jsonl");
   std::map<std::string, int64_t> instructions;
   std::vector<Json> sections;  // the worst report.episodes, kept sorted
   auto worse = [](const Json& a, const Json& b) {
@@ -682,12 +723,19 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
         if (opts.checks.at("duplicate_episode").enabled) {
           auto [it, inserted] = hashes.emplace(DigestFromHex(c.hash), c.ordinal);
           if (!inserted) {
-            // The first episode by its ordinal (its line in ingest/episodes.jsonl and the
-            // "ordinal" of findings): its id is not kept, see ContentDigest.
+            // Named by id, looked up by its ordinal (ids are not kept, see ContentDigest). This
+            // episode's own line must carry its id, else the index is not in ordinal order.
+            LASTCOT_ASSIGN_OR_RETURN(std::string self, ingest_ids.Id(c.ordinal));
+            if (self != c.id) {
+              return Internal("ingest/episodes.jsonl is out of step with the ingest output (line " +
+                              std::to_string(c.ordinal + 1) + " is '" + self + "', the episode '" +
+                              c.id + "'); re-run lastcot-ingest");
+            }
+            LASTCOT_ASSIGN_OR_RETURN(std::string first_id, ingest_ids.Id(it->second));
             c.findings.push_back({"duplicate_episode", opts.checks.at("duplicate_episode").severity,
                                   -1, "", static_cast<double>(it->second),
-                                  "states and actions identical to the episode with ordinal " +
-                                      std::to_string(it->second)});
+                                  "states and actions identical to episode " + first_id +
+                                      " (ordinal " + std::to_string(it->second) + ")"});
           }
         }
         std::map<int64_t, std::vector<std::string>> reasons;

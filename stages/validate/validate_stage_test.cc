@@ -178,7 +178,7 @@ void WriteEpisode(const fs::path& path, const Defects& d) {
   WriteBytes(f, "rgb", {kSteps, kH, kW, 3}, px);
 }
 
-// Nine teleop files, seven with one defect each, and their recipe (gate: max_errors 0).
+// Ten teleop files, eight with one defect each, and their recipe (gate: max_errors 0).
 std::string WriteDefectsInput(const fs::path& tmp_) {
   const fs::path in = tmp_ / "in";
   fs::create_directories(in);
@@ -191,6 +191,8 @@ std::string WriteDefectsInput(const fs::path& tmp_) {
   WriteEpisode(in / "ep06_jump.hdf5", {.jump = true, .variant = 6});
   WriteEpisode(in / "ep07_inconsistent.hdf5", {.inconsistent = true, .variant = 7});
   WriteEpisode(in / "ep08_frozen.hdf5", {.frozen = true, .variant = 8});
+  // A duplicate after the episode ingest fails (ep04): ep08_frozen is ordinal 7, not 8.
+  WriteEpisode(in / "ep09_duplicate.hdf5", {.variant = 8});
   const std::string recipe = (tmp_ / "defects.yaml").string();
   {
     std::ofstream r(recipe);
@@ -233,10 +235,15 @@ TEST_F(ValidateE2e, InjectedDefectsAreNamedGatedAndQuarantined) {
   ASSERT_FALSE(nan.is_null()) << DumpJson(findings);
   EXPECT_EQ(nan["step"], 17);
   EXPECT_EQ(nan["severity"], "error");
-  // The first episode by its ordinal (ep00_clean is ordinal 0): the stage keeps no ids per episode.
+  // A duplicate names the first episode by its id; its ordinal (the value) shifts past the
+  // episode ingest could not read.
   EXPECT_EQ(find("duplicate_episode", "ep02_duplicate")["message"],
-            "states and actions identical to the episode with ordinal 0");
+            "states and actions identical to episode ep00_clean (ordinal 0)");
   EXPECT_EQ(find("duplicate_episode", "ep02_duplicate")["value"], 0.0);
+  EXPECT_EQ(find("duplicate_episode", "ep09_duplicate")["message"],
+            "states and actions identical to episode ep08_frozen (ordinal 7)");
+  EXPECT_EQ(find("duplicate_episode", "ep09_duplicate")["value"], 7.0);
+  EXPECT_EQ(find("duplicate_episode", "ep09_duplicate")["ordinal"], 8);
   EXPECT_FALSE(find("static_episode", "ep03_static").is_null());
   EXPECT_EQ(find("black_frame", "ep05_black")["step"], 5);
   EXPECT_EQ(find("timestamp_gap", "ep06_jump")["step"], 12);
@@ -250,22 +257,46 @@ TEST_F(ValidateE2e, InjectedDefectsAreNamedGatedAndQuarantined) {
   // The report names them too, with links to the episode sections.
   Json report = LoadJsonFile(ws + "/validate/report.json").value();
   EXPECT_FALSE(report["gate"]["passed"]);
-  // The residual distribution per declared pair: 8 readable episodes x 29 transitions.
+  // The residual distribution per declared pair: 9 readable episodes x 29 transitions.
   const Json& pairs = report["consistency"]["pairs"];
   ASSERT_EQ(pairs.size(), 2u);
   EXPECT_EQ(pairs[0]["action"], "dx");
-  EXPECT_EQ(pairs[0]["rows"], 8 * 29);
+  EXPECT_EQ(pairs[0]["rows"], 9 * 29);
   EXPECT_NEAR(pairs[0]["max"].get<double>(), 0.05, 1e-9);  // the injected inconsistency
   EXPECT_NEAR(pairs[1]["max"].get<double>(), 0.0, 1e-12);
   const std::string html = ReadFileToString(ws + "/validate/report.html").value();
   for (const char* e : {"ep03_static", "ep05_black", "ep06_jump", "ep07_inconsistent"}) {
     EXPECT_NE(html.find(e), std::string::npos) << e;
   }
+  // What is wrong first: the findings table (errors, then warnings by episodes affected), the
+  // checks without findings in one collapsed line, then the episode sections, headed by id.
+  const size_t table = html.find("<table class=\"findings\">");
+  ASSERT_NE(table, std::string::npos);
+  const size_t table_end = html.find("</table>", table);
+  auto row = [&](const std::string& check) {
+    const size_t p = html.find("<tr><td><a href=\"#check-" + check + "\">", table);
+    EXPECT_LT(p, table_end) << check << " has no row in the findings table";
+    return p;
+  };
+  EXPECT_LT(row("read_failed"), row("duplicate_episode"));
+  EXPECT_LT(row("timestamp_gap"), row("duplicate_episode"));
+  EXPECT_LT(row("duplicate_episode"), row("black_frame"));  // 2 episodes before 1
+  const size_t clean = html.find("<details class=\"clean\"");
+  ASSERT_NE(clean, std::string::npos);
+  EXPECT_GT(clean, table_end);
+  const std::string line = html.substr(clean, html.find("</summary>", clean) - clean);
+  for (const char* c : {"too_short", "limits", "gripper_chatter", "missing_language"}) {
+    EXPECT_NE(line.find(c), std::string::npos) << c << " not in " << line;
+  }
+  EXPECT_EQ(html.find("id=\"check-too_short\""), std::string::npos);
+  EXPECT_LT(table, html.find("<section class=\"episode\""));
+  EXPECT_NE(html.find("identical to episode ep08_frozen (ordinal 7)"), std::string::npos);
+  EXPECT_NE(html.find("<h3>ep09_duplicate</h3>"), std::string::npos);
   // Without the gate the run goes on; assemble leaves the error episode out and lists it.
   ASSERT_EQ(Run(recipe + " --workspace " + ws + " --set validate.gate.max_errors=-1"), 1) << Log();
   Json a = LoadJsonFile(ws + "/assemble/manifest.json").value();
   EXPECT_EQ(a["counts"]["quarantined"], 1);
-  EXPECT_EQ(a["counts"]["episodes"], 7);  // 9 files - the NaN one (ingest) - the quarantined one
+  EXPECT_EQ(a["counts"]["episodes"], 8);  // 10 files - the NaN one (ingest) - the quarantined one
   ASSERT_EQ(a["quarantined"].size(), 1u);
   EXPECT_EQ(a["quarantined"][0]["episode"], "ep06_jump");
   EXPECT_NE(a["quarantined"][0]["reasons"][0].get<std::string>().find("timestamp_gap"),
@@ -306,7 +337,8 @@ TEST_F(ValidateE2e, ShardsThenReduceEqualTheSingleRun) {
     const int rc = std::system(cmd.c_str());
     return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
   };
-  // ep00 (ordinal 0) and its duplicate ep02 (ordinal 2) fall in different shards.
+  // ep00 (ordinal 0) and its duplicate ep02 (ordinal 2) fall in different shards; the reduce
+  // names ep00 by its id too (ExpectSameFiles compares findings.jsonl and the report).
   for (int i : {3, 1, 0, 2}) {
     ASSERT_EQ(sh(validate + sharded + " --shard-index " + std::to_string(i) + " --num-shards 4"), 0);
   }
