@@ -20,7 +20,7 @@ constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
 // Fixed chart sizes, so the page layout does not depend on the data.
 constexpr double kChartW = 320, kChartH = 120;
-constexpr double kMarginL = 46, kMarginR = 8, kMarginT = 10, kMarginB = 16;
+constexpr double kMarginL = 50, kMarginR = 8, kMarginT = 10, kMarginB = 16;
 constexpr double kCloudSize = 200;
 
 // A fixed palette (Tableau 10): series i gets kPalette[i % 10].
@@ -70,15 +70,19 @@ std::optional<int64_t> AsInt(const Json& v) {
 
 // ---- formatting ---------------------------------------------------------------------------------
 
-// %.6g-like, locale-independent.
-std::string Num(double v) {
+// %.6g-like (or `digits` significant digits), locale-independent.
+std::string Num(double v, int digits = 6) {
   if (std::isnan(v)) return "NaN";
   if (std::isinf(v)) return v > 0 ? "inf" : "-inf";
   if (v == 0) v = 0;  // no "-0"
   char buf[64];
-  auto r = std::to_chars(buf, buf + sizeof(buf), v, std::chars_format::general, 6);
+  auto r = std::to_chars(buf, buf + sizeof(buf), v, std::chars_format::general, digits);
   return std::string(buf, r.ptr);
 }
+
+// Axis labels: 4 significant digits, so that "-0.01998" fits the left margin (six digits were cut
+// off at the left edge, sign first).
+std::string AxisNum(double v) { return Num(v, 4); }
 
 // An SVG coordinate: always finite (callers only pass finite values), 0.01 px resolution.
 std::string Px(double v) {
@@ -219,11 +223,11 @@ std::string Frame(const Range& x, const Range& y, bool x_labels = true) {
   const double l = kMarginL, r = kChartW - kMarginR, t = kMarginT, b = kChartH - kMarginB;
   std::string s = "<rect x=\"" + Px(l) + "\" y=\"" + Px(t) + "\" width=\"" + Px(r - l) +
                   "\" height=\"" + Px(b - t) + "\" fill=\"#fafafa\" stroke=\"#bbb\"/>";
-  s += SvgText(l - 3, t + 7, Num(y.hi), "end");
-  s += SvgText(l - 3, b, Num(y.lo), "end");
+  s += SvgText(l - 3, t + 7, AxisNum(y.hi), "end");
+  s += SvgText(l - 3, b, AxisNum(y.lo), "end");
   if (x_labels) {
-    s += SvgText(l, b + 12, Num(x.lo), "start");
-    s += SvgText(r, b + 12, Num(x.hi), "end");
+    s += SvgText(l, b + 12, AxisNum(x.lo), "start");
+    s += SvgText(r, b + 12, AxisNum(x.hi), "end");
   }
   return s;
 }
@@ -477,6 +481,12 @@ int SeverityRank(const Json& sev) {
   return 0;
 }
 
+// A finding's step; -1 is the episode as a whole.
+std::string StepText(const Json& step) {
+  if (IntOr(step, 0) < 0) return "<span class=\"none\">whole</span>";
+  return EscText(step);
+}
+
 std::string CheckAnchor(const Json& name) { return "check-" + Esc(Text(name)); }
 
 // The verdict first: the gate banner, the counts a reader came for, what was checked.
@@ -610,7 +620,7 @@ void RenderChecks(const Json& report, const Page& page, std::string& out) {
     out += "<section class=\"check\" id=\"" + CheckAnchor(Field(*c, "name")) + "\"><h3>" +
            EscText(Field(*c, "name")) + " " + Badge(Field(*c, "severity")) + "</h3>";
     out += "<p class=\"sub\">" + EscText(Field(*c, "description")) + " &middot; " +
-           EscText(Field(*c, "findings")) + " findings in " +
+           Plural(IntOr(Field(*c, "findings"), 0), "finding", "findings") + " in " +
            Plural(IntOr(Field(*c, "episodes"), 0), "episode", "episodes");
     if (!no_threshold) {
       out += " &middot; threshold <code>" +
@@ -627,7 +637,7 @@ void RenderChecks(const Json& report, const Page& page, std::string& out) {
       out += "<table><tr><th>episode</th><th>step</th><th>value</th><th>message</th></tr>";
       for (const Json& w : worst) {
         out += "<tr><td>" + EpisodeLink(Field(w, "episode"), Field(w, "ordinal"), page) +
-               "</td><td class=\"n\">" + EscText(Field(w, "step")) + "</td><td class=\"n\">" +
+               "</td><td class=\"n\">" + StepText(Field(w, "step")) + "</td><td class=\"n\">" +
                EscText(Field(w, "value")) + "</td><td>" + EscText(Field(w, "message")) +
                "</td></tr>";
       }
@@ -697,8 +707,9 @@ void RenderDataset(const Json& report, std::string& out) {
   if (instr.empty()) {
     out += "<p>" + std::string(kNone) + "</p>";
   } else {
-    out += "<details><summary>" + std::to_string(instr.size()) +
-           " distinct instructions</summary><table><tr><th>instruction</th><th>episodes</th></tr>";
+    out += "<details><summary>" +
+           Plural(static_cast<int64_t>(instr.size()), "distinct instruction", "distinct instructions") +
+           "</summary><table><tr><th>instruction</th><th>episodes</th></tr>";
     for (const Json& in : instr) {
       const Json& text = in.is_object() ? Field(in, "text") : in;
       out +=
@@ -868,10 +879,18 @@ void RenderEpisode(const Json& ep, size_t index, std::string& out) {
   if (findings.empty()) {
     out += "<p>" + std::string(kNone) + "</p>";
   } else {
+    // Worst first: a warning is not hidden below a run of infos.
+    std::vector<const Json*> sorted;
+    for (const Json& f : findings) sorted.push_back(&f);
+    std::stable_sort(sorted.begin(), sorted.end(), [](const Json* a, const Json* b) {
+      return SeverityRank(Field(*a, "severity")) > SeverityRank(Field(*b, "severity"));
+    });
     out += "<ul>";
-    for (const Json& f : findings) {
-      out += "<li>" + Badge(Field(f, "severity")) + " " + EscText(Field(f, "check")) + ", step " +
-             EscText(Field(f, "step")) + ": " + EscText(Field(f, "message")) + "</li>";
+    for (const Json* fp : sorted) {
+      const Json& f = *fp;
+      out += "<li>" + Badge(Field(f, "severity")) + " " + EscText(Field(f, "check"));
+      if (IntOr(Field(f, "step"), 0) >= 0) out += ", step " + EscText(Field(f, "step"));
+      out += ": " + EscText(Field(f, "message")) + "</li>";
     }
     out += "</ul>";
   }

@@ -36,6 +36,7 @@ namespace {
 constexpr int kHistogramBins = 30;
 constexpr int kThumbnailWidth = 96;
 constexpr int kMaxWorst = 10;  // worst findings listed per check
+constexpr size_t kMaxSectionFindings = 50;  // findings listed in an episode's report section
 // Latent diagnostics use the first episodes only: the covariance update costs dims^2 per vector
 // (2048-d SigLIP latents: ~1,500 vectors/s), so a whole large dataset would take hours.
 constexpr int64_t kMaxLatentEpisodes = 500;
@@ -146,7 +147,7 @@ Json Section(const Episode& ep, int64_t ordinal, const std::vector<Finding>& fin
   for (const Finding& f : findings) {
     errors += f.severity == Severity::kError;
     warnings += f.severity == Severity::kWarning;
-    if (fl.size() < 50) {
+    if (fl.size() < kMaxSectionFindings) {
       fl.push_back({{"check", f.check}, {"severity", SeverityName(f.severity)}, {"step", f.step},
                     {"message", f.message}});
     }
@@ -720,6 +721,7 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
         total_steps += c.steps;
         ++instructions[c.instruction];
         ++rates[c.rate_hz];
+        const size_t own_findings = c.findings.size();  // those of CheckOne
         if (opts.checks.at("duplicate_episode").enabled) {
           auto [it, inserted] = hashes.emplace(DigestFromHex(c.hash), c.ordinal);
           if (!inserted) {
@@ -769,7 +771,8 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
         }
         if (c.section) {
           Json& s = *c.section;
-          // Findings added here (duplicates) count in the section too.
+          // Findings added here (duplicates) count and are listed in the section too: first,
+          // so that the cap never drops them.
           int64_t e = 0, w = 0;
           for (const Finding& f : c.findings) {
             e += f.severity == Severity::kError;
@@ -777,6 +780,15 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
           }
           s["errors"] = e;
           s["warnings"] = w;
+          Json& listed = s["findings"];
+          for (size_t i = c.findings.size(); i-- > own_findings;) {
+            const Finding& f = c.findings[i];
+            listed.insert(listed.begin(), Json{{"check", f.check},
+                                               {"severity", SeverityName(f.severity)},
+                                               {"step", f.step},
+                                               {"message", f.message}});
+            if (listed.size() > kMaxSectionFindings) listed.erase(listed.end() - 1);
+          }
           sections.insert(std::upper_bound(sections.begin(), sections.end(), s, worse), std::move(s));
           if (static_cast<int64_t>(sections.size()) > opts.report_episodes) sections.pop_back();
         }

@@ -292,6 +292,16 @@ TEST_F(ValidateE2e, InjectedDefectsAreNamedGatedAndQuarantined) {
   EXPECT_LT(table, html.find("<section class=\"episode\""));
   EXPECT_NE(html.find("identical to episode ep08_frozen (ordinal 7)"), std::string::npos);
   EXPECT_NE(html.find("<h3>ep09_duplicate</h3>"), std::string::npos);
+  // The duplicate is listed in its episode's section too (it is found after the episode's checks).
+  bool listed = false;
+  for (const Json& ep : report["episodes"]) {
+    if (ep["id"] != "ep09_duplicate") continue;
+    ASSERT_FALSE(ep["findings"].empty());
+    EXPECT_EQ(ep["findings"][0]["check"], "duplicate_episode");
+    EXPECT_EQ(ep["warnings"], 1);
+    listed = true;
+  }
+  EXPECT_TRUE(listed);
   // Without the gate the run goes on; assemble leaves the error episode out and lists it.
   ASSERT_EQ(Run(recipe + " --workspace " + ws + " --set validate.gate.max_errors=-1"), 1) << Log();
   Json a = LoadJsonFile(ws + "/assemble/manifest.json").value();
