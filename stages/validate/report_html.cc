@@ -564,8 +564,9 @@ void RenderChecks(const Json& report, const Page& page, std::string& out) {
   if (found.empty()) {
     out += "<p>No check has a finding.</p>";
   } else {
-    out += "<table class=\"findings\"><tr><th>check</th><th>severity</th><th>episodes</th>"
-           "<th>findings</th><th>first listed finding</th></tr>";
+    out +=
+        "<table class=\"findings\"><tr><th>check</th><th>severity</th><th>episodes</th>"
+        "<th>findings</th><th>first listed finding</th></tr>";
     for (const Json* c : found) {
       const Json& worst = Items(*c, "worst");
       std::string first = kNone;
@@ -596,20 +597,22 @@ void RenderChecks(const Json& report, const Page& page, std::string& out) {
         out += (i ? ", " : "") + EscText(Field(*(*list)[i], "name"));
       }
     }
-    out += "</summary><table><tr><th>check</th><th>severity</th><th>what it looks for</th>"
-           "<th>threshold</th></tr>";
+    out +=
+        "</summary><table><tr><th>check</th><th>severity</th><th>what it looks for</th>"
+        "<th>threshold</th></tr>";
     for (const auto& group : groups) {
       for (const Json* c : *group.second) {
         const Json& threshold = Field(*c, "threshold");
-        const bool no_threshold = threshold.is_null() || (threshold.is_object() && threshold.empty());
-        out += "<tr><td>" + EscText(Field(*c, "name")) + "</td><td>" + Badge(Field(*c, "severity")) +
-               "</td><td>" + EscText(Field(*c, "description")) + "</td><td>" +
-               (no_threshold ? std::string(kNone)
-                             : "<code>" +
-                                   Esc(threshold.dump(-1, ' ', false,
-                                                      Json::error_handler_t::replace)) +
-                                   "</code>") +
-               "</td></tr>";
+        const bool no_threshold =
+            threshold.is_null() || (threshold.is_object() && threshold.empty());
+        out +=
+            "<tr><td>" + EscText(Field(*c, "name")) + "</td><td>" + Badge(Field(*c, "severity")) +
+            "</td><td>" + EscText(Field(*c, "description")) + "</td><td>" +
+            (no_threshold
+                 ? std::string(kNone)
+                 : "<code>" + Esc(threshold.dump(-1, ' ', false, Json::error_handler_t::replace)) +
+                       "</code>") +
+            "</td></tr>";
       }
     }
     out += "</table></details>";
@@ -631,8 +634,8 @@ void RenderChecks(const Json& report, const Page& page, std::string& out) {
     if (!worst.empty()) {
       const int64_t total = IntOr(Field(*c, "findings"), 0);
       if (total > static_cast<int64_t>(worst.size())) {
-        out += "<p class=\"sub\">" + std::to_string(worst.size()) + " of " +
-               std::to_string(total) + " findings listed; every one is in validate/findings.jsonl</p>";
+        out += "<p class=\"sub\">" + std::to_string(worst.size()) + " of " + std::to_string(total) +
+               " findings listed; every one is in validate/findings.jsonl</p>";
       }
       out += "<table><tr><th>episode</th><th>step</th><th>value</th><th>message</th></tr>";
       for (const Json& w : worst) {
@@ -708,7 +711,8 @@ void RenderDataset(const Json& report, std::string& out) {
     out += "<p>" + std::string(kNone) + "</p>";
   } else {
     out += "<details><summary>" +
-           Plural(static_cast<int64_t>(instr.size()), "distinct instruction", "distinct instructions") +
+           Plural(static_cast<int64_t>(instr.size()), "distinct instruction",
+                  "distinct instructions") +
            "</summary><table><tr><th>instruction</th><th>episodes</th></tr>";
     for (const Json& in : instr) {
       const Json& text = in.is_object() ? Field(in, "text") : in;
@@ -967,15 +971,16 @@ void RenderEpisodes(const Json& report, const Page& page, std::string& out) {
   }
   out += "<p class=\"sub\">" + Plural(static_cast<int64_t>(eps.size()), "episode", "episodes") +
          " shown (validate.report.episodes: the worst first, then in ingest order)</p>";
-  out += "<table><tr><th>episode</th><th>ordinal</th><th>steps</th><th>errors</th>"
-         "<th>warnings</th></tr>";
+  out +=
+      "<table><tr><th>episode</th><th>ordinal</th><th>steps</th><th>errors</th>"
+      "<th>warnings</th></tr>";
   for (size_t i = 0; i < eps.size(); ++i) {
     const Json& ep = eps[i];
     const int64_t ordinal = AsInt(Field(ep, "ordinal")).value_or(static_cast<int64_t>(i));
-    out += "<tr><td>" + EpisodeLink(Field(ep, "id"), Json(ordinal), page) + "</td><td class=\"n\">" +
-           std::to_string(ordinal) + "</td><td class=\"n\">" + EscText(Field(ep, "steps")) +
-           "</td><td class=\"n\">" + EscText(Field(ep, "errors")) + "</td><td class=\"n\">" +
-           EscText(Field(ep, "warnings")) + "</td></tr>";
+    out += "<tr><td>" + EpisodeLink(Field(ep, "id"), Json(ordinal), page) +
+           "</td><td class=\"n\">" + std::to_string(ordinal) + "</td><td class=\"n\">" +
+           EscText(Field(ep, "steps")) + "</td><td class=\"n\">" + EscText(Field(ep, "errors")) +
+           "</td><td class=\"n\">" + EscText(Field(ep, "warnings")) + "</td></tr>";
   }
   out += "</table>";
   for (size_t i = 0; i < eps.size(); ++i) RenderEpisode(eps[i], i, out);

@@ -289,10 +289,14 @@ Json CheckJson(const std::string& name, const std::string& severity, int finding
                      {"value", 1.5},
                      {"message", name + " message"}});
   }
-  return {{"name", name},         {"severity", severity},
-          {"enabled", true},      {"description", name + " description"},
-          {"threshold", Json::object()}, {"findings", findings},
-          {"episodes", episodes}, {"worst", worst}};
+  return {{"name", name},
+          {"severity", severity},
+          {"enabled", true},
+          {"description", name + " description"},
+          {"threshold", Json::object()},
+          {"findings", findings},
+          {"episodes", episodes},
+          {"worst", worst}};
 }
 
 // The position of `what` in `html` (npos fails the test with `what` named).
@@ -334,8 +338,9 @@ TEST(ReportHtml, FindingsComeFirstWorstFirstAndCleanChecksCollapse) {
   const size_t table_end = At(html, "</table>", table);
   EXPECT_GT(table_end, pos);
   // The first listed finding, linked to its episode section, is in the row.
-  EXPECT_NE(html.substr(table, table_end - table).find("<a href=\"#ep-3\">bridge/3</a>, step 2: "
-                                                       "err_one message"),
+  EXPECT_NE(html.substr(table, table_end - table)
+                .find("<a href=\"#ep-3\">bridge/3</a>, step 2: "
+                      "err_one message"),
             std::string::npos);
   // The clean checks and the disabled one: named in one <summary> line, after the table.
   const size_t clean = At(html, "<details class=\"clean\"");
@@ -355,7 +360,8 @@ TEST(ReportHtml, FindingsComeFirstWorstFirstAndCleanChecksCollapse) {
   EXPECT_EQ(Count(html, "<section class=\"check\""), 5u);
   pos = summary_end;
   for (const char* name : {"err_one", "warn_many", "warn_few", "warn_tie", "info_many"}) {
-    const size_t p = At(html, "<section class=\"check\" id=\"check-" + std::string(name) + "\">", pos);
+    const size_t p =
+        At(html, "<section class=\"check\" id=\"check-" + std::string(name) + "\">", pos);
     ASSERT_NE(p, std::string::npos);
     pos = p;
   }
