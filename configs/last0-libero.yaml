@@ -32,6 +32,13 @@ keyframes:
 tokenize:
   state: {mode: bounds_q99}
   action: {mode: bounds_q99}
+  # z^s as LaST0 embeds it: vocab last0 writes the k of LaST0's state token <action_k>,
+  # k = 256 - d (OpenVLA's bin d; LaST0's id is len(tokenizer) - 3 - d). For LaST0's ids
+  # themselves set action_token_offset to the id of <action_0> in the checkpoint's tokenizer
+  # (len(tokenizer) - 259). The assemble schema's latents.state.mapping gives the OpenVLA ids.
+  # The export carries raw output_state (LaST0 tokenizes online); the ids are z_state.npy
+  # with --set 'assemble.writers=[webdataset, last0]'.
+  tokenizer: {n_bins: 256, vocab: last0, action_token_offset: 0}
 assemble:
   modalities: [state]
   cameras: [agentview, wrist]

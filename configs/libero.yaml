@@ -1,7 +1,8 @@
 # LIBERO (Lifelong-Robot-Learning/LIBERO scripts/create_dataset.py HDF5, robomimic layout) as
 # LaST0 uses it: slow camera agentview, fast camera wrist (eye_in_hand), every frame a slow step
 # with futures t + 8k (stride 8, H = 4), 8-d state (eef_pos, axis-angle, 2 gripper joints) and
-# action chunks of 16 (use 8 for LIBERO-Spatial: --set assemble.action.chunk=8).
+# action chunks of 16 (use 8 for LIBERO-Spatial: --set assemble.action.chunk=8); state latents
+# in LaST0's token vocabulary (tokenize.tokenizer below).
 # path: one <task>_demo.hdf5 file or a suite folder of them (libero_10/, libero_spatial/, ...).
 name: libero
 input:
@@ -40,6 +41,11 @@ tokenize:
   # The default mask leaves the two gripper_qpos dims out (LaST0: 6 x True, 2 x False).
   state: {mode: bounds_q99}
   action: {mode: bounds_q99}
+  # z^s as LaST0 embeds it: vocab last0 writes the k of LaST0's state token <action_k>,
+  # k = 256 - d (OpenVLA's bin d; LaST0's id is len(tokenizer) - 3 - d). For LaST0's ids
+  # themselves set action_token_offset to the id of <action_0> in the checkpoint's tokenizer
+  # (len(tokenizer) - 259). The assemble schema's latents.state.mapping gives the OpenVLA ids.
+  tokenizer: {n_bins: 256, vocab: last0, action_token_offset: 0}
 assemble:
   # LIBERO has no point clouds: the CoT is [z^v_k, z^s_k].
   modalities: [visual, state]

@@ -1,6 +1,7 @@
 # RLBench demos as LaST0 uses them: front camera, PerAct keyframes, H = 4, 7-d state
 # (gripper xyz, Euler xyz of the gripper quaternion wrapped to [0, 2 pi), gripper_open) and the
-# 7-d keyframe action (delta xyz, absolute Euler, gripper).
+# 7-d keyframe action (delta xyz, absolute Euler, gripper); state latents in LaST0's token
+# vocabulary (tokenize.tokenizer below).
 name: rlbench
 input:
   format: rlbench
@@ -16,6 +17,11 @@ tokenize:
   # mask defaults to every dimension but gripper_open (LaST0: 6 x True, then False)
   state: {mode: bounds_q99}
   action: {mode: bounds_q99}
+  # z^s as LaST0 embeds it: vocab last0 writes the k of LaST0's state token <action_k>,
+  # k = 256 - d (OpenVLA's bin d; LaST0's id is len(tokenizer) - 3 - d). For LaST0's ids
+  # themselves set action_token_offset to the id of <action_0> in the checkpoint's tokenizer
+  # (len(tokenizer) - 259). The assemble schema's latents.state.mapping gives the OpenVLA ids.
+  tokenizer: {n_bins: 256, vocab: last0, action_token_offset: 0}
 assemble:
   # LaST0's interleaving per future step: [z^v_k, z^p_k, z^s_k].
   modalities: [visual, geometric, state]

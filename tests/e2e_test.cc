@@ -112,6 +112,8 @@ TEST_F(E2e, BridgeConvertsEveryEpisode) {
   EXPECT_EQ(ds["counts"]["samples"], 250);  // stride policy: every frame is a slow step
   EXPECT_EQ(ds["schema"]["modality_order"], Json::array({"state"}));
   EXPECT_EQ(ds["schema"]["arrays"]["z_state"]["shape"], Json::array({4, 7}));
+  EXPECT_EQ(ds["schema"]["latents"]["state"]["vocab"], "openvla");  // Bridge stays OpenVLA
+  EXPECT_EQ(ds["schema"]["latents"]["state"]["mapping"]["openvla"]["vocab_size"], 32000);
   EXPECT_FALSE(ds["shards"].empty());
   for (const Json& s : ds["shards"]) {
     EXPECT_GT(s["samples"].get<int>(), 0);
@@ -331,6 +333,10 @@ TEST_F(RlbenchE2e, ReachTargetKeyframesAndKeyframeActions) {
   EXPECT_EQ(line["samples"][0]["future"], Json::array({69, 69, 69, 69}));
   EXPECT_EQ(line["samples"][0]["valid"], Json::array({true, false, false, false}));
   EXPECT_EQ(ds["schema"]["arrays"]["action"]["shape"], Json::array({1, 7}));
+  // configs/rlbench.yaml writes LaST0's state tokens (k of <action_k>, action_token_offset 0).
+  EXPECT_EQ(ds["schema"]["latents"]["state"]["vocab"], "last0");
+  EXPECT_EQ(ds["schema"]["latents"]["state"]["mapping"]["last0"]["action_token_offset"], 0);
+  EXPECT_EQ(ds["tokenizer"]["tokenizer"]["vocab"], "last0");
   ExpectNoTemporaries(ws);
 }
 

@@ -886,8 +886,17 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
   schema["modality_order"] = opts.modalities;
   schema["horizon"] = horizon;
   schema["cot_layout"] = "for k in range(horizon): for m in modality_order: z_<m>[k]";
+  // A tokenize manifest older than the vocabularies wrote OpenVLA ids; its mapping is absent.
+  const Json& mapping = tok_manifest.value("state_token_mapping", Json::object());
+  const std::string vocab = mapping.value("vocab", std::string("openvla"));
+  const std::string meaning =
+      vocab == "last0"  ? "LaST0 state token ids (<action_{256 - d}>: action_token_offset + 256 - d) "
+                          "of the normalised future states"
+      : vocab == "bins" ? "bin indices d (1..n_bins) of the normalised future states"
+                        : "OpenVLA token ids (vocab_size - d) of the normalised future states";
   schema["latents"] = {{"state", {{"file", "z_state.npy"}, {"dtype", "<i4"}, {"shape", {horizon, d}},
-                                  {"meaning", "OpenVLA token ids of the normalised future states"}}}};
+                                  {"meaning", meaning}, {"vocab", vocab}}}};
+  if (!mapping.empty()) schema["latents"]["state"]["mapping"] = mapping;
   for (const LatentSpec& spec : latents) {
     Json l;
     if (spec.pooled) {

@@ -16,6 +16,9 @@
 //   K.future_state.npy float32 (H, D)   raw future states (zeros where padded with zeros)
 //   K.future_valid.npy bool (H,)        false where the future step was padded
 //   K.z_state.npy      int32 (H, D)     the state latent targets: tokens of the future states
+//                                       in the vocabulary of tokenize.tokenizer.vocab (OpenVLA,
+//                                       LaST0's <action_i> or bin indices); the schema's
+//                                       latents.state.mapping converts between them
 //   K.z_visual.npy     float16 (H, Dv)  visual latents of the future frames (encode stage;
 //                                       (H, chunks, Dv) with tokens_per_modality > 1)
 //   K.z_geometric.npy  float16 (H, Dg)  geometric latents of the future clouds

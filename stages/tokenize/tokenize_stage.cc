@@ -362,6 +362,7 @@ Result<StageOutcome> WriteTokens(const CommonOptions& common, const TokenizeOpti
                             {"action", StatsToJson(action_stats)}};
   manifest["state_round_trip_error"] = rt;
   manifest["zero_state_tokens"] = zero_tokens;
+  manifest["state_token_mapping"] = tokenizer.MappingJson();
   manifest["counts"] = {{"episodes", trajectories}, {"steps", transitions}, {"failed", 0}};
   LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage, manifest));
   // The worst dimension is named: a large error there usually means a dimension left out of the

@@ -3,13 +3,17 @@
 //
 //   DIR/tokenize/dataset_statistics.json  OpenVLA's layout (+ Octo's p01/p99 and the masks)
 //   DIR/tokenize/tokens-NNNNN.tfrecord    one pb::EpisodeTokens per ingested episode, in order
-//   DIR/tokenize/manifest.json            options, statistics, round-trip error per dimension
+//   DIR/tokenize/manifest.json            options, statistics, round-trip error per dimension,
+//                                         state_token_mapping (what the ids mean: bin index ->
+//                                         id in the OpenVLA and the LaST0 vocabulary)
 //
 // Recipe section (every key optional):
 //   tokenize:
 //     state:  {mode: bounds_q99, mask: [true, ..., false]}   # default mask: not "gripper" dims
 //     action: {mode: bounds_q99, mask: [...]}
-//     tokenizer: {n_bins: 256, vocab_size: 32000}
+//     tokenizer: {n_bins: 256, vocab: openvla, vocab_size: 32000, action_token_offset: 0}
+//   vocab: openvla (id = vocab_size - d), last0 (LaST0's <action_{256 - d}>: id =
+//   action_token_offset + 256 - d) or bins (id = d); stages/tokenize/tokenizer.h.
 #pragma once
 
 #include "pipeline/json_util.h"

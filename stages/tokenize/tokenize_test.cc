@@ -1,4 +1,4 @@
-// Tests for statistics / normalisation / the OpenVLA bin tokenizer. The numpy comparisons write the
+// Tests for statistics / normalisation / the OpenVLA bin tokenizer and its LaST0 / bin-index ids. The numpy comparisons write the
 // test data to a temporary folder, run /usr/bin/python3 with numpy on it, and compare; they skip
 // (with a message) when python3 or numpy is missing.
 #include <gtest/gtest.h>
@@ -13,6 +13,7 @@
 #include <limits>
 #include <random>
 #include <sstream>
+#include <utility>
 #include <string>
 #include <vector>
 
@@ -662,10 +663,24 @@ TEST(TokenizerOptions, Json) {
   ASSERT_TRUE(d.ok());
   EXPECT_EQ(d->n_bins, 256);
   EXPECT_EQ(d->vocab_size, 32000);
+  EXPECT_EQ(d->vocab, Vocab::kOpenVla);
+  EXPECT_EQ(d->action_token_offset, 0);
   auto o =
       TokenizerOptions::FromJson(nlohmann::json::parse(R"({"n_bins": 64, "vocab_size": 1000})"));
   ASSERT_TRUE(o.ok());
-  EXPECT_EQ(o->ToJson(), nlohmann::json::parse(R"({"n_bins": 64, "vocab_size": 1000})"));
+  EXPECT_EQ(o->ToJson(), nlohmann::json::parse(R"({"n_bins": 64, "vocab": "openvla",
+                                                    "vocab_size": 1000, "action_token_offset": 0})"));
+  auto l = TokenizerOptions::FromJson(
+      nlohmann::json::parse(R"({"vocab": "last0", "action_token_offset": 100000})"));
+  ASSERT_TRUE(l.ok()) << l.status().ToString();
+  EXPECT_EQ(l->vocab, Vocab::kLast0);
+  EXPECT_EQ(l->action_token_offset, 100000);
+  auto back = TokenizerOptions::FromJson(l->ToJson());
+  ASSERT_TRUE(back.ok());
+  EXPECT_EQ(back->ToJson(), l->ToJson());
+  auto bins = TokenizerOptions::FromJson(nlohmann::json::parse(R"({"vocab": "bins"})"));
+  ASSERT_TRUE(bins.ok());
+  EXPECT_EQ(bins->vocab, Vocab::kBins);
   auto bad = TokenizerOptions::FromJson(nlohmann::json::parse(R"({"bins": 64})"));
   ASSERT_FALSE(bad.ok());
   EXPECT_NE(bad.status().message().find("bins"), std::string::npos);
@@ -674,6 +689,185 @@ TEST(TokenizerOptions, Json) {
   EXPECT_FALSE(
       TokenizerOptions::FromJson(nlohmann::json::parse(R"({"n_bins": 300, "vocab_size": 299})"))
           .ok());
+  // Every rejected field is named.
+  for (const auto& [text, field] : std::vector<std::pair<std::string, std::string>>{
+           {R"({"vocab": "llama"})", "llama"},
+           {R"({"vocab": 3})", "vocab"},
+           {R"({"vocab": "last0", "n_bins": 300, "vocab_size": 400})", "n_bins"},
+           {R"({"action_token_offset": -1})", "action_token_offset"},
+           {R"({"action_token_offset": 2147483647})", "action_token_offset"}}) {
+    auto r = TokenizerOptions::FromJson(nlohmann::json::parse(text));
+    ASSERT_FALSE(r.ok()) << text;
+    EXPECT_NE(r.status().message().find(field), std::string::npos) << r.status().message();
+  }
+  // 300 bins are fine for OpenVLA ids; only LaST0's 256 action tokens limit them.
+  EXPECT_TRUE(
+      TokenizerOptions::FromJson(nlohmann::json::parse(R"({"n_bins": 300, "vocab_size": 400})"))
+          .ok());
+}
+
+// LaST0's ids by hand (buaaplay/last0 janus/models/action_tokenizer.py: my_vocab_size - d,
+// my_vocab_size = len(tokenizer) - 3; processing_vlm.py: <action_i> has id base + i where base =
+// len(tokenizer) before its 256 + 3 tokens). bins[i] = -1 + 2 i / 255, so 0.5 lies in
+// [bins[191], bins[192]) = [0.498, 0.506): d = 192, k = 256 - 192 = 64.
+TEST(ActionTokenizer, Last0HandTable) {
+  TokenizerOptions o;
+  o.vocab = Vocab::kLast0;
+  auto k = ActionTokenizer::Create(o);  // offset 0: k of <action_k>
+  ASSERT_TRUE(k.ok());
+  struct Row {
+    double x;
+    int32_t d, action_k;
+  };
+  for (const Row& r : {Row{-1.0, 1, 255}, Row{-7.0, 1, 255}, Row{-0.5, 64, 192}, Row{0.0, 128, 128},
+                       Row{0.5, 192, 64}, Row{std::nextafter(1.0, 0.0), 255, 1}, Row{1.0, 256, 0},
+                       Row{7.0, 256, 0}}) {
+    SCOPED_TRACE("x = " + std::to_string(r.x));
+    EXPECT_EQ(k->EncodeBin(r.x), r.d);
+    EXPECT_EQ(k->EncodeToken(r.x), r.action_k);
+    // A tokenizer of length L (here a made-up 100000 + 259; the ids follow whatever L is):
+    // LaST0's id L - 3 - d is <action_0>'s id L - 259 plus k.
+    const int32_t len = 100000 + 259;
+    TokenizerOptions ol = o;
+    ol.action_token_offset = len - 3 - 256;
+    auto t = ActionTokenizer::Create(ol);
+    ASSERT_TRUE(t.ok());
+    EXPECT_EQ(t->EncodeToken(r.x), len - 3 - r.d);
+    EXPECT_EQ(t->EncodeToken(r.x), ol.action_token_offset + r.action_k);
+    // The same bin as OpenVLA's id, and the same decoded value.
+    auto ov = ActionTokenizer::Create(TokenizerOptions{});
+    EXPECT_EQ(ov->EncodeToken(r.x), 32000 - r.d);
+    EXPECT_EQ(t->DecodeToken(t->EncodeToken(r.x)), ov->DecodeToken(ov->EncodeToken(r.x)));
+    EXPECT_EQ(k->DecodeToken(k->EncodeToken(r.x)), ov->DecodeToken(ov->EncodeToken(r.x)));
+  }
+  // decode clips ids outside the 256 action tokens like decode_token_ids_to_actions.
+  EXPECT_EQ(k->DecodeToken(-5), k->bin_centers()[254]);
+  EXPECT_EQ(k->DecodeToken(300), k->bin_centers()[0]);
+}
+
+TEST(ActionTokenizer, BinsAndMapping) {
+  TokenizerOptions o;
+  o.vocab = Vocab::kBins;
+  o.action_token_offset = 7;
+  auto t = ActionTokenizer::Create(o);
+  ASSERT_TRUE(t.ok());
+  EXPECT_EQ(t->EncodeToken(-1.0), 1);
+  EXPECT_EQ(t->EncodeToken(1.0), 256);
+  EXPECT_EQ(t->DecodeToken(1), t->bin_centers()[0]);
+  EXPECT_EQ(t->DecodeToken(256), t->bin_centers()[254]);
+  const nlohmann::json m = t->MappingJson();
+  EXPECT_EQ(m["vocab"], "bins");
+  EXPECT_EQ(m["written"], "d");
+  EXPECT_EQ(m["openvla"]["vocab_size"], 32000);
+  EXPECT_EQ(m["last0"]["action_token_offset"], 7);
+  ASSERT_EQ(m["ids"]["bin"].size(), 256u);
+  for (int32_t d = 1; d <= 256; ++d) {
+    EXPECT_EQ(m["ids"]["bin"][d - 1], d);
+    EXPECT_EQ(m["ids"]["openvla"][d - 1], 32000 - d);
+    EXPECT_EQ(m["ids"]["last0"][d - 1], 7 + 256 - d);
+    for (Vocab v : {Vocab::kOpenVla, Vocab::kLast0, Vocab::kBins}) {
+      EXPECT_EQ(t->BinOfId(v, t->IdOfBin(v, d)), d) << VocabName(v);
+    }
+  }
+  // More bins than LaST0 has tokens: no LaST0 column.
+  auto wide = ActionTokenizer::Create(TokenizerOptions{300, 400});
+  ASSERT_TRUE(wide.ok());
+  EXPECT_FALSE(wide->MappingJson().contains("last0"));
+  EXPECT_FALSE(wide->MappingJson()["ids"].contains("last0"));
+}
+
+// LaST0's tokenizer path reimplemented in numpy from its code: a tokenizer of length L whose last
+// 259 tokens are <action_0>..<action_255> and the 3 latent tokens (processing_vlm.py, train.py),
+// ActionTokenizer(tokenizer, need_to_sub=3).__call__ (clip, np.digitize, tokenizer.decode of
+// my_vocab_size - d), then collate_fn's tokenizer.encode of that string back to ids.
+constexpr const char* kLast0Script = R"PY(
+import re
+import sys
+import numpy as np
+base, x_path, out = int(sys.argv[1]), sys.argv[2], sys.argv[3]
+
+class JanusLikeTokenizer:
+    def __init__(self, base):
+        self.names = {}
+        self.n = base
+        for t in [f"<action_{i}>" for i in range(256)] + ["<|latent_start|>", "<|latent_pad|>",
+                                                          "<|latent_end|>"]:
+            self.names[self.n] = t
+            self.n += 1
+        self.ids = {t: i for i, t in self.names.items()}
+    def __len__(self):
+        return self.n
+    def decode(self, ids):
+        return "".join(self.names[int(i)] for i in ids)
+    def encode(self, text, add_special_tokens=False):
+        return [self.ids[t] for t in re.findall(r"<[^>]*>", text)]
+
+class ActionTokenizer:  # janus/models/action_tokenizer.py
+    def __init__(self, tokenizer, need_to_sub=0, bins=256, min_action=-1, max_action=1):
+        self.tokenizer, self.n_bins, self.min_action, self.max_action = tokenizer, bins, min_action, max_action
+        self.bins = np.linspace(min_action, max_action, self.n_bins)
+        self.my_vocab_size = len(self.tokenizer) - need_to_sub
+    def __call__(self, action):
+        action = np.clip(action, a_min=float(self.min_action), a_max=float(self.max_action))
+        discretized_action = np.digitize(action, self.bins)
+        return self.tokenizer.decode(list(self.my_vocab_size - discretized_action))
+
+tok = JanusLikeTokenizer(base)
+at = ActionTokenizer(tok, need_to_sub=3)
+x = np.fromfile(x_path, '<f8')
+text = at(x)
+ids = np.array(tok.encode(text, add_special_tokens=False), dtype='<i8')
+assert len(ids) == len(x)
+k = np.array([int(re.match(r"<action_(\d+)>", tok.names[int(i)]).group(1)) for i in ids], '<i8')
+ids.tofile(out + '.ids')
+k.tofile(out + '.k')
+)PY";
+
+TEST(ActionTokenizer, Last0MatchesLast0Code) {
+  REQUIRE_NUMPY();
+  std::vector<double> x = {-1.0, 1.0, 0.0, -1.5, 1.5, std::nextafter(1.0, 0.0),
+                           std::nextafter(-1.0, 0.0)};
+  {
+    auto t = ActionTokenizer::Create(TokenizerOptions{});
+    for (double b : t->bins()) {
+      x.push_back(b);
+      x.push_back(std::nextafter(b, -2.0));
+      x.push_back(std::nextafter(b, 2.0));
+    }
+  }
+  std::mt19937_64 rng(256);
+  std::uniform_real_distribution<double> u(-1.2, 1.2);
+  for (int i = 0; i < 20000; ++i) x.push_back(u(rng));
+  // Base lengths (the tokenizer before LaST0's tokens): made up, including 0, where <action_k>'s
+  // id is k itself.
+  for (int32_t base : {0, 32000, 100000}) {
+    SCOPED_TRACE("base " + std::to_string(base));
+    TempDir dir;
+    WriteRaw(dir.file("x.f64"), x);
+    ASSERT_TRUE(RunPython(dir, kLast0Script,
+                          std::to_string(base) + " " + dir.file("x.f64") + " " + dir.file("out")));
+    const auto ids = ReadRaw<int64_t>(dir.file("out.ids"));
+    const auto k = ReadRaw<int64_t>(dir.file("out.k"));
+    ASSERT_EQ(ids.size(), x.size());
+    ASSERT_EQ(k.size(), x.size());
+    TokenizerOptions o;
+    o.vocab = Vocab::kLast0;
+    auto tk = ActionTokenizer::Create(o);
+    o.action_token_offset = base;  // the id of <action_0>
+    auto tid = ActionTokenizer::Create(o);
+    ASSERT_TRUE(tk.ok() && tid.ok());
+    auto got_k = tk->Encode(x);
+    auto got_ids = tid->Encode(x);
+    ASSERT_TRUE(got_k.ok() && got_ids.ok());
+    int bad = 0;
+    for (size_t i = 0; i < x.size(); ++i) {
+      if (((*got_k)[i] != k[i] || (*got_ids)[i] != ids[i]) && ++bad <= 10) {
+        ADD_FAILURE() << "x=" << x[i] << ": k " << (*got_k)[i] << " vs LaST0 <action_" << k[i]
+                      << ">, id " << (*got_ids)[i] << " vs " << ids[i];
+      }
+    }
+    EXPECT_EQ(bad, 0);
+  }
 }
 
 TEST(ActionTokenizer, OpenVlaEdges) {

@@ -4,7 +4,8 @@
 It converts the shipped Bridge RLDS sample with lastcot-run, then checks every sample of the
 WebDataset shards against values it computes itself from the source TFRecord (parsed here with a
 tiny protobuf decoder: no TensorFlow, no lastcot code): states, action chunks, future indices,
-statistics (exact numpy quantiles), BOUNDS_Q99 normalisation and OpenVLA tokens, and that the
+statistics (exact numpy quantiles), BOUNDS_Q99 normalisation and OpenVLA tokens (with the
+manifest's mapping to LaST0's state tokens), and that the
 interleaved CoT sequence can be put together from the manifest alone.
 
 Usage: consumer_test.py LASTCOT_RUN REPO_DIR
@@ -150,6 +151,12 @@ def main():
         q01, q99, mask = np.array(ps["q01"]), np.array(ps["q99"]), np.array(ps["mask"])
         vocab = manifest["tokenizer"]["tokenizer"]["vocab_size"]
         bins = np.linspace(-1, 1, 256)
+        # Bridge stays in OpenVLA's vocabulary; the mapping also gives LaST0's <action_k> per bin.
+        z_spec = schema["latents"]["state"]
+        assert z_spec["vocab"] == "openvla", z_spec
+        d_all = np.arange(1, 257)
+        np.testing.assert_array_equal(z_spec["mapping"]["ids"]["openvla"], vocab - d_all)
+        np.testing.assert_array_equal(z_spec["mapping"]["ids"]["last0"], 256 - d_all)
 
         # Every sample.
         shards = [s["file"] for s in manifest["shards"]]

@@ -18,6 +18,13 @@ Exports checked:
 Generic checks for each: list / .jsonl / statistics files, the type and shape of every field the
 loader reads, paths, PNGs, padding, LaST0's normalisation, the 1:r ratio anchors and files being
 written once.
+State tokens (LIBERO and RLBench, whose recipes use tokenize.tokenizer.vocab: last0; run with the
+WebDataset writer beside the export): every z_state.npy against LaST0's own state-token path
+reimplemented from its code (janus/models/processing_vlm.py's 256 <action_i> + 3 latent tokens,
+janus/models/action_tokenizer.py's ActionTokenizer(tokenizer, need_to_sub=3), collate_fn's
+tokenizer.encode), with the default action_token_offset 0 (the k of <action_k>) and, for LIBERO,
+with action_token_offset set to <action_0>'s id in a tokenizer of made-up length (LaST0's ids
+exactly); the schema's latents.state.mapping converts them to OpenVLA's ids.
 
 It reimplements nothing of lastcot: every expectation comes from the synthetic input, from the
 loader's code, from the layout documented in formats/last0/last0_export.h, or from the export's
@@ -27,7 +34,9 @@ import json
 import os
 import struct
 import subprocess
+import re
 import sys
+import tarfile
 import tempfile
 from collections import defaultdict
 
@@ -41,6 +50,8 @@ STRIDE = 8           # configs/last0-libero.yaml keyframes.stride
 LIBERO_CHUNK = 16    # configs/last0-libero.yaml assemble.action.chunk
 CLOUD_POINTS = 1024  # configs/last0-rlbench.yaml pointcloud.num_points
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# The LaST0 recipes write only the export; the state-token checks read the WebDataset shards.
+WITH_WEBDATASET = ["--set", "assemble.writers=[webdataset, last0]"]
 
 
 class Fail(AssertionError):
@@ -408,6 +419,128 @@ def check_futures_consistent(ex):
                               f"{where}: output_pointcloud != that step's cloud")
 
 
+# --------------------------------------------------------------------------------------------
+# State tokens: z_state.npy of the WebDataset shards against LaST0's state-token code
+# --------------------------------------------------------------------------------------------
+
+class JanusLikeTokenizer:
+    """LaST0's tokenizer as far as its state path reaches: `base` tokens of Janus' own (state ids
+    never land there), then the 256 <action_i> tokens processing_vlm.py adds, then the 3 latent
+    tokens (<|latent_start|>, <|latent_pad|>, <|latent_end|>) that need_to_sub=3 skips."""
+
+    def __init__(self, base):
+        extra = [f"<action_{i}>" for i in range(256)]
+        extra += ["<|latent_start|>", "<|latent_pad|>", "<|latent_end|>"]
+        self.names = {base + i: t for i, t in enumerate(extra)}
+        self.ids = {t: i for i, t in self.names.items()}
+        self.length = base + len(extra)
+
+    def __len__(self):
+        return self.length
+
+    def decode(self, ids):
+        return "".join(self.names[int(i)] for i in ids)
+
+    def encode(self, text, add_special_tokens=False):
+        return [self.ids[t] for t in re.findall(r"<[^>]*>", text)]
+
+
+class Last0ActionTokenizer:
+    """janus/models/action_tokenizer.py: __init__ and __call__."""
+
+    def __init__(self, tokenizer, need_to_sub=0, bins=256, min_action=-1, max_action=1):
+        self.tokenizer, self.n_bins = tokenizer, bins
+        self.min_action, self.max_action = min_action, max_action
+        self.bins = np.linspace(min_action, max_action, self.n_bins)
+        self.my_vocab_size = len(self.tokenizer) - need_to_sub
+
+    def __call__(self, action):
+        action = np.clip(action, a_min=float(self.min_action), a_max=float(self.max_action))
+        discretized_action = np.digitize(action, self.bins)
+        return self.tokenizer.decode(list(self.my_vocab_size - discretized_action))
+
+
+def last0_normalise(state, stats):
+    # collate_fn: np.where(state_mask, np.clip(2 * (x - q01) / (q99 - q01 + 1e-8) - 1, -1, 1), x).
+    mask, lo, hi = np.array(stats["mask"]), np.array(stats["q01"]), np.array(stats["q99"])
+    return np.where(mask, np.clip(2 * (state - lo) / (hi - lo + 1e-8) - 1, -1, 1), state)
+
+
+def webdataset_samples(workspace):
+    """key -> {ext: bytes} of every sample of the assemble stage's tar shards, and its manifest."""
+    ds = os.path.join(workspace, "assemble")
+    with open(os.path.join(ds, "manifest.json")) as f:
+        manifest = json.load(f)
+    samples = {}
+    for shard in manifest["shards"]:
+        with tarfile.open(os.path.join(ds, shard["file"])) as tar:
+            for m in tar.getmembers():
+                key, ext = m.name.split(".", 1)
+                samples.setdefault(key, {})[ext] = tar.extractfile(m).read()
+    return manifest, samples
+
+
+def npy(b):
+    import io
+    return np.load(io.BytesIO(b))
+
+
+def check_state_tokens(label, workspace, offset, export_stats=None):
+    """z_state.npy == LaST0's state ids of the same future states, with a tokenizer whose
+    <action_0> has id `offset` (0: the ids are the k of <action_k>)."""
+    manifest, samples = webdataset_samples(workspace)
+    check(samples, label, "no WebDataset samples (writers must include webdataset)")
+    st = manifest["schema"]["latents"]["state"]
+    check(st.get("vocab") == "last0", label, f"latents.state.vocab {st.get('vocab')}, want last0")
+    mapping = st["mapping"]
+    check(mapping["vocab"] == "last0" and mapping["last0"]["action_token_offset"] == offset, label,
+          f"mapping {mapping['vocab']} offset {mapping['last0']['action_token_offset']}, want "
+          f"last0 offset {offset}")
+    name = manifest["recipe"]["name"]
+    stats = manifest["statistics"][name]["proprio"]  # what the tokenize stage normalised with
+    tok = JanusLikeTokenizer(offset)
+    at = Last0ActionTokenizer(tok, need_to_sub=3)
+    vocab_size = mapping["openvla"]["vocab_size"]
+    edges = np.linspace(-1, 1, 256)
+    lo, hi = np.array(stats["q01"]), np.array(stats["q99"])
+    scale = np.where(np.array(stats["mask"]), 2 / (hi - lo + 1e-8), 1.0)
+    values = near_edge = differ_export = 0
+    for key, files in sorted(samples.items()):
+        z = npy(files["z_state.npy"])
+        future = npy(files["future_state.npy"])  # float32 raw states, zeros where padded
+        check(z.dtype == np.int32 and z.shape == future.shape, label,
+              f"{key}: z_state {z.dtype} {z.shape}, future_state {future.shape}")
+        for h in range(z.shape[0]):
+            # collate_fn: state_arr = np.array(single_state, float32), normalised, tokenised,
+            # tokenizer.encode(state_token_str) -> the ids LaST0 embeds.
+            state = future[h].astype(np.float32)
+            norm = last0_normalise(state, stats)
+            ids = np.array(tok.encode(at(norm), add_special_tokens=False))
+            values += len(ids)
+            bad = np.nonzero(ids != z[h])[0]
+            # lastcot tokenised the float64 state; LaST0 sees its float32 copy (the JSON's and
+            # future_state.npy's precision). They may part only within float32 rounding of an edge.
+            tol = np.abs(state.astype(np.float64)) * 2.0 ** -24 * scale * 2 + 1e-12
+            for c in bad:
+                at_edge = np.min(np.abs(edges - norm[c])) <= tol[c]
+                check(at_edge and abs(int(ids[c]) - int(z[h][c])) == 1, label,
+                      f"{key} z_state[{h}][{c}] = {z[h][c]}, LaST0's id {ids[c]} "
+                      f"(<action_{ids[c] - offset}>) of the normalised state {norm[c]!r}")
+                near_edge += 1
+            # The manifest's mapping converts to OpenVLA's ids: d = offset + 256 - z.
+            d = np.digitize(norm, edges)
+            openvla = np.array(mapping["ids"]["openvla"])[offset + 256 - z[h] - 1]
+            ok = (openvla == vocab_size - d) | np.isin(np.arange(len(d)), bad)
+            check(ok.all(), label, f"{key}: mapping to OpenVLA ids {openvla} != {vocab_size - d}")
+            if export_stats is not None:
+                alt = tok.encode(at(last0_normalise(state, export_stats)), add_special_tokens=False)
+                differ_export += int(np.sum(np.array(alt) != z[h]))
+    print(f"  {label}: z_state == LaST0's ids (offset {offset}) for {values} values of "
+          f"{len(samples)} samples ({near_edge} one bin apart at a float32-rounded edge)"
+          + (f"; with the export's own statistics LaST0 would embed {differ_export} of them "
+             f"differently" if export_stats is not None else ""), flush=True)
+
+
 def generic_checks(ex):
     check_list_and_jsonl(ex)
     check_statistics(ex)
@@ -549,7 +682,7 @@ def test_libero(lastcot_run, repo_dir):
         h5 = os.path.join(tmp, "synthetic_demo.hdf5")
         src = write_libero_hdf5(h5)
         ws = os.path.join(tmp, "ws")
-        run_recipe(lastcot_run, repo_dir, recipe, ws, ["--input", h5])
+        run_recipe(lastcot_run, repo_dir, recipe, ws, ["--input", h5, *WITH_WEBDATASET])
         ex = Export("libero", ws, recipe_name(repo_dir, recipe))
         generic_checks(ex)
         check(ex.action_shape == (LIBERO_CHUNK, 7), ex.label,
@@ -559,6 +692,12 @@ def test_libero(lastcot_run, repo_dir):
                   f"{x['key']}: input_prompt {x['input_prompt']!r}")
         check_libero_stride(ex, src)
         summary(ex, "; stride-8 futures, no-op filter, content vs input OK")
+        check_state_tokens("libero", ws, 0, ex.stats["state"])
+        # LaST0's ids themselves: <action_0>'s id in a tokenizer of made-up length 100000 + 259.
+        run_recipe(lastcot_run, repo_dir, recipe, ws,
+                   ["--input", h5, *WITH_WEBDATASET,
+                    "--set", "tokenize.tokenizer.action_token_offset=100000"])
+        check_state_tokens("libero", ws, 100000)
 
 
 # --------------------------------------------------------------------------------------------
@@ -605,12 +744,13 @@ def test_rlbench(lastcot_run, repo_dir, shared):
         return
     recipe = "last0-rlbench.yaml"
     with tempfile.TemporaryDirectory() as tmp:
-        run_recipe(lastcot_run, repo_dir, recipe, tmp, ["--input", data])
+        run_recipe(lastcot_run, repo_dir, recipe, tmp, ["--input", data, *WITH_WEBDATASET])
         ex = Export("rlbench", tmp, recipe_name(repo_dir, recipe))
         generic_checks(ex)
         check(ex.has_clouds, ex.label, "no input/output_pointcloud (pointclouds: required)")
         check_rlbench_keyframes(ex)
         summary(ex, "; keyframe futures OK")
+        check_state_tokens("rlbench", tmp, 0, ex.stats["state"])
 
 
 # --------------------------------------------------------------------------------------------
