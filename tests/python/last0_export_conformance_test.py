@@ -520,15 +520,19 @@ def check_state_tokens(label, workspace, offset, export_stats=None):
             bad = np.nonzero(ids != z[h])[0]
             # lastcot tokenised the float64 state; LaST0 sees its float32 copy (the JSON's and
             # future_state.npy's precision). They may part only within float32 rounding of an edge.
+            # (Unclipped: a state at q99 normalises to just below 1 in float64 and can round up
+            # past it in float32, to be clipped to the last bin.)
             tol = np.abs(state.astype(np.float64)) * 2.0 ** -24 * scale * 2 + 1e-12
+            unclipped = np.where(np.array(stats["mask"]), 2 * (state - lo) / (hi - lo + 1e-8) - 1,
+                                 state)
             for c in bad:
-                at_edge = np.min(np.abs(edges - norm[c])) <= tol[c]
+                at_edge = np.min(np.abs(edges - unclipped[c])) <= tol[c]
                 check(at_edge and abs(int(ids[c]) - int(z[h][c])) == 1, label,
                       f"{key} z_state[{h}][{c}] = {z[h][c]}, LaST0's id {ids[c]} "
                       f"(<action_{ids[c] - offset}>) of the normalised state {norm[c]!r}")
                 near_edge += 1
             # The manifest's mapping converts to OpenVLA's ids: d = offset + 256 - z.
-            d = np.digitize(norm, edges)
+            d = np.digitize(np.clip(norm, -1, 1), edges)  # OpenVLA's encode
             openvla = np.array(mapping["ids"]["openvla"])[offset + 256 - z[h] - 1]
             ok = (openvla == vocab_size - d) | np.isin(np.arange(len(d)), bad)
             check(ok.all(), label, f"{key}: mapping to OpenVLA ids {openvla} != {vocab_size - d}")
