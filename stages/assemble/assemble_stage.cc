@@ -890,8 +890,9 @@ Result<StageOutcome> RunAssemble(const CommonOptions& common, const Json& recipe
   const Json& mapping = tok_manifest.value("state_token_mapping", Json::object());
   const std::string vocab = mapping.value("vocab", std::string("openvla"));
   const std::string meaning =
-      vocab == "last0"  ? "LaST0 state token ids (<action_{256 - d}>: action_token_offset + 256 - d) "
-                          "of the normalised future states"
+      vocab == "last0"  ? "LaST0's state tokens <action_k>, k = 256 - d, of the normalised future "
+                          "states, plus mapping.last0.action_token_offset (the id of <action_0>; "
+                          "0: k itself)"
       : vocab == "bins" ? "bin indices d (1..n_bins) of the normalised future states"
                         : "OpenVLA token ids (vocab_size - d) of the normalised future states";
   schema["latents"] = {{"state", {{"file", "z_state.npy"}, {"dtype", "<i4"}, {"shape", {horizon, d}},

@@ -8,13 +8,18 @@
 // The vocabularies (`vocab`) differ only in how bin d becomes an id:
 //   openvla  id = vocab_size - d           OpenVLA: the last n_bins ids of Llama-2's 32000
 //   last0    id = action_token_offset + 256 - d
-//            LaST0 (buaaplay/last0): janus/models/processing_vlm.py adds the 256 special tokens
-//            <action_0>..<action_255> to Janus' tokenizer (and 3 latent tokens <|latent_start|>,
-//            <|latent_pad|>, <|latent_end|> after them), scripts/train.py builds
-//            ActionTokenizer(tokenizer, need_to_sub=3), and action_tokenizer.py encodes
-//            my_vocab_size - d with my_vocab_size = len(tokenizer) - 3: the token
-//            <action_{256 - d}>. With action_token_offset = the id of <action_0> =
-//            len(tokenizer) - 3 - 256 the ids are LaST0's; with 0 (the default) they are the k of
+//            LaST0 (buaaplay/last0; action_tokenizer.py and processing_vlm.py read at 6eeee58,
+//            scripts/train.py at 410f43f): VLChatProcessor.__init__ adds the 256 special tokens
+//            <action_0>..<action_255> to Janus' tokenizer (ids base..base + 255, in order);
+//            train.py's 3 latent tokens <|latent_start|>, <|latent_pad|>, <|latent_end|> follow
+//            them (added by processing_vlm.py at HEAD 7ab0ffa, field notes; the 6eeee58 copy
+//            lacks them, so there they come with the checkpoint's tokenizer files). train.py
+//            builds ActionTokenizer(tokenizer, need_to_sub=3): my_vocab_size = len(tokenizer) -
+//            3, and __call__ is tokenizer.decode(my_vocab_size - np.digitize(np.clip(x, -1, 1),
+//            np.linspace(-1, 1, 256))), which collate_fn encodes back to ids: bin d is the id
+//            len(tokenizer) - 3 - d, the token <action_{256 - d}>. len(tokenizer) depends on the
+//            checkpoint, so it is an option: action_token_offset = the id of <action_0> =
+//            len(tokenizer) - 3 - 256 gives LaST0's ids; 0 (the default) gives the k of
 //            <action_k>, which does not depend on the checkpoint's tokenizer.
 //   bins     id = d                        the tokenizer-independent bin index
 // Inputs are values already normalised to [-1, 1] (see normalize.h). NaN follows numpy
