@@ -1,6 +1,6 @@
-// Tests for statistics / normalisation / the OpenVLA bin tokenizer and its LaST0 / bin-index ids. The numpy comparisons write the
-// test data to a temporary folder, run /usr/bin/python3 with numpy on it, and compare; they skip
-// (with a message) when python3 or numpy is missing.
+// Tests for statistics / normalisation / the OpenVLA bin tokenizer and its LaST0 / bin-index ids.
+// The numpy comparisons write the test data to a temporary folder, run /usr/bin/python3 with numpy
+// on it, and compare; they skip (with a message) when python3 or numpy is missing.
 #include <gtest/gtest.h>
 #include <stdlib.h>
 
@@ -13,8 +13,8 @@
 #include <limits>
 #include <random>
 #include <sstream>
-#include <utility>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "stages/tokenize/normalize.h"
@@ -825,8 +825,8 @@ k.tofile(out + '.k')
 
 TEST(ActionTokenizer, Last0MatchesLast0Code) {
   REQUIRE_NUMPY();
-  std::vector<double> x = {-1.0, 1.0, 0.0, -1.5, 1.5, std::nextafter(1.0, 0.0),
-                           std::nextafter(-1.0, 0.0)};
+  std::vector<double> x = {
+      -1.0, 1.0, 0.0, -1.5, 1.5, std::nextafter(1.0, 0.0), std::nextafter(-1.0, 0.0)};
   {
     auto t = ActionTokenizer::Create(TokenizerOptions{});
     for (double b : t->bins()) {

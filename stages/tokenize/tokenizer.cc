@@ -134,8 +134,8 @@ int32_t ActionTokenizer::EncodeBin(double x) const {
 }
 
 double ActionTokenizer::DecodeToken(int32_t token_id) const {
-  const int64_t idx = std::clamp<int64_t>(BinOfId(options_.vocab, token_id) - 1, 0,
-                                          options_.n_bins - 2);
+  const int64_t idx =
+      std::clamp<int64_t>(BinOfId(options_.vocab, token_id) - 1, 0, options_.n_bins - 2);
   return centers_[idx];
 }
 
@@ -167,10 +167,12 @@ nlohmann::json ActionTokenizer::MappingJson() const {
   const TokenizerOptions& o = options_;
   nlohmann::json m;
   m["vocab"] = VocabName(o.vocab);
-  m["bin"] = "d = np.digitize(np.clip(x, -1, 1), np.linspace(-1, 1, n_bins)), 1..n_bins, of the "
-             "normalised value x";
+  m["bin"] =
+      "d = np.digitize(np.clip(x, -1, 1), np.linspace(-1, 1, n_bins)), 1..n_bins, of the "
+      "normalised value x";
   m["n_bins"] = o.n_bins;
-  m["decode"] = "x = bin_centers[clip(d - 1, 0, n_bins - 2)], bin_centers = (bins[:-1] + bins[1:]) / 2";
+  m["decode"] =
+      "x = bin_centers[clip(d - 1, 0, n_bins - 2)], bin_centers = (bins[:-1] + bins[1:]) / 2";
   m["openvla"] = {{"id", "vocab_size - d"},
                   {"vocab_size", o.vocab_size},
                   {"source", "openvla/openvla prismatic/vla/action_tokenizer.py"}};
@@ -182,8 +184,9 @@ nlohmann::json ActionTokenizer::MappingJson() const {
         {"last0_formula",
          "len(tokenizer) - 3 - d (ActionTokenizer(tokenizer, need_to_sub=3)); equal to id when "
          "action_token_offset = len(tokenizer) - 259 = the id of <action_0>"},
-        {"source", "buaaplay/last0 janus/models/action_tokenizer.py, processing_vlm.py, "
-                   "scripts/train.py"}};
+        {"source",
+         "buaaplay/last0 janus/models/action_tokenizer.py, processing_vlm.py, "
+         "scripts/train.py"}};
   }
   m["bins"] = {{"id", "d"}};
   m["written"] = m[VocabName(o.vocab)]["id"];
