@@ -46,22 +46,32 @@ const Json& RobomindDefaults() {
 }
 
 // The episode files: the input itself, or every .hdf5/.h5 below the folder, sorted by relative
-// path (a generic string sort, the same on every machine).
-Result<std::vector<std::string>> EpisodeFiles(const std::string& input) {
+// path (a generic string sort, the same on every machine). `missing` gets the names below the
+// folder that are symbolic links to nothing (a partial copy, git-annex content not fetched):
+// episodes the folder lists but lacks, each an episode error, never silently left out nor an
+// input that "vanished".
+Result<std::vector<std::string>> EpisodeFiles(const std::string& input,
+                                              std::vector<std::string>* missing = nullptr) {
   const fs::path root = hdf5::NormalisedInput(input);
   std::error_code ec;
   if (fs::is_regular_file(root, ec)) return std::vector<std::string>{root.string()};
   if (!fs::is_directory(root, ec)) return NotFound(input + ": no such file or folder");
-  std::vector<std::string> out;
+  std::vector<std::string> out, dangling;
   fs::recursive_directory_iterator it(root, fs::directory_options::skip_permission_denied, ec);
   for (fs::recursive_directory_iterator end; !ec && it != end; it.increment(ec)) {
-    if (hdf5::HasHdf5Extension(it->path().string()) && it->is_regular_file(ec)) {
+    if (!hdf5::HasHdf5Extension(it->path().string())) continue;
+    std::error_code entry_ec;  // not `ec`: a dangling link must not end the listing
+    if (it->is_regular_file(entry_ec)) {
       out.push_back(it->path().string());
+    } else if (it->is_symlink(entry_ec) && !fs::exists(it->path(), entry_ec)) {
+      dangling.push_back(it->path().string());
     }
   }
   if (ec) return IoError("cannot list " + root.string() + ": " + ec.message());
   std::sort(out.begin(), out.end());
-  if (out.empty()) return NotFound(input + ": no .hdf5 / .h5 files");
+  std::sort(dangling.begin(), dangling.end());
+  if (out.empty() && dangling.empty()) return NotFound(input + ": no .hdf5 / .h5 files");
+  if (missing != nullptr) *missing = std::move(dangling);
   return out;
 }
 
@@ -143,16 +153,28 @@ class TeleopReader : public EpisodeReader {
   }
 
   Result<std::unique_ptr<ItemCursor>> Open(const std::string& input) const override {
-    LASTCOT_ASSIGN_OR_RETURN(std::vector<std::string> files, EpisodeFiles(input));
+    std::vector<std::string> missing;
+    LASTCOT_ASSIGN_OR_RETURN(std::vector<std::string> files, EpisodeFiles(input, &missing));
     const fs::path root = hdf5::NormalisedInput(input);
-    const bool single = files.size() == 1 && fs::path(files[0]) == root;
+    const bool single = files.size() == 1 && missing.empty() && fs::path(files[0]) == root;
+    std::vector<std::string> all = files;
+    all.insert(all.end(), missing.begin(), missing.end());
+    std::sort(all.begin(), all.end());
     std::vector<RawItem> items;
-    for (const std::string& file : files) {
+    for (const std::string& file : all) {
       RawItem item;
       item.ordinal = static_cast<int64_t>(items.size());
       item.source_file = file;
       item.record_index = 0;
       item.episode_hint = single ? fs::path(file).stem().string() : EpisodeId(root, file);
+      if (std::binary_search(missing.begin(), missing.end(), file)) {
+        std::error_code ec;
+        const fs::path target = fs::read_symlink(file, ec);
+        item.read_status = NotFound(
+            fs::path(file).filename().string() + ": episode " + item.episode_hint + ": " + file +
+            " is a symbolic link to " + (ec ? std::string("?") : target.string()) +
+            ", which does not exist (a partial copy, or git-annex content not fetched?)");
+      }
       items.push_back(std::move(item));
     }
     dataset_default_ = single ? root.parent_path().filename().string() : root.filename().string();

@@ -698,5 +698,38 @@ TEST(SyntheticTeleopKinematicsTest, AlohaRecipeEndToEnd) {
 }
 #endif  // LASTCOT_HAVE_KINEMATICS
 
+// A folder copied in part whose episode files are symbolic links (git-annex, a link farm), one of
+// them to nothing: that episode fails naming the link and its target, the others convert; the
+// link is no input file (ingest would call it "vanished") and is never silently left out.
+TEST(SyntheticBadTeleopTest, LinkToAMissingEpisodeFileIsThatEpisodesError) {
+  const fs::path dir = TempDir("dangling");
+  fs::create_directories(dir / "store");
+  fs::create_directories(dir / "in");
+  WriteAloha(dir / "store/a.hdf5", 0, 5, false);
+  fs::create_symlink(dir / "store/a.hdf5", dir / "in/episode_0.hdf5");
+  fs::create_symlink(dir / "store/not_fetched.hdf5", dir / "in/episode_1.hdf5");
+  WriteAloha(dir / "in/episode_2.hdf5", 2, 5, false);
+  const Json options = {{"layout", "aloha"}, {"cameras", {"cam_high"}}};
+  std::vector<Status> failures;
+  Result<std::vector<Episode>> eps = ReadAll((dir / "in").string(), options, &failures);
+  ASSERT_TRUE(eps.ok()) << eps.status().ToString();
+  ASSERT_EQ(eps->size(), 2u);
+  EXPECT_EQ((*eps)[0].id, "episode_0");
+  EXPECT_EQ((*eps)[1].id, "episode_2");
+  ASSERT_EQ(failures.size(), 1u);
+  EXPECT_EQ(failures[0].code(), StatusCode::kNotFound);
+  EXPECT_EQ(failures[0].message(),
+            "episode_1.hdf5: episode episode_1: " + (dir / "in/episode_1.hdf5").string() +
+                " is a symbolic link to " + (dir / "store/not_fetched.hdf5").string() +
+                ", which does not exist (a partial copy, or git-annex content not fetched?)");
+  Result<std::unique_ptr<EpisodeReader>> reader = CreateReader("teleop", options);
+  ASSERT_TRUE(reader.ok());
+  Result<std::vector<std::string>> files = (*reader)->InputFiles((dir / "in").string());
+  ASSERT_TRUE(files.ok()) << files.status().ToString();
+  EXPECT_EQ(*files, (std::vector<std::string>{(dir / "in/episode_0.hdf5").string(),
+                                              (dir / "in/episode_2.hdf5").string()}));
+  fs::remove_all(dir);
+}
+
 }  // namespace
 }  // namespace lastcot

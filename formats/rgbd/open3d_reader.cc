@@ -2,6 +2,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <map>
+#include <set>
 #include <memory>
 #include <utility>
 
@@ -16,16 +18,23 @@ namespace fs = std::filesystem;
 struct FramePair {
   std::string depth;  // relative to the folder
   std::string color;
+  int64_t line = 0;   // of the match file; 0 when the listings were paired
+  int64_t index = 0;  // position in the listed sequence (timestamps, poses)
 };
 
 struct Plan {
   std::vector<std::string> text_files;  // relative names
-  std::vector<FramePair> frames;
+  std::vector<FramePair> frames;        // both files present
   std::string match_file;  // "" when the listings were paired
   std::optional<std::string> intrinsics_file;
-  std::vector<Mat4> poses;
+  std::vector<Mat4> poses;  // per listed frame (FramePair::index)
   std::string trajectory_file;
+  int64_t listed = 0;           // frames of the listed sequence
+  bool paired_by_name = false;  // no match file: color/ and depth/ names paired
+  int64_t missing_dropped = 0;  // listed frames left out (missing_frames: drop)
 };
+
+std::string Stem(const std::string& rel) { return fs::path(rel).stem().string(); }
 
 std::string Lower(std::string s) {
   std::transform(s.begin(), s.end(), s.begin(), [](unsigned char c) { return std::tolower(c); });
@@ -107,6 +116,7 @@ class Open3dReader : public rgbd::FolderReader {
 
  protected:
   bool IsEpisodeFolder(const fs::path& dir) const override { return IsOpen3dFolder(dir); }
+  const rgbd::CommonOptions& Common() const override { return options_.common; }
   std::string LayoutDescription() const override {
     return "an Open3D RGB-D folder with color/ and depth/";
   }
@@ -122,8 +132,9 @@ class Open3dReader : public rgbd::FolderReader {
     return files;
   }
 
-  Result<Episode> DecodeFolder(const fs::path& dir) const override {
+  Result<Episode> DecodeFolder(const fs::path& dir, int64_t* missing_dropped) const override {
     LASTCOT_ASSIGN_OR_RETURN(Plan plan, MakePlan(dir));
+    *missing_dropped = plan.missing_dropped;
     Mat3 k{};
     int32_t json_w = 0, json_h = 0;
     if (options_.common.intrinsics) {
@@ -146,9 +157,10 @@ class Open3dReader : public rgbd::FolderReader {
     for (int64_t i = 0; i < n; ++i) {
       const FramePair& f = plan.frames[i];
       Status st = [&]() -> Status {
-        LASTCOT_ASSIGN_OR_RETURN(fs::path color_path, rgbd::FileInFolder(dir, f.color, "colour file"));
-        LASTCOT_ASSIGN_OR_RETURN(fs::path depth_path, rgbd::FileInFolder(dir, f.depth, "depth file"));
-        if (!rgbd::IsFile(color_path)) return NotFound(f.color + ": missing");
+        // Paths checked and files found by MakePlan a moment ago.
+        const fs::path color_path = (dir / f.color).lexically_normal();
+        const fs::path depth_path = (dir / f.depth).lexically_normal();
+        if (!rgbd::IsFile(color_path)) return NotFound(f.color + ": vanished while it was read");
         Result<std::string> rgb = ReadFileToString(color_path.string());
         if (!rgb.ok()) return rgb.status().WithContext(f.color);
         Result<rgbd::EncodedImageInfo> info = rgbd::InspectEncodedImage(*rgb);
@@ -161,7 +173,7 @@ class Open3dReader : public rgbd::FolderReader {
         LASTCOT_RETURN_IF_ERROR(
             rgbd::SameSize(f.color, info->width, info->height, &cam.width, &cam.height));
 
-        if (!rgbd::IsFile(depth_path)) return NotFound(f.depth + ": missing");
+        if (!rgbd::IsFile(depth_path)) return NotFound(f.depth + ": vanished while it was read");
         Result<std::string> bytes = ReadFileToString(depth_path.string());
         if (!bytes.ok()) return bytes.status().WithContext(f.depth);
         Result<cv::Mat> raw = rgbd::DecodeDepth16(*bytes);
@@ -184,10 +196,11 @@ class Open3dReader : public rgbd::FolderReader {
         cam.rgb.push_back(std::move(rgb).value());
         cam.depth_m.push_back(rgbd::DepthDivided(*raw, options_.depth_scale));
         cam.intrinsics.push_back(k);
-        if (frames.has_poses) cam.world_from_camera.push_back(plan.poses[i]);
+        if (frames.has_poses) cam.world_from_camera.push_back(plan.poses[f.index]);
+        // The listed position, so that a dropped frame leaves its gap in time.
         frames.timestamps_s.push_back(options_.control_rate_hz > 0
-                                          ? static_cast<double>(i) / options_.control_rate_hz
-                                          : static_cast<double>(i));
+                                          ? static_cast<double>(f.index) / options_.control_rate_hz
+                                          : static_cast<double>(f.index));
         return Status::Ok();
       }();
       if (!st.ok()) return st.WithContext("step " + std::to_string(i));
@@ -212,9 +225,11 @@ class Open3dReader : public rgbd::FolderReader {
                              ": expected 'depth_file colour_file', got " +
                              std::to_string(l.fields.size()) + " fields");
         }
-        plan.frames.push_back(FramePair{l.fields[0], l.fields[1]});
+        plan.frames.push_back(FramePair{l.fields[0], l.fields[1], l.line,
+                                        static_cast<int64_t>(plan.frames.size())});
       }
       if (plan.frames.empty()) return InvalidData(match + ": lists no frames");
+      plan.listed = static_cast<int64_t>(plan.frames.size());
     } else {
       LASTCOT_ASSIGN_OR_RETURN(std::vector<fs::path> colors, rgbd::FilesIn(dir / "color"));
       LASTCOT_ASSIGN_OR_RETURN(std::vector<fs::path> depths, rgbd::FilesIn(dir / "depth"));
@@ -225,14 +240,20 @@ class Open3dReader : public rgbd::FolderReader {
       for (const fs::path& p : depths) {
         if (HasExtension(p, {".png"})) d.push_back("depth/" + p.filename().string());
       }
-      if (c.size() != d.size()) {
+      if (c.empty() && d.empty()) return InvalidData("color/ and depth/ hold no images");
+      if (SharesAName(c, d)) {
+        LASTCOT_RETURN_IF_ERROR(PairByName(c, d, &plan));
+      } else if (c.size() == d.size()) {
+        for (size_t i = 0; i < c.size(); ++i) {
+          plan.frames.push_back(FramePair{d[i], c[i], 0, static_cast<int64_t>(i)});
+        }
+        plan.listed = static_cast<int64_t>(c.size());
+      } else {
         return InvalidData("color/ has " + std::to_string(c.size()) + " images and depth/ has " +
                            std::to_string(d.size()) +
-                           "; without a match file (rgbd.match) they are paired by position and "
-                           "must agree");
+                           " and no file name in common; without a match file (rgbd.match) they "
+                           "are then paired by position and must agree");
       }
-      if (c.empty()) return InvalidData("color/ and depth/ hold no images");
-      for (size_t i = 0; i < c.size(); ++i) plan.frames.push_back(FramePair{d[i], c[i]});
     }
 
     // Intrinsics.
@@ -272,13 +293,87 @@ class Open3dReader : public rgbd::FolderReader {
     if (!plan.trajectory_file.empty()) {
       plan.text_files.push_back(plan.trajectory_file);
       LASTCOT_ASSIGN_OR_RETURN(plan.poses, ReadTrajectoryLog(dir, plan.trajectory_file));
-      if (plan.poses.size() != plan.frames.size()) {
+      if (static_cast<int64_t>(plan.poses.size()) != plan.listed) {
         return InvalidData(plan.trajectory_file + ": has " + std::to_string(plan.poses.size()) +
-                           " poses for " + std::to_string(plan.frames.size()) + " frames");
+                           " poses for " + std::to_string(plan.listed) + " frames");
       }
     }
+    LASTCOT_RETURN_IF_ERROR(KeepPresentFrames(dir, &plan));
     std::sort(plan.text_files.begin(), plan.text_files.end());
     return plan;
+  }
+
+  // Listings with a naming scheme in common (color/00001.jpg, depth/00001.png) pair by name
+  // (stem); otherwise by position, as Open3D does. For a complete folder the two agree.
+  static bool SharesAName(const std::vector<std::string>& c, const std::vector<std::string>& d) {
+    std::set<std::string> stems;
+    for (const std::string& f : c) stems.insert(Stem(f));
+    for (const std::string& f : d) {
+      if (stems.count(Stem(f)) > 0) return true;
+    }
+    return false;
+  }
+
+  // Every name of either listing is a frame of the sequence, in name order (its place gives its
+  // pose and time); a name one listing lacks is a missing frame file, which KeepPresentFrames
+  // reports or drops. The absent colour file is named with the other colour files' extension.
+  static Status PairByName(const std::vector<std::string>& c, const std::vector<std::string>& d,
+                           Plan* plan) {
+    std::map<std::string, std::pair<std::string, std::string>> by_stem;  // stem -> (colour, depth)
+    for (const std::string& f : c) {
+      auto [it, fresh] = by_stem.emplace(Stem(f), std::pair{f, std::string()});
+      if (!fresh) return InvalidData(it->second.first + " and " + f + " have the same name");
+    }
+    for (const std::string& f : d) {
+      std::string& slot = by_stem[Stem(f)].second;
+      if (!slot.empty()) return InvalidData(slot + " and " + f + " have the same name");
+      slot = f;
+    }
+    const std::string color_ext = c.empty() ? ".jpg" : fs::path(c[0]).extension().string();
+    int64_t index = 0;
+    for (const auto& [stem, files] : by_stem) {
+      plan->frames.push_back(FramePair{
+          files.second.empty() ? "depth/" + stem + ".png" : files.second,
+          files.first.empty() ? "color/" + stem + color_ext : files.first, 0, index++});
+    }
+    plan->listed = index;
+    plan->paired_by_name = true;
+    return Status::Ok();
+  }
+
+  // The listed frames whose colour and depth files are both present; a frame with a file missing
+  // is an error naming the match file's line, or left out (missing_frames: drop) with its pose.
+  Status KeepPresentFrames(const fs::path& dir, Plan* plan) const {
+    std::vector<FramePair> kept;
+    std::optional<rgbd::ListedFile> first;
+    int64_t first_step = 0, missing = 0;
+    const std::string index = !plan->match_file.empty() ? plan->match_file
+                              : plan->paired_by_name    ? "color/ and depth/ (paired by name)"
+                                                        : "color/ and depth/ (paired by position)";
+    for (size_t i = 0; i < plan->frames.size(); ++i) {
+      const FramePair& f = plan->frames[i];
+      std::optional<rgbd::ListedFile> absent;
+      for (const auto& [file, what] : {std::pair{&f.color, "colour file"},
+                                       std::pair{&f.depth, "depth file"}}) {
+        Result<fs::path> path = rgbd::FileInFolder(dir, *file, what);
+        if (!path.ok()) return path.status().WithContext("step " + std::to_string(i));
+        if (!absent && !rgbd::IsFile(*path)) absent = rgbd::ListedFile{index, f.line, *file};
+      }
+      if (!absent) {
+        kept.push_back(f);
+      } else if (missing++ == 0) {
+        first = absent;
+        first_step = static_cast<int64_t>(i);
+      }
+    }
+    if (missing == 0) return Status::Ok();
+    const int64_t total = static_cast<int64_t>(plan->frames.size());
+    Status st = rgbd::MissingFramesError(dir, first_step, *first, missing, total);
+    if (!options_.common.drop_missing_frames()) return st;
+    if (kept.empty()) return st.WithContext("no step left (missing_frames: drop)");
+    plan->missing_dropped += missing;
+    plan->frames = std::move(kept);
+    return Status::Ok();
   }
 
   Open3dOptions options_;

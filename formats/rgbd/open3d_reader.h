@@ -15,8 +15,14 @@
 //                                 definition; Open3D writes "i i i+1").
 //   <dir>/rgbd.match              optional "depth_file colour_file" pairs, one frame per line
 //                                 (relative to <dir>). Without it, the sorted color/ and depth/
-//                                 listings are paired by position (Open3D's reconstruction system
-//                                 does the same) and must have the same length.
+//                                 listings are paired: by file name (stem: color/00001.jpg with
+//                                 depth/00001.png) when the two share names, else by position
+//                                 (Open3D's reconstruction system pairs by position; for a complete
+//                                 folder with shared names the two agree), which then needs
+//                                 listings of the same length.
+// A frame whose file is missing (rgbd.match names it, or the other listing has its name, and the
+// folder lacks it) fails the episode naming the match file's line (missing_frames: error), or is
+// left out with its pose (drop); a frame's pose and time are its place in the listed sequence.
 //
 // Input: such a folder (color/ and depth/ inside) or a folder of them. Episode id
 // "open3d_rgbd/<folder name>". The layout carries no timestamps: timestamps_s = step /
@@ -39,7 +45,8 @@
 // Without a trajectory (and without world_from_camera) `state: timestamp` is required.
 //
 // Errors name the episode, step and file:
-//   "episode open3d_rgbd/rgbd: step 3: depth/00003.png: missing"
+//   "episode open3d_rgbd/rgbd: step 3: rgbd.match: line 4: depth/00003.png is not in the folder
+//    (...); 1 of the 5 listed steps lack a file (a partial copy?): ..."
 //   "episode open3d_rgbd/rgbd: trajectory.log: line 11: expected 4 numbers, got 3"
 #pragma once
 

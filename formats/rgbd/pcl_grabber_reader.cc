@@ -42,7 +42,8 @@ struct FrameFiles {
 };
 
 struct Plan {
-  std::vector<FrameFiles> frames;
+  std::vector<FrameFiles> frames;  // in time order, every file the frame needs present
+  int64_t missing_dropped = 0;     // frames left out (missing_frames: drop)
 };
 
 // "frame_<stamp>_<kind>.<ext>" -> (stamp, kind, ext); false when the name is not of that form.
@@ -81,7 +82,10 @@ bool IsPclFolder(const fs::path& dir) {
   return false;
 }
 
-Result<Plan> MakePlan(const fs::path& dir) {
+// A frame is its depth image, its colour image when the folder has colour, and its XML when the
+// options do not override both of its values (need_xml). A frame lacking one of them (a partial
+// copy) is an error naming the frame and the file, or is left out (drop).
+Result<Plan> MakePlan(const fs::path& dir, bool need_xml, bool drop) {
   const fs::path images = ImageDir(dir), xmls = XmlDir(dir);
   const std::string image_prefix = images == dir ? "" : "tiff/";
   const std::string xml_prefix = xmls == dir ? "" : "xml/";
@@ -108,28 +112,53 @@ Result<Plan> MakePlan(const fs::path& dir) {
   if (depth.empty()) {
     return NotFound(image_prefix + ": no frame_<time>_depth.tiff files");
   }
-  for (const auto& [stamp, rel] : rgb) {
-    if (depth.count(stamp) == 0) return InvalidData(rel + ": has no depth image of its frame");
-  }
-  Plan plan;
-  for (const auto& [stamp, rel] : depth) {
+  // Every frame any file names, in time order.
+  std::vector<FrameFiles> listed;
+  std::map<std::string, std::string> all = depth;
+  all.insert(rgb.begin(), rgb.end());
+  const std::string rgb_ext =
+      rgb.empty() ? ".tiff" : fs::path(rgb.begin()->second).extension().string();
+  for (const auto& [stamp, any] : all) {
     FrameFiles f;
     f.stamp = stamp;
     f.t = *ParsePclIsoTime(stamp);
-    f.depth = rel;
+    auto d = depth.find(stamp);
+    f.depth = d != depth.end() ? d->second : image_prefix + "frame_" + stamp + "_depth.tiff";
     if (!rgb.empty()) {
-      auto it = rgb.find(stamp);
-      if (it == rgb.end()) {
-        return InvalidData(rel + ": has no colour image of its frame (frame_" + stamp +
-                           "_rgb.*), while other frames have one");
-      }
-      f.rgb = it->second;
+      auto c = rgb.find(stamp);
+      f.rgb = c != rgb.end() ? c->second : image_prefix + "frame_" + stamp + "_rgb" + rgb_ext;
     }
     f.xml = xml_prefix + "frame_" + stamp + ".xml";
-    plan.frames.push_back(std::move(f));
+    listed.push_back(std::move(f));
   }
-  std::stable_sort(plan.frames.begin(), plan.frames.end(),
+  std::stable_sort(listed.begin(), listed.end(),
                    [](const FrameFiles& a, const FrameFiles& b) { return a.t < b.t; });
+  Plan plan;
+  std::optional<rgbd::ListedFile> first;
+  int64_t first_step = 0, missing = 0;
+  for (size_t i = 0; i < listed.size(); ++i) {
+    const FrameFiles& f = listed[i];
+    std::optional<std::string> absent;
+    if (depth.count(f.stamp) == 0) {
+      absent = f.depth;
+    } else if (!f.rgb.empty() && rgb.count(f.stamp) == 0) {
+      absent = f.rgb;
+    } else if (need_xml && !rgbd::IsFile(dir / f.xml)) {
+      absent = f.xml;
+    }
+    if (!absent) {
+      plan.frames.push_back(f);
+    } else if (missing++ == 0) {
+      first = rgbd::ListedFile{"frame " + f.stamp, 0, *absent};
+      first_step = static_cast<int64_t>(i);
+    }
+  }
+  if (missing == 0) return plan;
+  Status st = rgbd::MissingFramesError(dir, first_step, *first, missing,
+                                       static_cast<int64_t>(listed.size()));
+  if (!drop) return st;
+  if (plan.frames.empty()) return st.WithContext("no step left (missing_frames: drop)");
+  plan.missing_dropped = missing;
   return plan;
 }
 
@@ -146,8 +175,10 @@ class PclGrabberReader : public rgbd::FolderReader {
     return "PCL grabber frames (tiff/frame_<time>_depth.tiff, xml/frame_<time>.xml)";
   }
 
+  const rgbd::CommonOptions& Common() const override { return options_.common; }
+
   Result<std::vector<std::string>> FilesOf(const fs::path& dir) const override {
-    LASTCOT_ASSIGN_OR_RETURN(Plan plan, MakePlan(dir));
+    LASTCOT_ASSIGN_OR_RETURN(Plan plan, Planned(dir));
     std::vector<std::string> files;
     for (const FrameFiles& f : plan.frames) {
       files.push_back((dir / f.depth).string());
@@ -157,9 +188,10 @@ class PclGrabberReader : public rgbd::FolderReader {
     return files;
   }
 
-  Result<Episode> DecodeFolder(const fs::path& dir) const override {
-    LASTCOT_ASSIGN_OR_RETURN(Plan plan, MakePlan(dir));
-    const bool need_xml = !options_.common.intrinsics || !options_.z_multiplication_factor;
+  Result<Episode> DecodeFolder(const fs::path& dir, int64_t* missing_dropped) const override {
+    LASTCOT_ASSIGN_OR_RETURN(Plan plan, Planned(dir));
+    *missing_dropped = plan.missing_dropped;
+    const bool need_xml = NeedXml();
     rgbd::FolderFrames frames;
     frames.camera.source_key = "tiff+xml";
     frames.no_pose_hint = "PCL grabber frames carry no camera pose";
@@ -175,8 +207,9 @@ class PclGrabberReader : public rgbd::FolderReader {
           Result<PclCameraXml> parsed = ParsePclCameraXml(*text);
           if (!parsed.ok()) return parsed.status().WithContext(f.xml);
           xml = *parsed;
-        } else if (need_xml) {
-          return NotFound(f.xml + ": missing (it holds the frame's intrinsics and depth factor)");
+        } else if (need_xml) {  // MakePlan found it a moment ago
+          return NotFound(f.xml + ": vanished while it was read (it holds the frame's intrinsics "
+                          "and depth factor)");
         }
         Mat3 k;
         if (options_.common.intrinsics) {
@@ -206,7 +239,7 @@ class PclGrabberReader : public rgbd::FolderReader {
 
         // Colour.
         if (!f.rgb.empty()) {
-          if (!rgbd::IsFile(dir / f.rgb)) return NotFound(f.rgb + ": missing");
+          if (!rgbd::IsFile(dir / f.rgb)) return NotFound(f.rgb + ": vanished while it was read");
           Result<std::string> rgb_bytes = ReadFileToString((dir / f.rgb).string());
           if (!rgb_bytes.ok()) return rgb_bytes.status().WithContext(f.rgb);
           std::string encoded;
@@ -265,6 +298,13 @@ class PclGrabberReader : public rgbd::FolderReader {
   }
 
  private:
+  bool NeedXml() const {
+    return !options_.common.intrinsics || !options_.z_multiplication_factor;
+  }
+  Result<Plan> Planned(const fs::path& dir) const {
+    return MakePlan(dir, NeedXml(), options_.common.drop_missing_frames());
+  }
+
   // Lossless: decoded with OpenCV (BGR order in memory), written as PNG (RGB in the file).
   static Result<std::string> TiffToPng(const std::string& tiff, int32_t* w, int32_t* h) {
     Result<cv::Mat> decoded = DecodeImage(tiff, cv::IMREAD_UNCHANGED);

@@ -29,7 +29,8 @@ fs::path Normalised(const std::string& input) {
 const std::vector<std::string>& CommonOptions::Keys() {
   static const std::vector<std::string> kKeys = {
       "dataset",          "camera",           "instruction",      "state",  "intrinsics",
-      "world_from_camera", "color_from_depth", "color_intrinsics", "format", "path"};
+      "world_from_camera", "color_from_depth", "color_intrinsics", "format", "path",
+      "missing_frames"};
   return kKeys;
 }
 
@@ -113,6 +114,11 @@ Result<CommonOptions> CommonOptions::FromJson(const nlohmann::json& j, const std
     return InvalidArgument(where + ".state: '" + o.state +
                            "' is not one of camera_pose, timestamp");
   }
+  LASTCOT_RETURN_IF_ERROR(GetOptional(j, "missing_frames", &o.missing_frames, where));
+  if (o.missing_frames != "error" && o.missing_frames != "drop") {
+    return InvalidArgument(where + ".missing_frames: '" + o.missing_frames +
+                           "' is not one of error, drop");
+  }
   auto present = [&](const char* key) {
     return j.is_object() && j.contains(key) && !j.at(key).is_null();
   };
@@ -155,6 +161,7 @@ void CommonOptions::AddToJson(nlohmann::json* j) const {
       color_from_depth ? Matrix4ToJson(*color_from_depth) : nlohmann::json(nullptr);
   (*j)["color_intrinsics"] =
       color_intrinsics ? IntrinsicsToJson(*color_intrinsics) : nlohmann::json(nullptr);
+  (*j)["missing_frames"] = missing_frames;
 }
 
 // ---- folders ----
@@ -186,6 +193,18 @@ Result<fs::path> FileInFolder(const fs::path& dir, const std::string& name,
     return InvalidData(what + ": '" + name + "' is not a path inside the folder");
   }
   return dir / rel;
+}
+
+Status MissingFramesError(const fs::path& dir, int64_t step, const ListedFile& first,
+                          int64_t missing, int64_t total) {
+  std::string where = first.index;
+  if (first.line > 0) where += ": line " + std::to_string(first.line);
+  const std::string full = (dir / first.file).lexically_normal().string();
+  return NotFound("step " + std::to_string(step) + ": " + where + ": " + first.file +
+                  " is not in the folder (" + full + "); " + std::to_string(missing) + " of the " +
+                  std::to_string(total) +
+                  " listed steps lack a file (a partial copy?): set input.missing_frames: drop to "
+                  "leave such steps out");
 }
 
 Result<std::vector<fs::path>> EpisodeFolders(const std::string& input,
@@ -502,8 +521,17 @@ Result<std::vector<std::string>> FolderReader::InputFiles(const std::string& inp
   std::set<std::string> files;
   for (const fs::path& dir : dirs) {
     Result<std::vector<std::string>> f = FilesOf(dir);
-    if (!f.ok()) return f.status().WithContext("episode " + EpisodeId(dir));
-    files.insert(f->begin(), f->end());
+    if (f.ok()) {
+      files.insert(f->begin(), f->end());
+      continue;
+    }
+    // Decode() fails this episode with the same error; its fingerprint is everything the folder
+    // holds now, so that mending the folder (or its index) re-runs ingest.
+    std::error_code ec;
+    for (fs::recursive_directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
+      if (IsFile(it->path())) files.insert(it->path().string());
+    }
+    if (ec) return IoError("cannot list " + dir.string() + ": " + ec.message());
   }
   return std::vector<std::string>(files.begin(), files.end());
 }
@@ -521,10 +549,19 @@ Result<std::unique_ptr<ItemCursor>> FolderReader::Open(const std::string& input)
 Result<Episode> FolderReader::Decode(const RawItem& item) const {
   if (!item.read_status.ok()) return item.read_status;
   const fs::path dir(item.source_file);
-  Result<Episode> ep = DecodeFolder(dir);
+  int64_t dropped = 0;
+  Result<Episode> ep = DecodeFolder(dir, &dropped);
   if (!ep.ok()) return ep.status().WithContext("episode " + EpisodeId(dir));
   LASTCOT_RETURN_IF_ERROR(ep->Validate());
+  missing_dropped_ += dropped;
+  if (dropped > 0) ++episodes_with_missing_;
   return ep;
+}
+
+nlohmann::json FolderReader::Counts() const {
+  if (!Common().drop_missing_frames()) return nlohmann::json::object();
+  return {{"missing_frames_dropped", missing_dropped_.load()},
+          {"episodes_with_missing_frames", episodes_with_missing_.load()}};
 }
 
 }  // namespace lastcot::rgbd

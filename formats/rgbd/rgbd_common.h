@@ -27,12 +27,20 @@
 //                      same size at every step.
 //   color_intrinsics:  {fx, fy, cx, cy} of the colour camera; only with color_from_depth (which it
 //                      then requires, unless the reader has colour intrinsics of its own).
+//   missing_frames:    "error" (default) | "drop". A frame the folder's index lists (rgb.txt,
+//                      depth.txt, associations.txt, rgbd.match) or implies (a PCL frame's colour,
+//                      depth or XML) but whose file the folder lacks, as in a sequence copied in
+//                      part: "error" fails that episode (naming the index file, its line and the
+//                      frame; the other episodes convert); "drop" leaves such steps out and counts
+//                      them in the ingest manifest (counts.reader.missing_frames_dropped,
+//                      episodes_with_missing_frames). Use drop for partial copies you want anyway.
 //   format, path:      accepted and ignored: they belong to ingest's part of the `input` mapping.
 //
 // Errors name the episode, the step and the file: "episode tum/fr1_xyz: step 3: depth/1.2.png: ...".
 #pragma once
 
 #include <array>
+#include <atomic>
 #include <cstdint>
 #include <filesystem>
 #include <functional>
@@ -62,7 +70,9 @@ struct CommonOptions {
   std::optional<Mat4> world_from_camera;
   std::optional<Mat4> color_from_depth;
   std::optional<Mat3> color_intrinsics;
+  std::string missing_frames = "error";    // "error" | "drop"
 
+  bool drop_missing_frames() const { return missing_frames == "drop"; }
   // The keys above plus "format" and "path".
   static const std::vector<std::string>& Keys();
   // Parses the shared keys of `j` (unknown keys are the caller's CheckKnownKeys); errors name
@@ -100,6 +110,19 @@ bool IsFile(const fs::path& p);
 Result<std::vector<fs::path>> FilesIn(const fs::path& dir);
 // `name` relative to `dir` (no absolute paths, no "..": the folder is the unit of input).
 Result<fs::path> FileInFolder(const fs::path& dir, const std::string& name, const std::string& what);
+
+// A frame file an index of the folder names: where, and which file.
+struct ListedFile {
+  std::string index;  // the index file ("depth.txt"), or what implies the file ("frame <time>")
+  int64_t line = 0;   // 1-based line of the index; 0 = none
+  std::string file;   // relative to the folder
+};
+// The episode error for frames the index lists but the folder lacks (input.missing_frames:
+// error): names the first such frame (`first`, at step `step` of the listed steps), its index
+// and line, its full path, and how many of the `total` listed steps have a file missing. The
+// message is distinct from ingest's "vanished" (a file that was there when the input was listed).
+Status MissingFramesError(const fs::path& dir, int64_t step, const ListedFile& first,
+                          int64_t missing, int64_t total);
 
 // ---- text files ----
 
@@ -169,20 +192,34 @@ Status SameSize(const std::string& name, int32_t w, int32_t h, int32_t* width, i
 
 // One episode per folder: Open() lists episode folders, Decode() reads one (in parallel across
 // folders). A reader implements the layout.
+//
+// One bad folder never stops the others: when FilesOf() fails for a folder (a malformed index,
+// frames missing under missing_frames: error), InputFiles() lists every file under that folder
+// instead (so mending it re-runs ingest), and Decode() fails that episode with the error.
 class FolderReader : public EpisodeReader {
  public:
   Result<std::vector<std::string>> InputFiles(const std::string& input) const override;
   Result<std::unique_ptr<ItemCursor>> Open(const std::string& input) const override;
   Result<Episode> Decode(const RawItem& item) const override;
+  // With missing_frames: drop, the steps dropped and the episodes that had any (successfully
+  // decoded episodes only, so the sums do not depend on threads or shards).
+  nlohmann::json Counts() const override;
 
  protected:
   virtual bool IsEpisodeFolder(const fs::path& dir) const = 0;
   virtual std::string LayoutDescription() const = 0;
-  // The files Decode() reads in `dir` (sorted by InputFiles()).
+  virtual const CommonOptions& Common() const = 0;
+  // The files Decode() reads in `dir` (sorted by InputFiles()): only files that exist, so that a
+  // frame the folder lacks is the episode's error (or dropped), never ingest's "vanished".
   virtual Result<std::vector<std::string>> FilesOf(const fs::path& dir) const = 0;
-  // Reads one folder; errors need not name the episode (Decode adds it).
-  virtual Result<Episode> DecodeFolder(const fs::path& dir) const = 0;
+  // Reads one folder; errors need not name the episode (Decode adds it). Sets *missing_dropped
+  // to the steps left out by missing_frames: drop.
+  virtual Result<Episode> DecodeFolder(const fs::path& dir, int64_t* missing_dropped) const = 0;
   std::string EpisodeId(const fs::path& dir) const;
+
+ private:
+  mutable std::atomic<int64_t> missing_dropped_{0};
+  mutable std::atomic<int64_t> episodes_with_missing_{0};
 };
 
 }  // namespace lastcot::rgbd

@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
@@ -346,7 +347,89 @@ TEST(TumSyntheticFolderWrittenByTest, MissingDepthFile) {
   SyntheticTum tum(tmp.path() / "seq");
   fs::remove(tum.dir / "depth/100.071000.png");
   const std::string err = ErrorOf(Decode(TumReaderRegistration(), json::object(), tum.dir));
-  EXPECT_CONTAINS(err, "episode tum/seq: step 2: depth/100.071000.png: missing");
+  // depth.txt: 2 comment lines, then 100.004, 100.037, 100.071 on line 5.
+  EXPECT_CONTAINS(err, "episode tum/seq: step 2: depth.txt: line 5: depth/100.071000.png is not in "
+                       "the folder (" + (tum.dir / "depth/100.071000.png").string() + ")");
+  EXPECT_CONTAINS(err, "1 of the 4 listed steps lack a file");
+  EXPECT_CONTAINS(err, "input.missing_frames: drop");
+  EXPECT_EQ(err.find("vanished"), std::string::npos) << err;
+}
+
+// A sequence copied in part, as in a real partial TUM download: rgb.txt and depth.txt list every
+// frame, the folder holds some. Association is on the lists as written (4 pairs); the pairs with
+// a file missing are the episode's error, or are dropped whole and counted.
+TEST(TumSyntheticFolderWrittenByTest, PartialCopyErrorOrDrop) {
+  TempDir tmp;
+  SyntheticTum tum(tmp.path() / "partial");
+  fs::remove(tum.dir / "rgb/100.000000.png");    // pair 0 (rgb.txt line 4)
+  fs::remove(tum.dir / "depth/100.071000.png");  // pair 2
+  fs::remove(tum.dir / "rgb/100.133000.png");    // unmatched colour frame: not a step anyway
+  auto reader = MakeReader(TumReaderRegistration(), json::object());
+  // The listing succeeds and names only files that are there, so ingest's "vanished" check never
+  // sees the absent frames.
+  Result<std::vector<std::string>> files = reader->InputFiles(tum.dir.string());
+  ASSERT_TRUE(files.ok()) << files.status().ToString();
+  for (const std::string& f : *files) EXPECT_TRUE(fs::is_regular_file(f)) << f;
+  const std::string err = ErrorOf(DecodeOnly(*reader, tum.dir));
+  EXPECT_CONTAINS(err, "episode tum/partial: step 0: rgb.txt: line 4: rgb/100.000000.png is not in "
+                       "the folder (" + (tum.dir / "rgb/100.000000.png").string() + "); 2 of the "
+                       "4 listed steps lack a file");
+  EXPECT_TRUE(reader->Counts().empty());  // error mode reports no drop counts
+
+  auto drop = MakeReader(TumReaderRegistration(), {{"missing_frames", "drop"}});
+  EXPECT_EQ(drop->EffectiveOptions()["missing_frames"], "drop");
+  Result<Episode> ep = DecodeOnly(*drop, tum.dir);
+  ASSERT_TRUE(ep.ok()) << ep.status().ToString();
+  ASSERT_EQ(ep->num_steps(), 2);  // pairs 1 and 3, with their own poses and depth
+  EXPECT_EQ(ep->timestamps_s[0], tum.T(1));
+  EXPECT_EQ(ep->timestamps_s[1], tum.T(3));
+  EXPECT_EQ(ep->cameras[0].rgb[1], ReadFile(tum.dir / "rgb" / (tum.rgb_t[3] + ".png")));
+  EXPECT_EQ(ep->cameras[0].depth_m[1][1], static_cast<float>(SyntheticTum::Raw(3, 0, 1) / 5000.0));
+  const Mat4 want = SyntheticTum::Pose(tum.T(3));
+  for (int k = 0; k < 16; ++k) EXPECT_NEAR(ep->cameras[0].world_from_camera[1][k], want[k], 1e-9);
+  EXPECT_EQ(drop->Counts(), (json{{"missing_frames_dropped", 2}, {"episodes_with_missing_frames", 1}}));
+  // A missing file of an associations.txt pair names that file and line.
+  WriteFile(tum.dir / "associations.txt",
+            "100.033000 rgb/100.033000.png 100.037000 depth/100.037000.png\n"
+            "100.067000 rgb/100.067000.png 100.071000 depth/100.071000.png\n");
+  EXPECT_CONTAINS(ErrorOf(DecodeOnly(*reader, tum.dir)),
+                  "step 1: associations.txt: line 2: depth/100.071000.png is not in the folder");
+  ep = DecodeOnly(*drop, tum.dir);
+  ASSERT_TRUE(ep.ok()) << ep.status().ToString();
+  EXPECT_EQ(ep->num_steps(), 1);
+  // Nothing left: an error even when dropping.
+  fs::remove(tum.dir / "rgb/100.033000.png");
+  const std::string none = ErrorOf(DecodeOnly(*drop, tum.dir));
+  EXPECT_CONTAINS(none, "no step left (missing_frames: drop)");
+  EXPECT_CONTAINS(none, "2 of the 2 listed steps lack a file");
+  // The option is checked.
+  Result<std::unique_ptr<EpisodeReader>> bad =
+      TumReaderRegistration().create({{"missing_frames", "skip"}});
+  ASSERT_FALSE(bad.ok());
+  EXPECT_CONTAINS(bad.status().message(),
+                  "tum options.missing_frames: 'skip' is not one of error, drop");
+}
+
+// One bad sequence among several: the listing of the input still succeeds (ingest then fails
+// that episode only), and lists what the bad folder holds so that mending it re-runs ingest.
+TEST(TumSyntheticFolderWrittenByTest, BadSequenceDoesNotStopTheListing) {
+  TempDir tmp;
+  SyntheticTum good(tmp.path() / "a_good"), partial(tmp.path() / "b_partial"),
+      malformed(tmp.path() / "c_malformed");
+  fs::remove(partial.dir / "depth/100.037000.png");
+  WriteFile(malformed.dir / "rgb.txt", "100.0 rgb/100.000000.png extra\n");
+  auto reader = MakeReader(TumReaderRegistration(), json::object());
+  Result<std::vector<std::string>> files = reader->InputFiles(tmp.path().string());
+  ASSERT_TRUE(files.ok()) << files.status().ToString();
+  auto listed = [&](const fs::path& p) {
+    return std::find(files->begin(), files->end(), p.string()) != files->end();
+  };
+  EXPECT_TRUE(listed(good.dir / "depth/100.037000.png"));
+  EXPECT_TRUE(listed(partial.dir / "depth/100.004000.png"));
+  EXPECT_FALSE(listed(partial.dir / "depth/100.037000.png"));
+  EXPECT_TRUE(listed(malformed.dir / "rgb.txt"));
+  EXPECT_TRUE(listed(malformed.dir / "depth/100.300000.png"));  // the whole folder, as it is
+  for (const std::string& f : *files) EXPECT_TRUE(fs::is_regular_file(f)) << f;
 }
 
 TEST(TumSyntheticFolderWrittenByTest, MalformedLine) {
@@ -600,10 +683,11 @@ TEST_F(Open3dSample, AgreesWithOpen3dItself) {
 TEST_F(Open3dSample, BadInputs) {
   TempDir tmp;
   const fs::path dir = CopyTree(kOpen3d, tmp.path() / "rgbd");
-  // Missing depth file.
+  // Missing depth file (named by rgbd.match).
   fs::rename(dir / "depth/00002.png", dir / "gone.png");
   EXPECT_CONTAINS(ErrorOf(Decode(Open3dReaderRegistration(), json::object(), dir)),
-                  "episode open3d_rgbd/rgbd: step 2: depth/00002.png: missing");
+                  "episode open3d_rgbd/rgbd: step 2: rgbd.match: line 3: depth/00002.png is not in "
+                  "the folder (" + (dir / "depth/00002.png").string() + "); 1 of the 5 listed");
   fs::rename(dir / "gone.png", dir / "depth/00002.png");
   // Malformed trajectory line.
   const std::string log = ReadFile(dir / "trajectory.log");
@@ -656,6 +740,43 @@ TEST_F(Open3dSample, BadInputs) {
   ASSERT_TRUE(Decode(Open3dReaderRegistration(), json::object(), dir).ok());
 }
 
+// A partial copy: frames rgbd.match lists but the folder lacks are dropped with their poses
+// (missing_frames: drop); without a match file, listings of different lengths pair by name.
+TEST_F(Open3dSample, PartialCopyDropsFramesWithTheirPoses) {
+  TempDir tmp;
+  const fs::path dir = CopyTree(kOpen3d, tmp.path() / "rgbd");
+  fs::remove(dir / "depth/00001.png");
+  fs::remove(dir / "color/00003.jpg");
+  auto reader = MakeReader(Open3dReaderRegistration(), json::object());
+  Result<std::vector<std::string>> files = reader->InputFiles(dir.string());
+  ASSERT_TRUE(files.ok()) << files.status().ToString();
+  for (const std::string& f : *files) EXPECT_TRUE(fs::is_regular_file(f)) << f;
+  EXPECT_CONTAINS(ErrorOf(DecodeOnly(*reader, dir)),
+                  "step 1: rgbd.match: line 2: depth/00001.png is not in the folder");
+  const std::vector<Mat4> poses = LogPoses();
+  for (const json& match : {json(nullptr), json(false)}) {
+    SCOPED_TRACE("match " + match.dump());
+    auto drop = MakeReader(Open3dReaderRegistration(),
+                           {{"missing_frames", "drop"}, {"match", match}, {"control_rate_hz", 10}});
+    Result<Episode> ep = DecodeOnly(*drop, dir);
+    ASSERT_TRUE(ep.ok()) << ep.status().ToString();
+    ASSERT_EQ(ep->num_steps(), 3);
+    const int kept[3] = {0, 2, 4};
+    for (int i = 0; i < 3; ++i) {
+      EXPECT_EQ(ep->cameras[0].world_from_camera[i], poses[kept[i]]);
+      EXPECT_DOUBLE_EQ(ep->timestamps_s[i], kept[i] / 10.0);  // the gap stays in time
+      EXPECT_EQ(ep->cameras[0].rgb[i],
+                ReadFile(kOpen3d / "color" / ("0000" + std::to_string(kept[i]) + ".jpg")));
+    }
+    EXPECT_EQ(drop->Counts(),
+              (json{{"missing_frames_dropped", 2}, {"episodes_with_missing_frames", 1}}));
+  }
+  // Without the match file the listings (4 and 4 files, different frames missing) pair by name,
+  // never by position.
+  EXPECT_CONTAINS(ErrorOf(Decode(Open3dReaderRegistration(), {{"match", false}}, dir)),
+                  "step 1: color/ and depth/ (paired by name): depth/00001.png is not in the folder");
+}
+
 TEST_F(Open3dSample, ListingsTimestampStateAndOptions) {
   TempDir tmp;
   const fs::path dir = CopyTree(kOpen3d, tmp.path() / "scene");
@@ -673,9 +794,22 @@ TEST_F(Open3dSample, ListingsTimestampStateAndOptions) {
   EXPECT_EQ(ep->cameras[0].rgb[4], ReadFile(kOpen3d / "color/00004.jpg"));
   fs::remove(dir / "depth/00004.png");
   EXPECT_CONTAINS(ErrorOf(Decode(Open3dReaderRegistration(), {{"state", "timestamp"}}, dir)),
-                  "color/ has 5 images and depth/ has 4");
-  // Intrinsics override and no JSON.
+                  "step 4: color/ and depth/ (paired by name): depth/00004.png is not in the folder");
+  ep = Decode(Open3dReaderRegistration(), {{"state", "timestamp"}, {"missing_frames", "drop"}}, dir);
+  ASSERT_TRUE(ep.ok()) << ep.status().ToString();
+  EXPECT_EQ(ep->num_steps(), 4);  // 00004.jpg left out
+  // Listings with no name in common pair by position, and then must agree in length.
+  fs::rename(dir / "color/00003.jpg", dir / "color/frame-3.jpg");
+  fs::rename(dir / "color/00002.jpg", dir / "color/frame-2.jpg");
+  fs::rename(dir / "color/00001.jpg", dir / "color/frame-1.jpg");
+  fs::rename(dir / "color/00000.jpg", dir / "color/frame-0.jpg");
+  ep = Decode(Open3dReaderRegistration(), {{"state", "timestamp"}}, dir);
+  EXPECT_CONTAINS(ErrorOf(ep), "color/ has 5 images and depth/ has 4 and no file name in common");
   fs::remove(dir / "color/00004.jpg");
+  ep = Decode(Open3dReaderRegistration(), {{"state", "timestamp"}}, dir);
+  ASSERT_TRUE(ep.ok()) << ep.status().ToString();
+  EXPECT_EQ(ep->cameras[0].rgb[3], ReadFile(kOpen3d / "color/00003.jpg"));
+  // Intrinsics override and no JSON.
   fs::remove(dir / "camera_primesense.json");
   EXPECT_CONTAINS(ErrorOf(Decode(Open3dReaderRegistration(), {{"state", "timestamp"}}, dir)),
                   "no camera intrinsics");
@@ -848,7 +982,8 @@ TEST_F(PclSample, BadInputs) {
   const std::string xml_text = ReadFile(xml);
   fs::remove(xml);
   EXPECT_CONTAINS(ErrorOf(Decode(PclGrabberReaderRegistration(), ts, dir)),
-                  "episode pcl_grabber/desk: step 2: xml/" + kFrames[2] + ".xml: missing");
+                  "episode pcl_grabber/desk: step 2: frame " + kFrames[2].substr(6) + ": xml/" +
+                      kFrames[2] + ".xml is not in the folder");
   // Both overrides: no XML needed.
   Result<Episode> ep = Decode(
       PclGrabberReaderRegistration(),
@@ -894,7 +1029,8 @@ TEST_F(PclSample, BadInputs) {
   // Missing depth image of a colour frame.
   fs::rename(dir / "tiff" / (kFrames[0] + "_depth.tiff"), dir / "elsewhere.tiff");
   EXPECT_CONTAINS(ErrorOf(Decode(PclGrabberReaderRegistration(), ts, dir)),
-                  "tiff/" + kFrames[0] + "_rgb.tiff: has no depth image of its frame");
+                  "step 0: frame " + kFrames[0].substr(6) + ": tiff/" + kFrames[0] +
+                      "_depth.tiff is not in the folder");
   fs::rename(dir / "elsewhere.tiff", dir / "tiff" / (kFrames[0] + "_depth.tiff"));
   // Undecodable depth TIFF.
   const fs::path depth = dir / "tiff" / (kFrames[0] + "_depth.tiff");
@@ -906,6 +1042,37 @@ TEST_F(PclSample, BadInputs) {
   ASSERT_TRUE(Decode(PclGrabberReaderRegistration(), ts, dir).ok());
   EXPECT_TRUE(PclGrabberReaderRegistration().sniff(dir.string()));
   EXPECT_TRUE(PclGrabberReaderRegistration().sniff(tmp.path().string()));
+}
+
+// A partial copy of grabber frames: each frame lacking its colour, depth or XML is the episode's
+// error naming the frame, or is dropped (missing_frames: drop) and counted.
+TEST_F(PclSample, PartialCopyErrorOrDrop) {
+  TempDir tmp;
+  const fs::path dir = CopyTree(kPcl, tmp.path() / "desk");
+  fs::remove_all(dir / "pcd");
+  fs::remove(dir / "tiff" / (kFrames[1] + "_rgb.tiff"));
+  fs::remove(dir / "xml" / (kFrames[2] + ".xml"));
+  auto reader = MakeReader(PclGrabberReaderRegistration(), {{"state", "timestamp"}});
+  Result<std::vector<std::string>> files = reader->InputFiles(dir.string());
+  ASSERT_TRUE(files.ok()) << files.status().ToString();
+  const std::string err = ErrorOf(DecodeOnly(*reader, dir));
+  EXPECT_CONTAINS(err, "step 1: frame " + kFrames[1].substr(6) + ": tiff/" + kFrames[1] +
+                           "_rgb.tiff is not in the folder");
+  EXPECT_CONTAINS(err, "2 of the 3 listed steps lack a file");
+  auto drop =
+      MakeReader(PclGrabberReaderRegistration(), {{"state", "timestamp"}, {"missing_frames", "drop"}});
+  Result<Episode> ep = DecodeOnly(*drop, dir);
+  ASSERT_TRUE(ep.ok()) << ep.status().ToString();
+  ASSERT_EQ(ep->num_steps(), 1);
+  EXPECT_NEAR(ep->timestamps_s[0], 1355494975.814212, 1e-6);
+  EXPECT_EQ(drop->Counts(), (json{{"missing_frames_dropped", 2}, {"episodes_with_missing_frames", 1}}));
+  // With both XML values overridden the XML is not needed: only the colour-less frame drops.
+  ep = Decode(PclGrabberReaderRegistration(),
+              {{"state", "timestamp"}, {"missing_frames", "drop"}, {"z_multiplication_factor", 0.001},
+               {"intrinsics", {{"fx", 525}, {"fy", 525}, {"cx", 320}, {"cy", 240}}}},
+              dir);
+  ASSERT_TRUE(ep.ok()) << ep.status().ToString();
+  EXPECT_EQ(ep->num_steps(), 2);
 }
 
 TEST(PclIsoTime, ParsesLikeBoostFromIsoString) {

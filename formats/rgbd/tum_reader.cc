@@ -34,13 +34,14 @@ struct PoseSample {
   int64_t line = 0;
 };
 
-// What Decode reads, worked out from the text files alone.
+// What Decode reads, worked out from the text files and which frame files exist.
 struct Plan {
   std::vector<std::string> text_files;         // relative names
-  std::vector<std::pair<Frame, Frame>> steps;  // (rgb, depth)
+  std::vector<std::pair<Frame, Frame>> steps;  // (rgb, depth), both files present
   std::vector<Mat4> poses;                     // per step when groundtruth is used
   bool has_poses = false;
   std::string pose_source;
+  int64_t missing_dropped = 0;  // listed steps left out (missing_frames: drop)
 };
 
 // "timestamp filename" lists (rgb.txt / depth.txt), sorted by timestamp.
@@ -195,6 +196,7 @@ class TumReader : public rgbd::FolderReader {
 
  protected:
   bool IsEpisodeFolder(const fs::path& dir) const override { return IsTumFolder(dir); }
+  const rgbd::CommonOptions& Common() const override { return options_.common; }
   std::string LayoutDescription() const override {
     return "a TUM RGB-D sequence folder with rgb.txt and depth.txt";
   }
@@ -210,8 +212,9 @@ class TumReader : public rgbd::FolderReader {
     return files;
   }
 
-  Result<Episode> DecodeFolder(const fs::path& dir) const override {
+  Result<Episode> DecodeFolder(const fs::path& dir, int64_t* missing_dropped) const override {
     LASTCOT_ASSIGN_OR_RETURN(Plan plan, MakePlan(dir));
+    *missing_dropped = plan.missing_dropped;
     const Mat3 k = options_.common.intrinsics.value_or(TumDefaultIntrinsics());
     rgbd::FolderFrames frames;
     frames.camera.source_key = "rgb.txt+depth.txt";
@@ -222,11 +225,10 @@ class TumReader : public rgbd::FolderReader {
     for (size_t i = 0; i < plan.steps.size(); ++i) {
       const auto& [rgb, depth] = plan.steps[i];
       Status st = [&]() -> Status {
-        LASTCOT_ASSIGN_OR_RETURN(fs::path rgb_path,
-                                 rgbd::FileInFolder(dir, rgb.file, "colour file"));
-        LASTCOT_ASSIGN_OR_RETURN(fs::path depth_path,
-                                 rgbd::FileInFolder(dir, depth.file, "depth file"));
-        if (!rgbd::IsFile(rgb_path)) return NotFound(rgb.file + ": missing");
+        // Paths checked and files found by MakePlan a moment ago.
+        const fs::path rgb_path = (dir / rgb.file).lexically_normal();
+        const fs::path depth_path = (dir / depth.file).lexically_normal();
+        if (!rgbd::IsFile(rgb_path)) return NotFound(rgb.file + ": vanished while it was read");
         Result<std::string> rgb_bytes = ReadFileToString(rgb_path.string());
         if (!rgb_bytes.ok()) return rgb_bytes.status().WithContext(rgb.file);
         Result<rgbd::EncodedImageInfo> info = rgbd::InspectEncodedImage(*rgb_bytes);
@@ -239,7 +241,9 @@ class TumReader : public rgbd::FolderReader {
         LASTCOT_RETURN_IF_ERROR(
             rgbd::SameSize(rgb.file, info->width, info->height, &cam.width, &cam.height));
 
-        if (!rgbd::IsFile(depth_path)) return NotFound(depth.file + ": missing");
+        if (!rgbd::IsFile(depth_path)) {
+          return NotFound(depth.file + ": vanished while it was read");
+        }
         Result<std::string> depth_bytes = ReadFileToString(depth_path.string());
         if (!depth_bytes.ok()) return depth_bytes.status().WithContext(depth.file);
         Result<cv::Mat> raw = rgbd::DecodeDepth16(*depth_bytes);
@@ -262,6 +266,45 @@ class TumReader : public rgbd::FolderReader {
   }
 
  private:
+
+  // The associated steps whose colour and depth files are both in the folder. Association
+  // happens first, on the lists as written (what associate.py computes for the complete
+  // sequence); a step with either file missing is then an error naming its index line, or, with
+  // missing_frames: drop, left out whole (its partner is not re-associated).
+  Status KeepPresentFrames(const fs::path& dir, const std::string& assoc_file,
+                           std::vector<std::pair<Frame, Frame>>* steps, int64_t* dropped) const {
+    std::vector<std::pair<Frame, Frame>> kept;
+    std::optional<rgbd::ListedFile> first;
+    int64_t first_step = 0, missing = 0;
+    for (size_t i = 0; i < steps->size(); ++i) {
+      const auto& [rgb, depth] = (*steps)[i];
+      std::optional<rgbd::ListedFile> absent;
+      for (const auto& [f, list, what] : {std::tuple{&rgb, "rgb.txt", "colour file"},
+                                          std::tuple{&depth, "depth.txt", "depth file"}}) {
+        Result<fs::path> path = rgbd::FileInFolder(dir, f->file, what);
+        if (!path.ok()) return path.status().WithContext("step " + std::to_string(i));
+        if (!absent && !rgbd::IsFile(*path)) {
+          absent = rgbd::ListedFile{assoc_file.empty() ? list : assoc_file, f->line, f->file};
+        }
+      }
+      if (!absent) {
+        kept.push_back((*steps)[i]);
+        continue;
+      }
+      if (missing++ == 0) {
+        first = absent;
+        first_step = static_cast<int64_t>(i);
+      }
+    }
+    const int64_t total = static_cast<int64_t>(steps->size());
+    if (missing == 0) return Status::Ok();
+    Status st = rgbd::MissingFramesError(dir, first_step, *first, missing, total);
+    if (!options_.common.drop_missing_frames()) return st;
+    if (kept.empty()) return st.WithContext("no step left (missing_frames: drop)");
+    *dropped = missing;
+    *steps = std::move(kept);
+    return Status::Ok();
+  }
 
   static bool IsTumFolder(const fs::path& dir) {
     return rgbd::IsFile(dir / "rgb.txt") && rgbd::IsFile(dir / "depth.txt");
@@ -302,6 +345,8 @@ class TumReader : public rgbd::FolderReader {
                            " s (input.max_difference_s)");
       }
     }
+    LASTCOT_RETURN_IF_ERROR(
+        KeepPresentFrames(dir, assoc_file, &plan.steps, &plan.missing_dropped));
 
     // Poses.
     std::string gt_file;

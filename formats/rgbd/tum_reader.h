@@ -19,7 +19,10 @@
 // Associations come from the associations file, or else are computed exactly as associate.py
 // does: every (rgb, depth) pair with |t_rgb - (t_depth + time_offset_s)| < max_difference_s,
 // taken greedily from the smallest difference, each frame used at most once; colour frames
-// without a depth partner (and vice versa) are left out.
+// without a depth partner (and vice versa) are left out. Association uses the lists as written;
+// a resulting pair whose colour or depth file is not in the folder (a sequence copied in part) is
+// an error naming the list, its line and the file (missing_frames: error, the default), or is left
+// out whole (missing_frames: drop; its partner is not matched anew).
 // Poses (when groundtruth is used), per step at the colour timestamp t:
 //   "linear" (default): translation interpolated linearly and rotation by slerp between the
 //       groundtruth samples t0 <= t <= t1, each within pose_tolerance_s of t (an exact sample is
@@ -48,7 +51,9 @@
 // must be given (state camera_pose is an error then).
 //
 // Errors name the episode, step and file:
-//   "episode tum/fr1_xyz: step 12: depth/1305031102.160407.png: missing"
+//   "episode tum/fr1_xyz: step 12: depth.txt: line 15: depth/1305031102.160407.png is not in the
+//    folder (/data/fr1_xyz/depth/1305031102.160407.png); 3 of the 790 listed steps lack a file
+//    (a partial copy?): set input.missing_frames: drop to leave such steps out"
 //   "episode tum/fr1_xyz: rgb.txt: line 7: expected 'timestamp filename', got 3 fields"
 #pragma once
 

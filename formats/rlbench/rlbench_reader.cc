@@ -1,8 +1,10 @@
 #include "formats/rlbench/rlbench_reader.h"
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <filesystem>
+#include <map>
 #include <memory>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
@@ -218,6 +220,12 @@ class RlbenchReader : public EpisodeReader {
 
   std::string name() const override { return "rlbench"; }
   nlohmann::json EffectiveOptions() const override { return options_.ToJson(); }
+  // With missing_frames: drop: steps dropped and episodes that had any (decoded episodes only).
+  nlohmann::json Counts() const override {
+    if (options_.missing_frames != "drop") return nlohmann::json::object();
+    return {{"missing_frames_dropped", missing_dropped_.load()},
+            {"episodes_with_missing_frames", episodes_with_missing_.load()}};
+  }
 
   Result<std::vector<std::string>> InputFiles(const std::string& input) const override {
     LASTCOT_ASSIGN_OR_RETURN(std::vector<EpisodeRef> refs, ListEpisodes(input));
@@ -244,9 +252,12 @@ class RlbenchReader : public EpisodeReader {
   Result<Episode> Decode(const RawItem& item) const override {
     if (!item.read_status.ok()) return item.read_status;
     LASTCOT_ASSIGN_OR_RETURN(EpisodeRef ref, ResolveEpisodeDir(fs::path(item.source_file)));
-    Result<Episode> ep = DecodeEpisode(ref);
+    int64_t dropped = 0;
+    Result<Episode> ep = DecodeEpisode(ref, &dropped);
     if (!ep.ok()) return ep.status().WithContext("episode " + ref.id());
     LASTCOT_RETURN_IF_ERROR(ep->Validate());
+    missing_dropped_ += dropped;
+    if (dropped > 0) ++episodes_with_missing_;
     return ep;
   }
 
@@ -271,26 +282,53 @@ class RlbenchReader : public EpisodeReader {
     size_t next_ = 0;
   };
 
-  Result<Episode> DecodeEpisode(const EpisodeRef& ref) const {
+  // The observations whose PNGs (colour, and depth when read, of every camera) are all present.
+  struct Steps {
+    std::vector<int64_t> index;              // observation numbers, ascending
+    std::map<std::string, int64_t> missing;  // per PNG folder ("front_depth"): files absent
+    int64_t dropped = 0;
+  };
+  Result<Steps> PresentSteps(const fs::path& dir, const std::vector<std::string>& cameras,
+                             size_t n) const {
+    Steps steps;
+    std::string first;
+    int64_t first_step = 0;
+    for (size_t i = 0; i < n; ++i) {
+      const std::string png = std::to_string(i) + ".png";
+      std::string absent;
+      for (const std::string& cam : cameras) {
+        for (const char* kind : {"_rgb", "_depth"}) {
+          if (kind == std::string("_depth") && !options_.depth) continue;
+          const std::string folder = cam + kind;
+          if (IsFile(dir / folder / png)) continue;
+          ++steps.missing[folder];
+          if (absent.empty()) absent = folder + "/" + png;
+        }
+      }
+      if (absent.empty()) {
+        steps.index.push_back(static_cast<int64_t>(i));
+      } else if (steps.dropped++ == 0) {
+        first = absent;
+        first_step = static_cast<int64_t>(i);
+      }
+    }
+    if (steps.dropped == 0) return steps;
+    // The wording of formats/rgbd's MissingFramesError: distinct from ingest's "vanished".
+    Status st = NotFound("step " + std::to_string(first_step) + ": low_dim_obs.pkl: " + first +
+                         " is not in the folder (" + (dir / first).string() + "); " +
+                         std::to_string(steps.dropped) + " of the " + std::to_string(n) +
+                         " listed steps lack a file (a partial copy?): set "
+                         "input.missing_frames: drop to leave such steps out");
+    if (options_.missing_frames != "drop") return st;
+    if (steps.index.empty()) return st.WithContext("no step left (missing_frames: drop)");
+    return steps;
+  }
+
+  Result<Episode> DecodeEpisode(const EpisodeRef& ref, int64_t* missing_dropped) const {
     Result<pickle::Document> doc = LoadPickle(ref.dir / "low_dim_obs.pkl");
     if (!doc.ok()) return doc.status().WithContext("low_dim_obs.pkl");
     Result<std::vector<const Value*>> obs_or = Observations(doc->root());
     if (!obs_or.ok()) return obs_or.status().WithContext("low_dim_obs.pkl");
-    const std::vector<const Value*>& obs = *obs_or;
-    const int64_t n = static_cast<int64_t>(obs.size());
-
-    Episode ep;
-    ep.id = ref.id();
-    ep.dataset = options_.dataset.value_or(ref.task);
-    LASTCOT_ASSIGN_OR_RETURN(ep.instruction, Instruction(ref));
-    ep.control_rate_hz = options_.control_rate_hz;
-    ep.timestamps_synthetic = true;
-    for (int64_t i = 0; i < n; ++i) {
-      ep.timestamps_s.push_back(options_.control_rate_hz > 0 ? i / options_.control_rate_hz
-                                                             : static_cast<double>(i));
-    }
-    LASTCOT_RETURN_IF_ERROR(ReadLowDim(obs, &ep));
-
     std::vector<std::string> cameras;
     if (options_.cameras) {
       cameras = *options_.cameras;
@@ -299,9 +337,26 @@ class RlbenchReader : public EpisodeReader {
         if (IsDir(ref.dir / (cam + "_rgb"))) cameras.push_back(cam);
       }
     }
+    LASTCOT_ASSIGN_OR_RETURN(Steps steps, PresentSteps(ref.dir, cameras, obs_or->size()));
+    *missing_dropped = steps.dropped;
+    std::vector<const Value*> obs;
+    for (int64_t i : steps.index) obs.push_back((*obs_or)[i]);
+
+    Episode ep;
+    ep.id = ref.id();
+    ep.dataset = options_.dataset.value_or(ref.task);
+    LASTCOT_ASSIGN_OR_RETURN(ep.instruction, Instruction(ref));
+    ep.control_rate_hz = options_.control_rate_hz;
+    ep.timestamps_synthetic = true;
+    for (int64_t i : steps.index) {  // the observation's number: a dropped step leaves its gap
+      ep.timestamps_s.push_back(options_.control_rate_hz > 0 ? i / options_.control_rate_hz
+                                                             : static_cast<double>(i));
+    }
+    LASTCOT_RETURN_IF_ERROR(ReadLowDim(obs, steps.index, &ep));
+
     for (const std::string& cam : cameras) {
       CameraStream stream;
-      LASTCOT_RETURN_IF_ERROR(ReadCamera(ref.dir, cam, obs, &stream));
+      LASTCOT_RETURN_IF_ERROR(ReadCamera(ref.dir, cam, obs, steps, &stream));
       ep.cameras.push_back(std::move(stream));
     }
     ep.success = true;
@@ -333,7 +388,9 @@ class RlbenchReader : public EpisodeReader {
     return text;
   }
 
-  Status ReadLowDim(const std::vector<const Value*>& obs, Episode* ep) const {
+  // obs[i] is observation number[i] (the numbers name the step in errors).
+  Status ReadLowDim(const std::vector<const Value*>& obs, const std::vector<int64_t>& number,
+                    Episode* ep) const {
     const int64_t n = static_cast<int64_t>(obs.size());
     std::vector<std::array<double, 7>> pose(n);
     std::vector<std::vector<double>> joints_pos(n), joints_vel(n);
@@ -357,7 +414,7 @@ class RlbenchReader : public EpisodeReader {
         }
         return Status::Ok();
       }();
-      if (!st.ok()) return st.WithContext("step " + std::to_string(i) + ": low_dim_obs.pkl");
+      if (!st.ok()) return st.WithContext("step " + std::to_string(number[i]) + ": low_dim_obs.pkl");
     }
 
     auto joint_names = [](size_t count) {
@@ -413,14 +470,16 @@ class RlbenchReader : public EpisodeReader {
     return Status::Ok();
   }
 
+  // obs[i] is observation steps.index[i], whose PNGs are named by that number.
   Status ReadCamera(const fs::path& dir, const std::string& cam,
-                    const std::vector<const Value*>& obs, CameraStream* s) const {
+                    const std::vector<const Value*>& obs, const Steps& steps,
+                    CameraStream* s) const {
     const int64_t n = static_cast<int64_t>(obs.size());
     s->name = cam;
     s->source_key = cam + "_rgb";
     s->rgb_encoding = "png";
     for (int64_t i = 0; i < n; ++i) {
-      const std::string png = std::to_string(i) + ".png";
+      const std::string png = std::to_string(steps.index[i]) + ".png";
       Status st = [&]() -> Status {
         // Camera parameters of this step (misc of the observation).
         const Value* misc = obs[i]->Find("misc");
@@ -464,15 +523,21 @@ class RlbenchReader : public EpisodeReader {
         }
         return Status::Ok();
       }();
-      if (!st.ok()) return st.WithContext("step " + std::to_string(i));
+      if (!st.ok()) return st.WithContext("step " + std::to_string(steps.index[i]));
     }
-    LASTCOT_RETURN_IF_ERROR(CheckPngCount(dir, cam + "_rgb", n));
-    if (options_.depth) LASTCOT_RETURN_IF_ERROR(CheckPngCount(dir, cam + "_depth", n));
+    const int64_t listed = steps.dropped + n;
+    for (const std::string folder : {cam + "_rgb", cam + "_depth"}) {
+      if (folder == cam + "_depth" && !options_.depth) continue;
+      auto absent = steps.missing.find(folder);
+      LASTCOT_RETURN_IF_ERROR(CheckPngCount(dir, folder, listed,
+                                            absent == steps.missing.end() ? 0 : absent->second));
+    }
     return Status::Ok();
   }
 
   static Result<std::string> ReadPng(const fs::path& dir, const std::string& name) {
-    if (!IsFile(dir / name)) return NotFound(name + ": missing");
+    // PresentSteps found it a moment ago.
+    if (!IsFile(dir / name)) return NotFound(name + ": vanished while it was read");
     Result<std::string> bytes = ReadFileToString((dir / name).string());
     if (!bytes.ok()) return bytes.status().WithContext(name);
     return bytes;
@@ -517,22 +582,27 @@ class RlbenchReader : public EpisodeReader {
     return out;
   }
 
-  // Every step's PNG was found; more numbered PNGs than observations means the two disagree.
-  static Status CheckPngCount(const fs::path& dir, const std::string& folder, int64_t n) {
+  // Every kept step's PNG was found and `absent` of the n listed ones are not there; more
+  // numbered PNGs than that means the folder and low_dim_obs.pkl disagree.
+  static Status CheckPngCount(const fs::path& dir, const std::string& folder, int64_t n,
+                              int64_t absent) {
     int64_t count = 0;
     std::error_code ec;
     for (fs::directory_iterator it(dir / folder, ec), end; !ec && it != end; it.increment(ec)) {
       if (NumberIn(it->path().filename().string(), "", ".png")) ++count;
     }
     if (ec) return IoError(folder + ": cannot list: " + ec.message());
-    if (count != n) {
+    if (count != n - absent) {
       return InvalidData(folder + ": " + std::to_string(count) + " PNGs for " + std::to_string(n) +
-                         " observations in low_dim_obs.pkl");
+                         " observations in low_dim_obs.pkl" +
+                         (absent > 0 ? " (" + std::to_string(absent) + " of them absent)" : ""));
     }
     return Status::Ok();
   }
 
   RlbenchOptions options_;
+  mutable std::atomic<int64_t> missing_dropped_{0};
+  mutable std::atomic<int64_t> episodes_with_missing_{0};
 };
 
 }  // namespace
@@ -576,7 +646,8 @@ Result<RlbenchOptions> RlbenchOptions::FromJson(const nlohmann::json& j) {
   const std::string where = "rlbench options";
   LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(
       j,
-      {"dataset", "cameras", "depth", "state", "control_rate_hz", "instruction", "format", "path"},
+      {"dataset", "cameras", "depth", "state", "control_rate_hz", "instruction", "missing_frames",
+       "format", "path"},
       where));
   RlbenchOptions o;
   auto optional_string = [&](const char* key, std::optional<std::string>* out) -> Status {
@@ -596,6 +667,11 @@ Result<RlbenchOptions> RlbenchOptions::FromJson(const nlohmann::json& j) {
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "depth", &o.depth, where));
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "state", &o.state, where));
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "control_rate_hz", &o.control_rate_hz, where));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(j, "missing_frames", &o.missing_frames, where));
+  if (o.missing_frames != "error" && o.missing_frames != "drop") {
+    return InvalidArgument(where + ": missing_frames: '" + o.missing_frames +
+                           "' is not one of error, drop");
+  }
 
   if (o.dataset && o.dataset->empty())
     return InvalidArgument(where + ": dataset: must not be empty");
@@ -631,6 +707,7 @@ nlohmann::json RlbenchOptions::ToJson() const {
   j["state"] = state;
   j["control_rate_hz"] = control_rate_hz;
   j["instruction"] = instruction ? nlohmann::json(*instruction) : nlohmann::json(nullptr);
+  j["missing_frames"] = missing_frames;
   return j;
 }
 

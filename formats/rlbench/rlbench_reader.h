@@ -28,6 +28,13 @@
 //                    Default null = the task name with '_' -> ' ' ("reach target"). A
 //                    variation_descriptions.pkl that does not decode (corrupt, forbidden global)
 //                    is an error, never silently replaced.
+//   missing_frames:  "error" (default) | "drop". An observation of low_dim_obs.pkl whose colour
+//                    (or, with depth, depth) PNG of a read camera is not in the episode folder, as
+//                    in a partial copy: "error" fails the episode, naming low_dim_obs.pkl, the step
+//                    and the file, and how many steps lack a file (the other episodes convert);
+//                    "drop" leaves those observations out (timestamps keep their numbers; each
+//                    action then points to the next kept step) and counts them in the ingest
+//                    manifest (counts.reader.missing_frames_dropped, episodes_with_missing_frames).
 //   format, path:    accepted and ignored: they belong to ingest's part of the `input` mapping.
 // EffectiveOptions() reports null for the input-derived defaults; feeding it back gives the
 // same result.
@@ -44,7 +51,8 @@
 // (RLBench saves successful demos only).
 //
 // Errors name the episode, step and file:
-//   "episode reach_target/variation0/episode0: step 12: front_depth/12.png: missing"
+//   "episode reach_target/variation0/episode0: step 12: low_dim_obs.pkl: front_depth/12.png is not
+//    in the folder (...); 1 of the 40 listed steps lack a file ..."
 //
 // Usage:
 //   LASTCOT_ASSIGN_OR_RETURN(auto reader, CreateReader("rlbench", {{"cameras", {"front"}}}));
@@ -69,6 +77,7 @@ struct RlbenchOptions {
   std::string state = "last0";             // "last0" | "gripper_pose" | "joint_positions"
   double control_rate_hz = 0.0;            // >= 0; 0 = unknown
   std::optional<std::string> instruction;  // nullopt = task name with '_' -> ' '
+  std::string missing_frames = "error";    // "error" | "drop"
 
   // Parses and validates; errors name the option ("rlbench options: state: ...").
   static Result<RlbenchOptions> FromJson(const nlohmann::json& j);

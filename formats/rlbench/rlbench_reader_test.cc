@@ -253,7 +253,8 @@ TEST(RlbenchOptions, DefaultsAndValidation) {
   Result<RlbenchOptions> d = RlbenchOptions::FromJson(json::object());
   ASSERT_TRUE(d.ok());
   EXPECT_EQ(d->ToJson(), json::parse(R"({"dataset": null, "cameras": null, "depth": true,
-      "state": "last0", "control_rate_hz": 0.0, "instruction": null})"));
+      "state": "last0", "control_rate_hz": 0.0, "instruction": null,
+      "missing_frames": "error"})"));
   EXPECT_TRUE(RlbenchOptions::FromJson(nullptr).ok());
   Result<RlbenchOptions> back =
       RlbenchOptions::FromJson(d->ToJson());  // effective options round-trip
@@ -271,6 +272,8 @@ TEST(RlbenchOptions, DefaultsAndValidation) {
   EXPECT_NE(error({{"cameras", {"front", "front"}}}).find("listed twice"), std::string::npos);
   EXPECT_NE(error({{"control_rate_hz", -1}}).find("control_rate_hz"), std::string::npos);
   EXPECT_NE(error({{"depth", "yes"}}).find("depth"), std::string::npos);
+  EXPECT_NE(error({{"missing_frames", "skip"}}).find("missing_frames: 'skip' is not one of error, drop"),
+            std::string::npos);
   EXPECT_EQ(RlbenchReaderRegistration().name, "rlbench");
 }
 
@@ -356,8 +359,61 @@ TEST_F(BrokenEpisodeTest, MissingDepthPng) {
   Status st = Decode();
   EXPECT_EQ(st.code(), StatusCode::kNotFound);
   EXPECT_EQ(st.message(),
-            "episode reach_target/variation0/episode0: step 12: front_depth/12.png: missing");
+            "episode reach_target/variation0/episode0: step 12: low_dim_obs.pkl: front_depth/12.png "
+            "is not in the folder (" + (dir_ / "front_depth/12.png").string() + "); 1 of the 70 "
+            "listed steps lack a file (a partial copy?): set input.missing_frames: drop to leave "
+            "such steps out");
   EXPECT_TRUE(Decode({{"depth", false}}).ok());  // depth not read: not needed
+}
+
+// A partial copy (PNGs of some observations absent): with missing_frames: drop those
+// observations are left out; every kept step equals the complete episode's step of the same
+// observation, the actions point to the next kept step, and the drop is counted.
+TEST_F(BrokenEpisodeTest, PartialCopyDropsObservations) {
+  auto full_reader = MakeReader({{"control_rate_hz", 20}});
+  Result<Episode> full = DecodeOnly(*full_reader, dir_.string());
+  ASSERT_TRUE(full.ok()) << full.status().ToString();
+  fs::remove(dir_ / "front_depth/12.png");
+  fs::remove(dir_ / "wrist_rgb/30.png");
+  fs::remove(dir_ / "front_rgb/30.png");  // two files of one step: one step dropped
+  fs::remove(dir_ / "overhead_rgb/69.png");
+  auto reader = MakeReader({{"missing_frames", "drop"}, {"control_rate_hz", 20}});
+  Result<std::vector<std::string>> files = reader->InputFiles(dir_.string());
+  ASSERT_TRUE(files.ok()) << files.status().ToString();
+  Result<Episode> ep = DecodeOnly(*reader, dir_.string());
+  ASSERT_TRUE(ep.ok()) << ep.status().ToString();
+  std::vector<int64_t> kept;
+  for (int64_t i = 0; i < 70; ++i) {
+    if (i != 12 && i != 30 && i != 69) kept.push_back(i);
+  }
+  ASSERT_EQ(ep->num_steps(), static_cast<int64_t>(kept.size()));
+  for (size_t k = 0; k < kept.size(); ++k) {
+    SCOPED_TRACE("observation " + std::to_string(kept[k]));
+    const int64_t i = kept[k];
+    EXPECT_DOUBLE_EQ(ep->timestamps_s[k], i / 20.0);
+    for (int64_t c = 0; c < ep->state.cols(); ++c) EXPECT_EQ(ep->state.at(k, c), full->state.at(i, c));
+    const int64_t next = k + 1 < kept.size() ? kept[k + 1] : i;
+    for (int c = 0; c < 3; ++c) {
+      EXPECT_EQ(ep->action.at(k, c), full->state.at(next, c) - full->state.at(i, c));
+    }
+    EXPECT_EQ(ep->action.at(k, 6), full->state.at(next, 6));
+    for (size_t cam = 0; cam < ep->cameras.size(); ++cam) {
+      EXPECT_EQ(ep->cameras[cam].rgb[k], full->cameras[cam].rgb[i]);
+      EXPECT_EQ(ep->cameras[cam].depth_m[k], full->cameras[cam].depth_m[i]);
+      EXPECT_EQ(ep->cameras[cam].world_from_camera[k], full->cameras[cam].world_from_camera[i]);
+    }
+  }
+  EXPECT_EQ(reader->Counts(), (json{{"missing_frames_dropped", 3}, {"episodes_with_missing_frames", 1}}));
+  // The default names the first absent file and how many steps lack one.
+  EXPECT_NE(Decode().message().find("step 12: low_dim_obs.pkl: front_depth/12.png is not in the "
+                                    "folder"),
+            std::string::npos);
+  EXPECT_NE(Decode().message().find("3 of the 70 listed steps lack a file"), std::string::npos);
+  // An extra PNG is still a disagreement, absent files notwithstanding.
+  fs::copy_file(dir_ / "overhead_rgb/0.png", dir_ / "overhead_rgb/70.png");
+  EXPECT_EQ(Decode({{"missing_frames", "drop"}}).message(),
+            "episode reach_target/variation0/episode0: overhead_rgb: 70 PNGs for 70 observations "
+            "in low_dim_obs.pkl (1 of them absent)");
 }
 
 TEST_F(BrokenEpisodeTest, ForbiddenGlobalInPickle) {

@@ -217,6 +217,25 @@ Result<StageOutcome> ReduceIngest(const CommonOptions& common, const Json& optio
 
 }  // namespace
 
+Status StatInputFiles(const std::vector<std::string>& files, const std::string& input,
+                      Json* input_files, Json* stamp) {
+  *input_files = Json::array();
+  *stamp = Json::array();
+  for (const std::string& f : files) {
+    struct stat st {};
+    if (::stat(f.c_str(), &st) != 0) {
+      // Readers list only files that exist (a file an index names but the folder lacks is that
+      // episode's error), so this one was there a moment ago.
+      return NotFound("input file " + f + " vanished: it was there when the " +
+                      "input was listed (is something moving or deleting input files during the "
+                      "run?)");
+    }
+    input_files->push_back({{"file", Relative(f, input)}, {"bytes", st.st_size}});
+    stamp->push_back({f, st.st_size, st.st_mtim.tv_sec, st.st_mtim.tv_nsec});
+  }
+  return Status::Ok();
+}
+
 Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
                                const std::string& input_arg) {
   const std::string stage = "ingest";
@@ -240,14 +259,8 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
   // Fingerprint: options and the input files (relative names and sizes). Modification times go
   // only into the stamp: a touched input re-runs ingest, which rewrites nothing when the bytes
   // are the same, so later stages stay up to date.
-  Json input_files = Json::array();
-  Json stamp = Json::array();
-  for (const std::string& f : files) {
-    struct stat st {};
-    if (::stat(f.c_str(), &st) != 0) return NotFound("input file " + f + " vanished");
-    input_files.push_back({{"file", Relative(f, input)}, {"bytes", st.st_size}});
-    stamp.push_back({f, st.st_size, st.st_mtim.tv_sec, st.st_mtim.tv_nsec});
-  }
+  Json input_files, stamp;
+  LASTCOT_RETURN_IF_ERROR(StatInputFiles(files, input, &input_files, &stamp));
   const Json options = {{"format", format},
                         {"reader", reader->EffectiveOptions()},
                         {"ingest", opts.ToJson()}};

@@ -13,6 +13,7 @@
 #pragma once
 
 #include <string>
+#include <vector>
 
 #include "pipeline/json_util.h"
 #include "pipeline/stage.h"
@@ -35,5 +36,11 @@ struct IngestOptions {
 // ("format", or sniffed) and carries the reader's options.
 Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
                                const std::string& input);
+
+// The fingerprint of the reader's input files: input_files = [{file (relative to input), bytes}],
+// stamp = [[path, bytes, mtime s, mtime ns]]. Readers list only files that exist, so a listed file
+// that cannot be stat'ed now has vanished since the listing: NotFound "input file ... vanished".
+Status StatInputFiles(const std::vector<std::string>& files, const std::string& input,
+                      Json* input_files, Json* stamp);
 
 }  // namespace lastcot

@@ -4,11 +4,17 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <algorithm>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <set>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
 
 #include "pipeline/episode_io.h"
 #include "pipeline/files.h"
+#include "pipeline/reader.h"
 #include "pipeline/record_store.h"
 
 namespace lastcot {
@@ -204,6 +210,160 @@ TEST_F(IngestStageTest, ShardsThenReduceEqualTheSingleRun) {
   const Json m = LoadJsonFile((b / "manifest.json").string()).value();
   EXPECT_EQ(m["failed_preview"].size(), 1u);
   EXPECT_NE(m["failed_preview"][0]["error"].get<std::string>().find("payload CRC"), std::string::npos);
+}
+
+}  // namespace
+}  // namespace lastcot
+
+namespace lastcot {
+namespace {
+
+// A TUM RGB-D sequence written here: `frames` colour frames 30 ms apart, depth 1 ms after each,
+// both listed in rgb.txt / depth.txt (one comment line first, so frame i is on line i + 2); the
+// frames in `absent` listed but not written, as in a sequence copied in part.
+void WriteTum(const fs::path& dir, int frames, const std::set<int>& absent = {}) {
+  fs::create_directories(dir / "rgb");
+  fs::create_directories(dir / "depth");
+  std::ofstream rgb_txt(dir / "rgb.txt"), depth_txt(dir / "depth.txt");
+  rgb_txt << "# colour images\n";
+  depth_txt << "# depth maps\n";
+  for (int i = 0; i < frames; ++i) {
+    char rgb_t[32], depth_t[32];
+    // Written from integers: the names are exact, whatever double rounding would print.
+    std::snprintf(rgb_t, sizeof(rgb_t), "1628069034.%06d", 30000 * i);
+    std::snprintf(depth_t, sizeof(depth_t), "1628069034.%06d", 1000 + 30000 * i);
+    rgb_txt << rgb_t << " rgb/" << rgb_t << ".png\n";
+    depth_txt << depth_t << " depth/" << depth_t << ".png\n";
+    if (absent.count(i) > 0) continue;
+    ASSERT_TRUE(cv::imwrite((dir / "rgb" / (std::string(rgb_t) + ".png")).string(),
+                            cv::Mat(6, 8, CV_8UC3, cv::Scalar(i, 2 * i, 3 * i))));
+    ASSERT_TRUE(cv::imwrite((dir / "depth" / (std::string(depth_t) + ".png")).string(),
+                            cv::Mat(6, 8, CV_16UC1, cv::Scalar(5000 + i))));
+  }
+}
+
+std::vector<Json> JsonLines(const std::string& path) {
+  std::vector<Json> out;
+  std::ifstream in(path);
+  for (std::string line; std::getline(in, line);) out.push_back(Json::parse(line));
+  return out;
+}
+
+class IngestMissingFramesTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    root_ = fs::temp_directory_path() / ("lastcot_ingest_mf_" + std::to_string(::getpid()));
+    fs::remove_all(root_);
+    WriteTum(root_ / "input/a_complete", 5);
+    // The other sequence lists 6 frames and holds 3 (a partial copy).
+    WriteTum(root_ / "input/b_partial", 6, {1, 2, 4});
+    common_.workspace = (root_ / "ws").string();
+    common_.threads = 2;
+    common_.quiet = true;
+    recipe_ = {{"input", {{"format", "tum"}, {"state", "timestamp"}}}};
+  }
+  void TearDown() override { fs::remove_all(root_); }
+  fs::path root_;
+  CommonOptions common_;
+  Json recipe_;
+};
+
+// One incomplete sequence fails that episode only: the error names the list file, its line and
+// the absent frame (never "vanished"), the complete sequence converts, the exit code is 1, and
+// the stage folder holds only the complete stage's files.
+TEST_F(IngestMissingFramesTest, IncompleteSequenceFailsAloneExitOne) {
+  Result<StageOutcome> r = RunIngest(common_, recipe_, (root_ / "input").string());
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ(r->processed, 1);
+  EXPECT_EQ(r->failed, 1);
+  EXPECT_EQ(ExitCodeFor(r), kExitEpisodesFailed);
+
+  const std::string dir = common_.workspace + "/ingest";
+  const std::vector<Json> index = JsonLines(dir + "/episodes.jsonl");
+  ASSERT_EQ(index.size(), 1u);
+  EXPECT_EQ(index[0]["id"], "tum/a_complete");
+  EXPECT_EQ(index[0]["steps"], 5);
+  const std::vector<Json> failed = JsonLines(dir + "/failed.jsonl");
+  ASSERT_EQ(failed.size(), 1u);
+  EXPECT_EQ(failed[0]["id"], "tum/b_partial");
+  const std::string error = failed[0]["error"].get<std::string>();
+  const fs::path absent = root_ / "input/b_partial/rgb/1628069034.030000.png";
+  EXPECT_NE(error.find("episode tum/b_partial: step 1: rgb.txt: line 3: "
+                       "rgb/1628069034.030000.png is not in the folder (" + absent.string() + ")"),
+            std::string::npos) << error;
+  EXPECT_NE(error.find("3 of the 6 listed steps lack a file"), std::string::npos) << error;
+  EXPECT_EQ(error.find("vanished"), std::string::npos) << error;
+
+  // The converted episode is readable; no temporary or partial file is left.
+  const Json m = LoadJsonFile(dir + "/manifest.json").value();
+  ASSERT_EQ(m["shards"]["episodes"].size(), 1u);
+  ShardedRecordReader full(dir, {m["shards"]["episodes"][0]["file"].get<std::string>()});
+  std::string record;
+  ASSERT_TRUE(full.Next(&record).value());
+  Episode ep = ParseEpisode(record, "full").value();
+  EXPECT_EQ(ep.id, "tum/a_complete");
+  EXPECT_EQ(ep.num_steps(), 5);
+  EXPECT_FALSE(full.Next(&record).value());
+  EXPECT_EQ(m["counts"]["reader"], Json::object());
+  for (const auto& e : fs::directory_iterator(dir)) {
+    const std::string name = e.path().filename().string();
+    const bool known = name == "manifest.json" || name == ".stamp.json" ||
+                       name == "episodes.jsonl" || name == "failed.jsonl" ||
+                       ((name.starts_with("episodes-") || name.starts_with("lowdim-")) &&
+                        name.ends_with(".tfrecord"));
+    EXPECT_TRUE(known) << "unexpected file in the stage folder: " << name;
+  }
+  // The fingerprint names only files that exist.
+  for (const Json& f : m["inputs"]["files"]) {
+    EXPECT_TRUE(fs::is_regular_file(root_ / "input" / f["file"].get<std::string>())) << f;
+  }
+}
+
+// missing_frames: drop converts both, leaving out the pairs with a file missing, and counts them.
+TEST_F(IngestMissingFramesTest, DropOptionConvertsBothAndCounts) {
+  recipe_["input"]["missing_frames"] = "drop";
+  Result<StageOutcome> r = RunIngest(common_, recipe_, (root_ / "input").string());
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ(r->processed, 2);
+  EXPECT_EQ(r->failed, 0);
+  EXPECT_EQ(ExitCodeFor(r), kExitOk);
+  const std::string dir = common_.workspace + "/ingest";
+  const std::vector<Json> index = JsonLines(dir + "/episodes.jsonl");
+  ASSERT_EQ(index.size(), 2u);
+  EXPECT_EQ(index[1]["id"], "tum/b_partial");
+  EXPECT_EQ(index[1]["steps"], 3);
+  const Json m = LoadJsonFile(dir + "/manifest.json").value();
+  EXPECT_EQ(m["counts"]["reader"],
+            (Json{{"missing_frames_dropped", 3}, {"episodes_with_missing_frames", 1}}));
+  EXPECT_EQ(m["options"]["reader"]["missing_frames"], "drop");
+  // The absent frames copied in later re-run ingest (they are now inputs), and all 6 convert.
+  WriteTum(root_ / "input/b_partial", 6);
+  r = RunIngest(common_, recipe_, (root_ / "input").string());
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_FALSE(r->skipped);
+  EXPECT_EQ(JsonLines(dir + "/episodes.jsonl")[1]["steps"], 6);
+  EXPECT_EQ(LoadJsonFile(dir + "/manifest.json").value()["counts"]["reader"]["missing_frames_dropped"],
+            0);
+}
+
+// "vanished" is kept for a file that was there when the reader listed the input and is gone when
+// ingest takes its fingerprint.
+TEST_F(IngestMissingFramesTest, FileGoneAfterTheListingVanished) {
+  Result<std::unique_ptr<EpisodeReader>> reader = CreateReader("tum", recipe_["input"]);
+  ASSERT_TRUE(reader.ok()) << reader.status().ToString();
+  const std::string input = (root_ / "input").string();
+  Result<std::vector<std::string>> files = (*reader)->InputFiles(input);
+  ASSERT_TRUE(files.ok()) << files.status().ToString();
+  Json input_files, stamp;
+  ASSERT_TRUE(StatInputFiles(*files, input, &input_files, &stamp).ok());
+  EXPECT_EQ(input_files.size(), files->size());
+  const std::string gone = (root_ / "input/a_complete/depth/1628069034.061000.png").string();
+  ASSERT_NE(std::find(files->begin(), files->end(), gone), files->end());
+  fs::remove(gone);
+  Status st = StatInputFiles(*files, input, &input_files, &stamp);
+  EXPECT_EQ(st.code(), StatusCode::kNotFound);
+  EXPECT_NE(st.message().find("input file " + gone + " vanished"), std::string::npos)
+      << st.message();
 }
 
 }  // namespace
