@@ -526,7 +526,7 @@ class RlbenchReader : public EpisodeReader {
       if (!st.ok()) return st.WithContext("step " + std::to_string(steps.index[i]));
     }
     const int64_t listed = steps.dropped + n;
-    for (const std::string folder : {cam + "_rgb", cam + "_depth"}) {
+    for (const std::string& folder : {cam + "_rgb", cam + "_depth"}) {
       if (folder == cam + "_depth" && !options_.depth) continue;
       auto absent = steps.missing.find(folder);
       LASTCOT_RETURN_IF_ERROR(CheckPngCount(dir, folder, listed,
