@@ -84,7 +84,9 @@ class EpisodeReader {
  public:
   virtual ~EpisodeReader() = default;
   virtual std::string name() const = 0;
-  // The files whose size and mtime decide whether ingest output is up to date, sorted.
+  // The files whose size and mtime decide whether ingest output is up to date, sorted. Only files
+  // that exist: one an index names but the input lacks is that episode's error (ingest calls a
+  // listed file it cannot stat "vanished"), and one bad episode must not fail the listing.
   virtual Result<std::vector<std::string>> InputFiles(const std::string& input) const = 0;
   virtual Result<std::unique_ptr<ItemCursor>> Open(const std::string& input) const = 0;
   // Thread-safe; called concurrently on different items. Errors name file, episode and step.

@@ -32,7 +32,7 @@
 //
 // Options (unknown keys are an error naming them), besides the shared ones of
 // formats/rgbd/rgbd_common.h (dataset, camera, instruction, state, intrinsics, world_from_camera,
-// color_from_depth, color_intrinsics):
+// color_from_depth, color_intrinsics, missing_frames):
 //   depth_scale:     1000. Depth PNG units per metre (Open3D's create_from_color_and_depth default).
 //   intrinsics_file: null (default) = the folder's only *.json file (camera_primesense.json in
 //                    Open3D's test data); a string names it. Not read when `intrinsics` is given.

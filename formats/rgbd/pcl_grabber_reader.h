@@ -29,7 +29,7 @@
 //
 // Options (unknown keys are an error naming them), besides the shared ones of
 // formats/rgbd/rgbd_common.h (dataset, camera, instruction, state, intrinsics, world_from_camera,
-// color_from_depth, color_intrinsics):
+// color_from_depth, color_intrinsics, missing_frames):
 //   z_multiplication_factor: null (default) = each frame's XML; a number overrides it.
 // `intrinsics` overrides the XML's <depth> intrinsics. The XML must exist for each frame unless both
 // overrides are given. A frame is every time stamp any image names: one lacking its depth image,

@@ -34,7 +34,7 @@
 //
 // Options (the recipe's `input` mapping; unknown keys are an error naming them), besides the shared
 // ones of formats/rgbd/rgbd_common.h (dataset, camera, instruction, state, intrinsics,
-// world_from_camera, color_from_depth, color_intrinsics):
+// world_from_camera, color_from_depth, color_intrinsics, missing_frames):
 //   depth_scale:         5000. Depth PNG units per metre.
 //   associations:        null (default) = associations.txt when the folder has it, else matched by
 //                        timestamp; "timestamps" = always match rgb.txt and depth.txt by timestamp;
