@@ -170,10 +170,10 @@ class TeleopReader : public EpisodeReader {
       if (std::binary_search(missing.begin(), missing.end(), file)) {
         std::error_code ec;
         const fs::path target = fs::read_symlink(file, ec);
-        item.read_status = NotFound(
-            fs::path(file).filename().string() + ": episode " + item.episode_hint + ": " + file +
-            " is a symbolic link to " + (ec ? std::string("?") : target.string()) +
-            ", which does not exist (a partial copy, or git-annex content not fetched?)");
+        item.read_status =
+            NotFound(fs::path(file).filename().string() + ": episode " + item.episode_hint + ": " +
+                     file + " is a symbolic link to " + (ec ? std::string("?") : target.string()) +
+                     ", which does not exist (a partial copy, or git-annex content not fetched?)");
       }
       items.push_back(std::move(item));
     }

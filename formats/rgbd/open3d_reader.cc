@@ -3,8 +3,8 @@
 #include <algorithm>
 #include <cmath>
 #include <map>
-#include <set>
 #include <memory>
+#include <set>
 #include <utility>
 
 #include "pipeline/files.h"
@@ -225,8 +225,8 @@ class Open3dReader : public rgbd::FolderReader {
                              ": expected 'depth_file colour_file', got " +
                              std::to_string(l.fields.size()) + " fields");
         }
-        plan.frames.push_back(FramePair{l.fields[0], l.fields[1], l.line,
-                                        static_cast<int64_t>(plan.frames.size())});
+        plan.frames.push_back(
+            FramePair{l.fields[0], l.fields[1], l.line, static_cast<int64_t>(plan.frames.size())});
       }
       if (plan.frames.empty()) return InvalidData(match + ": lists no frames");
       plan.listed = static_cast<int64_t>(plan.frames.size());
@@ -332,9 +332,9 @@ class Open3dReader : public rgbd::FolderReader {
     const std::string color_ext = c.empty() ? ".jpg" : fs::path(c[0]).extension().string();
     int64_t index = 0;
     for (const auto& [stem, files] : by_stem) {
-      plan->frames.push_back(FramePair{
-          files.second.empty() ? "depth/" + stem + ".png" : files.second,
-          files.first.empty() ? "color/" + stem + color_ext : files.first, 0, index++});
+      plan->frames.push_back(
+          FramePair{files.second.empty() ? "depth/" + stem + ".png" : files.second,
+                    files.first.empty() ? "color/" + stem + color_ext : files.first, 0, index++});
     }
     plan->listed = index;
     plan->paired_by_name = true;
@@ -353,8 +353,8 @@ class Open3dReader : public rgbd::FolderReader {
     for (size_t i = 0; i < plan->frames.size(); ++i) {
       const FramePair& f = plan->frames[i];
       std::optional<rgbd::ListedFile> absent;
-      for (const auto& [file, what] : {std::pair{&f.color, "colour file"},
-                                       std::pair{&f.depth, "depth file"}}) {
+      for (const auto& [file, what] :
+           {std::pair{&f.color, "colour file"}, std::pair{&f.depth, "depth file"}}) {
         Result<fs::path> path = rgbd::FileInFolder(dir, *file, what);
         if (!path.ok()) return path.status().WithContext("step " + std::to_string(i));
         if (!absent && !rgbd::IsFile(*path)) absent = rgbd::ListedFile{index, f.line, *file};

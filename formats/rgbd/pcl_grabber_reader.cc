@@ -208,7 +208,8 @@ class PclGrabberReader : public rgbd::FolderReader {
           if (!parsed.ok()) return parsed.status().WithContext(f.xml);
           xml = *parsed;
         } else if (need_xml) {  // MakePlan found it a moment ago
-          return NotFound(f.xml + ": vanished while it was read (it holds the frame's intrinsics "
+          return NotFound(f.xml +
+                          ": vanished while it was read (it holds the frame's intrinsics "
                           "and depth factor)");
         }
         Mat3 k;
@@ -298,9 +299,7 @@ class PclGrabberReader : public rgbd::FolderReader {
   }
 
  private:
-  bool NeedXml() const {
-    return !options_.common.intrinsics || !options_.z_multiplication_factor;
-  }
+  bool NeedXml() const { return !options_.common.intrinsics || !options_.z_multiplication_factor; }
   Result<Plan> Planned(const fs::path& dir) const {
     return MakePlan(dir, NeedXml(), options_.common.drop_missing_frames());
   }

@@ -34,12 +34,14 @@
 // `intrinsics` overrides the XML's <depth> intrinsics. The XML must exist for each frame unless both
 // overrides are given. A frame is every time stamp any image names: one lacking its depth image,
 // its colour image (when other frames have colour) or its needed XML fails the episode, naming
-// the frame and the file (missing_frames: error), or is left out (missing_frames: drop). PCL frames carry no camera pose: `state: timestamp` (1-d time_s) or
-// `world_from_camera` (a static camera) is required.
+// the frame and the file (missing_frames: error), or is left out (missing_frames: drop). PCL
+// frames carry no camera pose: `state: timestamp` (1-d time_s) or `world_from_camera` (a static
+// camera) is required.
 //
 // Errors name the episode, step and file:
-//   "episode pcl_grabber/desk: step 2: frame 20121214T142256.332395: xml/frame_20121214T142256.332395.xml
-//    is not in the folder (...); 1 of the 3 listed steps lack a file (a partial copy?): ..."
+//   "episode pcl_grabber/desk: step 2: frame 20121214T142256.332395:
+//    xml/frame_20121214T142256.332395.xml is not in the folder (...); 1 of the 3 listed steps
+//    lack a file (a partial copy?): ..."
 #pragma once
 
 #include <nlohmann/json.hpp>

@@ -28,7 +28,7 @@ fs::path Normalised(const std::string& input) {
 
 const std::vector<std::string>& CommonOptions::Keys() {
   static const std::vector<std::string> kKeys = {
-      "dataset",          "camera",           "instruction",      "state",  "intrinsics",
+      "dataset",           "camera",           "instruction",      "state",  "intrinsics",
       "world_from_camera", "color_from_depth", "color_intrinsics", "format", "path",
       "missing_frames"};
   return kKeys;

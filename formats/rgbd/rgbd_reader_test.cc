@@ -348,8 +348,10 @@ TEST(TumSyntheticFolderWrittenByTest, MissingDepthFile) {
   fs::remove(tum.dir / "depth/100.071000.png");
   const std::string err = ErrorOf(Decode(TumReaderRegistration(), json::object(), tum.dir));
   // depth.txt: 2 comment lines, then 100.004, 100.037, 100.071 on line 5.
-  EXPECT_CONTAINS(err, "episode tum/seq: step 2: depth.txt: line 5: depth/100.071000.png is not in "
-                       "the folder (" + (tum.dir / "depth/100.071000.png").string() + ")");
+  EXPECT_CONTAINS(err,
+                  "episode tum/seq: step 2: depth.txt: line 5: depth/100.071000.png is not in "
+                  "the folder (" +
+                      (tum.dir / "depth/100.071000.png").string() + ")");
   EXPECT_CONTAINS(err, "1 of the 4 listed steps lack a file");
   EXPECT_CONTAINS(err, "input.missing_frames: drop");
   EXPECT_EQ(err.find("vanished"), std::string::npos) << err;
@@ -371,9 +373,12 @@ TEST(TumSyntheticFolderWrittenByTest, PartialCopyErrorOrDrop) {
   ASSERT_TRUE(files.ok()) << files.status().ToString();
   for (const std::string& f : *files) EXPECT_TRUE(fs::is_regular_file(f)) << f;
   const std::string err = ErrorOf(DecodeOnly(*reader, tum.dir));
-  EXPECT_CONTAINS(err, "episode tum/partial: step 0: rgb.txt: line 4: rgb/100.000000.png is not in "
-                       "the folder (" + (tum.dir / "rgb/100.000000.png").string() + "); 2 of the "
-                       "4 listed steps lack a file");
+  EXPECT_CONTAINS(err,
+                  "episode tum/partial: step 0: rgb.txt: line 4: rgb/100.000000.png is not in "
+                  "the folder (" +
+                      (tum.dir / "rgb/100.000000.png").string() +
+                      "); 2 of the "
+                      "4 listed steps lack a file");
   EXPECT_TRUE(reader->Counts().empty());  // error mode reports no drop counts
 
   auto drop = MakeReader(TumReaderRegistration(), {{"missing_frames", "drop"}});
@@ -387,7 +392,8 @@ TEST(TumSyntheticFolderWrittenByTest, PartialCopyErrorOrDrop) {
   EXPECT_EQ(ep->cameras[0].depth_m[1][1], static_cast<float>(SyntheticTum::Raw(3, 0, 1) / 5000.0));
   const Mat4 want = SyntheticTum::Pose(tum.T(3));
   for (int k = 0; k < 16; ++k) EXPECT_NEAR(ep->cameras[0].world_from_camera[1][k], want[k], 1e-9);
-  EXPECT_EQ(drop->Counts(), (json{{"missing_frames_dropped", 2}, {"episodes_with_missing_frames", 1}}));
+  EXPECT_EQ(drop->Counts(),
+            (json{{"missing_frames_dropped", 2}, {"episodes_with_missing_frames", 1}}));
   // A missing file of an associations.txt pair names that file and line.
   WriteFile(tum.dir / "associations.txt",
             "100.033000 rgb/100.033000.png 100.037000 depth/100.037000.png\n"
@@ -687,7 +693,8 @@ TEST_F(Open3dSample, BadInputs) {
   fs::rename(dir / "depth/00002.png", dir / "gone.png");
   EXPECT_CONTAINS(ErrorOf(Decode(Open3dReaderRegistration(), json::object(), dir)),
                   "episode open3d_rgbd/rgbd: step 2: rgbd.match: line 3: depth/00002.png is not in "
-                  "the folder (" + (dir / "depth/00002.png").string() + "); 1 of the 5 listed");
+                  "the folder (" +
+                      (dir / "depth/00002.png").string() + "); 1 of the 5 listed");
   fs::rename(dir / "gone.png", dir / "depth/00002.png");
   // Malformed trajectory line.
   const std::string log = ReadFile(dir / "trajectory.log");
@@ -773,8 +780,9 @@ TEST_F(Open3dSample, PartialCopyDropsFramesWithTheirPoses) {
   }
   // Without the match file the listings (4 and 4 files, different frames missing) pair by name,
   // never by position.
-  EXPECT_CONTAINS(ErrorOf(Decode(Open3dReaderRegistration(), {{"match", false}}, dir)),
-                  "step 1: color/ and depth/ (paired by name): depth/00001.png is not in the folder");
+  EXPECT_CONTAINS(
+      ErrorOf(Decode(Open3dReaderRegistration(), {{"match", false}}, dir)),
+      "step 1: color/ and depth/ (paired by name): depth/00001.png is not in the folder");
 }
 
 TEST_F(Open3dSample, ListingsTimestampStateAndOptions) {
@@ -793,9 +801,11 @@ TEST_F(Open3dSample, ListingsTimestampStateAndOptions) {
   EXPECT_EQ(ep->control_rate_hz, 30);
   EXPECT_EQ(ep->cameras[0].rgb[4], ReadFile(kOpen3d / "color/00004.jpg"));
   fs::remove(dir / "depth/00004.png");
-  EXPECT_CONTAINS(ErrorOf(Decode(Open3dReaderRegistration(), {{"state", "timestamp"}}, dir)),
-                  "step 4: color/ and depth/ (paired by name): depth/00004.png is not in the folder");
-  ep = Decode(Open3dReaderRegistration(), {{"state", "timestamp"}, {"missing_frames", "drop"}}, dir);
+  EXPECT_CONTAINS(
+      ErrorOf(Decode(Open3dReaderRegistration(), {{"state", "timestamp"}}, dir)),
+      "step 4: color/ and depth/ (paired by name): depth/00004.png is not in the folder");
+  ep =
+      Decode(Open3dReaderRegistration(), {{"state", "timestamp"}, {"missing_frames", "drop"}}, dir);
   ASSERT_TRUE(ep.ok()) << ep.status().ToString();
   EXPECT_EQ(ep->num_steps(), 4);  // 00004.jpg left out
   // Listings with no name in common pair by position, and then must agree in length.
@@ -1059,16 +1069,19 @@ TEST_F(PclSample, PartialCopyErrorOrDrop) {
   EXPECT_CONTAINS(err, "step 1: frame " + kFrames[1].substr(6) + ": tiff/" + kFrames[1] +
                            "_rgb.tiff is not in the folder");
   EXPECT_CONTAINS(err, "2 of the 3 listed steps lack a file");
-  auto drop =
-      MakeReader(PclGrabberReaderRegistration(), {{"state", "timestamp"}, {"missing_frames", "drop"}});
+  auto drop = MakeReader(PclGrabberReaderRegistration(),
+                         {{"state", "timestamp"}, {"missing_frames", "drop"}});
   Result<Episode> ep = DecodeOnly(*drop, dir);
   ASSERT_TRUE(ep.ok()) << ep.status().ToString();
   ASSERT_EQ(ep->num_steps(), 1);
   EXPECT_NEAR(ep->timestamps_s[0], 1355494975.814212, 1e-6);
-  EXPECT_EQ(drop->Counts(), (json{{"missing_frames_dropped", 2}, {"episodes_with_missing_frames", 1}}));
+  EXPECT_EQ(drop->Counts(),
+            (json{{"missing_frames_dropped", 2}, {"episodes_with_missing_frames", 1}}));
   // With both XML values overridden the XML is not needed: only the colour-less frame drops.
   ep = Decode(PclGrabberReaderRegistration(),
-              {{"state", "timestamp"}, {"missing_frames", "drop"}, {"z_multiplication_factor", 0.001},
+              {{"state", "timestamp"},
+               {"missing_frames", "drop"},
+               {"z_multiplication_factor", 0.001},
                {"intrinsics", {{"fx", 525}, {"fy", 525}, {"cx", 320}, {"cy", 240}}}},
               dir);
   ASSERT_TRUE(ep.ok()) << ep.status().ToString();

@@ -266,7 +266,6 @@ class TumReader : public rgbd::FolderReader {
   }
 
  private:
-
   // The associated steps whose colour and depth files are both in the folder. Association
   // happens first, on the lists as written (what associate.py computes for the complete
   // sequence); a step with either file missing is then an error naming its index line, or, with
@@ -345,8 +344,7 @@ class TumReader : public rgbd::FolderReader {
                            " s (input.max_difference_s)");
       }
     }
-    LASTCOT_RETURN_IF_ERROR(
-        KeepPresentFrames(dir, assoc_file, &plan.steps, &plan.missing_dropped));
+    LASTCOT_RETURN_IF_ERROR(KeepPresentFrames(dir, assoc_file, &plan.steps, &plan.missing_dropped));
 
     // Poses.
     std::string gt_file;

@@ -414,7 +414,8 @@ class RlbenchReader : public EpisodeReader {
         }
         return Status::Ok();
       }();
-      if (!st.ok()) return st.WithContext("step " + std::to_string(number[i]) + ": low_dim_obs.pkl");
+      if (!st.ok())
+        return st.WithContext("step " + std::to_string(number[i]) + ": low_dim_obs.pkl");
     }
 
     auto joint_names = [](size_t count) {
@@ -529,8 +530,8 @@ class RlbenchReader : public EpisodeReader {
     for (const std::string& folder : {cam + "_rgb", cam + "_depth"}) {
       if (folder == cam + "_depth" && !options_.depth) continue;
       auto absent = steps.missing.find(folder);
-      LASTCOT_RETURN_IF_ERROR(CheckPngCount(dir, folder, listed,
-                                            absent == steps.missing.end() ? 0 : absent->second));
+      LASTCOT_RETURN_IF_ERROR(
+          CheckPngCount(dir, folder, listed, absent == steps.missing.end() ? 0 : absent->second));
     }
     return Status::Ok();
   }
@@ -644,11 +645,10 @@ double WrapToTwoPi(double angle) {
 
 Result<RlbenchOptions> RlbenchOptions::FromJson(const nlohmann::json& j) {
   const std::string where = "rlbench options";
-  LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(
-      j,
-      {"dataset", "cameras", "depth", "state", "control_rate_hz", "instruction", "missing_frames",
-       "format", "path"},
-      where));
+  LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(j,
+                                         {"dataset", "cameras", "depth", "state", "control_rate_hz",
+                                          "instruction", "missing_frames", "format", "path"},
+                                         where));
   RlbenchOptions o;
   auto optional_string = [&](const char* key, std::optional<std::string>* out) -> Status {
     if (!j.is_object() || !j.contains(key) || j.at(key).is_null()) return Status::Ok();

@@ -272,8 +272,9 @@ TEST(RlbenchOptions, DefaultsAndValidation) {
   EXPECT_NE(error({{"cameras", {"front", "front"}}}).find("listed twice"), std::string::npos);
   EXPECT_NE(error({{"control_rate_hz", -1}}).find("control_rate_hz"), std::string::npos);
   EXPECT_NE(error({{"depth", "yes"}}).find("depth"), std::string::npos);
-  EXPECT_NE(error({{"missing_frames", "skip"}}).find("missing_frames: 'skip' is not one of error, drop"),
-            std::string::npos);
+  EXPECT_NE(
+      error({{"missing_frames", "skip"}}).find("missing_frames: 'skip' is not one of error, drop"),
+      std::string::npos);
   EXPECT_EQ(RlbenchReaderRegistration().name, "rlbench");
 }
 
@@ -358,11 +359,14 @@ TEST_F(BrokenEpisodeTest, MissingDepthPng) {
   fs::remove(dir_ / "front_depth/12.png");
   Status st = Decode();
   EXPECT_EQ(st.code(), StatusCode::kNotFound);
-  EXPECT_EQ(st.message(),
-            "episode reach_target/variation0/episode0: step 12: low_dim_obs.pkl: front_depth/12.png "
-            "is not in the folder (" + (dir_ / "front_depth/12.png").string() + "); 1 of the 70 "
-            "listed steps lack a file (a partial copy?): set input.missing_frames: drop to leave "
-            "such steps out");
+  EXPECT_EQ(
+      st.message(),
+      "episode reach_target/variation0/episode0: step 12: low_dim_obs.pkl: front_depth/12.png "
+      "is not in the folder (" +
+          (dir_ / "front_depth/12.png").string() +
+          "); 1 of the 70 "
+          "listed steps lack a file (a partial copy?): set input.missing_frames: drop to leave "
+          "such steps out");
   EXPECT_TRUE(Decode({{"depth", false}}).ok());  // depth not read: not needed
 }
 
@@ -391,7 +395,8 @@ TEST_F(BrokenEpisodeTest, PartialCopyDropsObservations) {
     SCOPED_TRACE("observation " + std::to_string(kept[k]));
     const int64_t i = kept[k];
     EXPECT_DOUBLE_EQ(ep->timestamps_s[k], i / 20.0);
-    for (int64_t c = 0; c < ep->state.cols(); ++c) EXPECT_EQ(ep->state.at(k, c), full->state.at(i, c));
+    for (int64_t c = 0; c < ep->state.cols(); ++c)
+      EXPECT_EQ(ep->state.at(k, c), full->state.at(i, c));
     const int64_t next = k + 1 < kept.size() ? kept[k + 1] : i;
     for (int c = 0; c < 3; ++c) {
       EXPECT_EQ(ep->action.at(k, c), full->state.at(next, c) - full->state.at(i, c));
@@ -403,7 +408,8 @@ TEST_F(BrokenEpisodeTest, PartialCopyDropsObservations) {
       EXPECT_EQ(ep->cameras[cam].world_from_camera[k], full->cameras[cam].world_from_camera[i]);
     }
   }
-  EXPECT_EQ(reader->Counts(), (json{{"missing_frames_dropped", 3}, {"episodes_with_missing_frames", 1}}));
+  EXPECT_EQ(reader->Counts(),
+            (json{{"missing_frames_dropped", 3}, {"episodes_with_missing_frames", 1}}));
   // The default names the first absent file and how many steps lack one.
   EXPECT_NE(Decode().message().find("step 12: low_dim_obs.pkl: front_depth/12.png is not in the "
                                     "folder"),

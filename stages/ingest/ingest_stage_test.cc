@@ -8,9 +8,9 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
-#include <set>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
+#include <set>
 
 #include "pipeline/episode_io.h"
 #include "pipeline/files.h"
@@ -289,8 +289,10 @@ TEST_F(IngestMissingFramesTest, IncompleteSequenceFailsAloneExitOne) {
   const std::string error = failed[0]["error"].get<std::string>();
   const fs::path absent = root_ / "input/b_partial/rgb/1628069034.030000.png";
   EXPECT_NE(error.find("episode tum/b_partial: step 1: rgb.txt: line 3: "
-                       "rgb/1628069034.030000.png is not in the folder (" + absent.string() + ")"),
-            std::string::npos) << error;
+                       "rgb/1628069034.030000.png is not in the folder (" +
+                       absent.string() + ")"),
+            std::string::npos)
+      << error;
   EXPECT_NE(error.find("3 of the 6 listed steps lack a file"), std::string::npos) << error;
   EXPECT_EQ(error.find("vanished"), std::string::npos) << error;
 
@@ -342,8 +344,9 @@ TEST_F(IngestMissingFramesTest, DropOptionConvertsBothAndCounts) {
   ASSERT_TRUE(r.ok()) << r.status().ToString();
   EXPECT_FALSE(r->skipped);
   EXPECT_EQ(JsonLines(dir + "/episodes.jsonl")[1]["steps"], 6);
-  EXPECT_EQ(LoadJsonFile(dir + "/manifest.json").value()["counts"]["reader"]["missing_frames_dropped"],
-            0);
+  EXPECT_EQ(
+      LoadJsonFile(dir + "/manifest.json").value()["counts"]["reader"]["missing_frames_dropped"],
+      0);
 }
 
 // "vanished" is kept for a file that was there when the reader listed the input and is gone when
