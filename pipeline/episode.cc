@@ -10,7 +10,7 @@
 namespace lastcot {
 namespace {
 
-Status CheckRows(const NamedMatrix& m, int64_t steps, const char* what) {
+Status CheckRows(const NamedMatrix& m, int64_t steps, const char* what, bool values) {
   if (m.empty()) return Status::Ok();
   if (m.rows != steps) {
     return InvalidData(std::string(what) + " has " + std::to_string(m.rows) + " rows, expected " +
@@ -19,6 +19,7 @@ Status CheckRows(const NamedMatrix& m, int64_t steps, const char* what) {
   if (static_cast<int64_t>(m.values.size()) != m.rows * m.cols()) {
     return Internal(std::string(what) + ": values size does not match rows x names");
   }
+  if (!values) return Status::Ok();
   for (int64_t r = 0; r < m.rows; ++r) {
     for (int64_t c = 0; c < m.cols(); ++c) {
       if (!std::isfinite(m.at(r, c))) {
@@ -39,7 +40,11 @@ Status CheckPerStep(const V& v, int64_t steps, const std::string& what) {
 
 }  // namespace
 
-Status Episode::Validate() const {
+Status Episode::Validate() const { return Check(true); }
+
+Status Episode::ValidateStructure() const { return Check(false); }
+
+Status Episode::Check(bool values) const {
   Status st = [&]() -> Status {
     const int64_t n = num_steps();
     if (n <= 0) return InvalidData("episode has no steps");
@@ -80,11 +85,11 @@ Status Episode::Validate() const {
       LASTCOT_RETURN_IF_ERROR(utf8(cam.source_key, "camera " + cam.name + "'s source key"));
     }
     if (state.empty()) return InvalidData("episode has no proprio state");
-    LASTCOT_RETURN_IF_ERROR(CheckRows(state, n, "state"));
-    LASTCOT_RETURN_IF_ERROR(CheckRows(action, n, "action"));
-    LASTCOT_RETURN_IF_ERROR(CheckRows(joint_velocities, n, "joint_velocities"));
+    LASTCOT_RETURN_IF_ERROR(CheckRows(state, n, "state", values));
+    LASTCOT_RETURN_IF_ERROR(CheckRows(action, n, "action", values));
+    LASTCOT_RETURN_IF_ERROR(CheckRows(joint_velocities, n, "joint_velocities", values));
     LASTCOT_RETURN_IF_ERROR(CheckPerStep(gripper_open, n, "gripper_open"));
-    for (size_t i = 0; i < gripper_open.size(); ++i) {
+    for (size_t i = 0; values && i < gripper_open.size(); ++i) {
       if (!std::isfinite(gripper_open[i])) {
         return InvalidData("step " + std::to_string(i) + ": gripper_open is not finite");
       }

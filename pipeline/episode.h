@@ -102,8 +102,15 @@ struct Episode {
   int64_t num_steps() const { return static_cast<int64_t>(timestamps_s.size()); }
 
   // Checks internal consistency (all per-step arrays have num_steps() rows, finite numbers in
-  // state/action, depth sizes match). Names the episode and the first offending step.
+  // state/action/joint_velocities/gripper_open, depth sizes match). Names the episode and the
+  // first offending step.
   Status Validate() const;
+  // Validate() without the finiteness of the numbers: what readers check, since ingest may drop
+  // trailing non-finite steps (pipeline/post_read.h) before its own Validate().
+  Status ValidateStructure() const;
+
+ private:
+  Status Check(bool values) const;
 };
 
 }  // namespace lastcot

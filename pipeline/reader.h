@@ -88,6 +88,9 @@ class EpisodeReader {
   virtual Result<std::vector<std::string>> InputFiles(const std::string& input) const = 0;
   virtual Result<std::unique_ptr<ItemCursor>> Open(const std::string& input) const = 0;
   // Thread-safe; called concurrently on different items. Errors name file, episode and step.
+  // Returns an episode that passes Episode::ValidateStructure(); its numbers are checked by
+  // ingest's Validate() after the post-read fix-ups (pipeline/post_read.h), which may drop
+  // trailing non-finite steps.
   virtual Result<Episode> Decode(const RawItem& item) const = 0;
   // The reader's effective options (recipe mapping with defaults filled in), for the manifest.
   virtual nlohmann::json EffectiveOptions() const = 0;

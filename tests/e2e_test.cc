@@ -12,8 +12,10 @@
 
 #include "example.pb.h"
 #include "formats/tfrecord/tfrecord.h"
+#include "pipeline/episode_io.h"
 #include "pipeline/files.h"
 #include "pipeline/json_util.h"
+#include "pipeline/record_store.h"
 
 namespace lastcot {
 namespace {
@@ -118,6 +120,89 @@ TEST_F(E2e, BridgeConvertsEveryEpisode) {
     EXPECT_EQ(Sha256OfFile(ws + "/assemble/" + s["file"].get<std::string>()).value(), s["sha256"]);
   }
   EXPECT_NE(Log().find("done:"), std::string::npos) << "stages end with a summary line";
+  ExpectNoTemporaries(ws);
+}
+
+// A VR teleoperation recording: end-effector poses (position + scalar-first quaternion), a
+// gripper and a camera, no actions. The pose becomes LaST0's state, ingest derives 7-DoF delta
+// actions from it, and assemble (action mode source) works end to end.
+TEST_F(E2e, PosesWithoutActionsAssembleWithDerivedActions) {
+  if (std::system("/usr/bin/python3 -c 'import h5py, numpy' >/dev/null 2>&1") != 0) {
+    GTEST_SKIP() << "/usr/bin/python3 with h5py and numpy is not installed";
+  }
+  const std::string file = (tmp_ / "vr.hdf5").string();
+  std::ofstream(tmp_ / "write.py") << R"(
+import h5py, numpy as np, sys
+with h5py.File(sys.argv[1], 'w') as f:
+    for n in range(2):
+        d = f.create_group('data/demo_%d' % n)
+        T = 20
+        t = np.arange(T)
+        pos = np.stack([0.01 * t, 0.02 * t + n, 0.5 - 0.005 * t], 1)
+        yaw = 0.05 * t                       # rotation about z only: q = (cos(yaw/2), 0, 0, sin(yaw/2))
+        quat = np.stack([np.cos(yaw / 2), 0 * t, 0 * t, np.sin(yaw / 2)], 1)
+        grip = (t < 10).astype(np.float64)[:, None]
+        d.create_dataset('obs/eef_pos', data=pos, compression='gzip')
+        d.create_dataset('obs/eef_quat', data=quat, compression='gzip')
+        d.create_dataset('obs/gripper', data=grip, compression='gzip')
+        d.create_dataset('obs/cam', data=np.full((T, 8, 8, 3), 40 * n, np.uint8), compression='gzip')
+)";
+  ASSERT_EQ(Run("/usr/bin/python3 " + (tmp_ / "write.py").string() + " " + file), 0) << Log();
+  std::ofstream(tmp_ / "vr.yaml") << R"(name: vr
+input:
+  format: robomimic
+  cameras: {cam: obs/cam}
+  image_rotation: none
+  state:
+    - {key: obs/eef_pos, quaternion: obs/eef_quat, pose: pos_quat_wxyz}
+    - {key: obs/gripper, names: [gripper]}
+  action: ""
+  gripper_open: {key: obs/gripper, index: 0, threshold: 0.5, open_above: true}
+  control_rate_hz: 10
+ingest:
+  derive_actions: {prefix: eef_pos, gripper: gripper}
+keyframes: {policy: stride, stride: 4, horizon: 4, padding: repeat_last}
+tokenize:
+  state: {mode: bounds_q99}
+  action: {mode: bounds_q99}
+  tokenizer: {n_bins: 256, vocab_size: 32000}
+assemble:
+  modalities: [state]
+  cameras: [cam]
+  action: {mode: source, chunk: 4}
+  ratios: [1]
+)";
+  const std::string ws = (tmp_ / "ws").string();
+  ASSERT_EQ(Run(kBin + "lastcot-run " + (tmp_ / "vr.yaml").string() + " --workspace " + ws +
+                " --input " + file),
+            0)
+      << Log();
+  Json ingest = Manifest(ws, "ingest");
+  EXPECT_EQ(ingest["counts"]["episodes"], 2);
+  EXPECT_EQ(ingest["counts"]["failed"], 0);
+  EXPECT_EQ(ingest["schema"]["action_names"],
+            Json({"dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"}));
+  EXPECT_EQ(ingest["schema"]["state_names"],
+            Json({"eef_pos_x", "eef_pos_y", "eef_pos_z", "eef_pos_euler_x", "eef_pos_euler_y",
+                  "eef_pos_euler_z", "gripper"}));
+  // The derived actions by hand: per step (0.01, 0.02, -0.005) and a yaw of 0.05, the gripper
+  // of the next step (open before step 10), the last step still.
+  std::vector<std::string> files;
+  for (const Json& f : ingest["shards"]["episodes"]) files.push_back(f["file"]);
+  ShardedRecordReader reader(ws + "/ingest", files);
+  std::string bytes;
+  ASSERT_TRUE(reader.Next(&bytes).value());
+  const Episode ep = ParseEpisode(bytes, "episode 0").value();
+  ASSERT_EQ(ep.action.rows, 20);
+  const double want[7] = {0.01, 0.02, -0.005, 0, 0, 0.05, 1};
+  for (int c = 0; c < 7; ++c) EXPECT_NEAR(ep.action.at(3, c), want[c], 1e-12) << c;
+  EXPECT_EQ(ep.action.at(8, 6), 1);  // step 9 still open
+  EXPECT_EQ(ep.action.at(9, 6), 0);  // step 10 closed
+  for (int c = 0; c < 6; ++c) EXPECT_EQ(ep.action.at(19, c), 0) << c;
+  Json ds = Manifest(ws, "assemble");
+  EXPECT_EQ(ds["counts"]["samples"], 40);  // stride policy: every step is a slow step
+  EXPECT_EQ(ds["schema"]["arrays"]["action"]["shape"], Json::array({4, 7}));
+  EXPECT_EQ(ds["schema"]["arrays"]["action"]["names"][5], "dyaw");
   ExpectNoTemporaries(ws);
 }
 

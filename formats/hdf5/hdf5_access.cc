@@ -353,16 +353,32 @@ Result<Key> ParseKey(const Json& v, const std::string& where) {
     return k;
   }
   if (!v.is_object()) return InvalidArgument(where + ": expected a dataset key or {key, names}");
-  LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(v, {"key", "names"}, where));
+  LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(v, {"key", "names", "pose", "quaternion"}, where));
   LASTCOT_RETURN_IF_ERROR(GetOptional(v, "key", &k.key, where));
   LASTCOT_RETURN_IF_ERROR(GetOptional(v, "names", &k.names, where));
   if (k.key.empty() && !k.names.empty()) return InvalidArgument(where + ".names: but no key");
+  std::string pose = "none";
+  LASTCOT_RETURN_IF_ERROR(GetOptional(v, "pose", &pose, where));
+  LASTCOT_ASSIGN_OR_RETURN(k.pose, ParsePoseLayout(pose, where + ".pose"));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(v, "quaternion", &k.quaternion, where));
+  if (!k.quaternion.empty() && k.pose != PoseLayout::kPosQuatXyzw &&
+      k.pose != PoseLayout::kPosQuatWxyz) {
+    return InvalidArgument(where + ".quaternion: needs pose pos_quat_xyzw or pos_quat_wxyz");
+  }
+  if (k.pose != PoseLayout::kNone && !k.names.empty() &&
+      k.names.size() != Last0PoseSuffixes().size()) {
+    return InvalidArgument(where + ".names: a pose gives 6 columns (x, y, z, euler_x, euler_y, "
+                           "euler_z), the recipe names " + std::to_string(k.names.size()));
+  }
   return k;
 }
 
 Json KeyJson(const Key& k) {
-  if (k.names.empty()) return k.key;
-  return {{"key", k.key}, {"names", k.names}};
+  if (k.names.empty() && k.pose == PoseLayout::kNone) return k.key;
+  Json j = {{"key", k.key}, {"names", k.names}};
+  if (k.pose != PoseLayout::kNone) j["pose"] = PoseLayoutName(k.pose);
+  if (!k.quaternion.empty()) j["quaternion"] = k.quaternion;
+  return j;
 }
 
 Result<DepthFrames> ReadDepth(const H5::Group& loc, const std::string& key, double scale_m) {
@@ -560,15 +576,16 @@ Result<std::string> ReadString(const H5::Group& loc, const std::string& key) {
 }
 
 Result<int64_t> Width(const std::string& key, const Array& a, int64_t steps) {
-  if (a.dims.size() != 1 && a.dims.size() != 2) {
-    return InvalidData(key + ": rank " + std::to_string(a.dims.size()) + " (" +
-                       ShapeString(a.dims) + "), expected (T) or (T, D)");
+  if (a.dims.empty()) {
+    return InvalidData(key + ": a scalar dataset, expected one row per step (T, ...)");
   }
   if (static_cast<int64_t>(a.dims[0]) != steps) {
     return InvalidData(key + ": has " + std::to_string(a.dims[0]) + " steps (" +
                        ShapeString(a.dims) + "), expected " + std::to_string(steps));
   }
-  return a.dims.size() == 1 ? 1 : static_cast<int64_t>(a.dims[1]);
+  int64_t w = 1;
+  for (size_t i = 1; i < a.dims.size(); ++i) w *= static_cast<int64_t>(a.dims[i]);
+  return w;
 }
 
 Result<GripperOpen> ParseGripperOpen(const Json& g, const std::string& gw) {
@@ -603,30 +620,74 @@ Result<std::vector<double>> GripperOpenSignal(const GripperOpen& g, const Array&
 }
 
 Result<NamedMatrix> ConcatColumns(const std::vector<const Key*>& keys,
-                                  const std::vector<const Array*>& arrays, int64_t steps) {
+                                  const std::map<std::string, Array>& arrays, int64_t steps) {
   std::vector<std::string> names;
   std::vector<int64_t> widths;
-  for (size_t k = 0; k < keys.size(); ++k) {
-    LASTCOT_ASSIGN_OR_RETURN(int64_t w, Width(keys[k]->key, *arrays[k], steps));
-    if (!keys[k]->names.empty() && static_cast<int64_t>(keys[k]->names.size()) != w) {
-      return InvalidData(keys[k]->key + ": has " + std::to_string(w) +
+  for (const Key* kp : keys) {
+    const Key& key = *kp;
+    LASTCOT_ASSIGN_OR_RETURN(int64_t w, Width(key.key, arrays.at(key.key), steps));
+    if (key.pose != PoseLayout::kNone) {
+      int64_t have = w;
+      if (!key.quaternion.empty()) {
+        if (w != 3) {
+          return InvalidData(key.key + ": has " + std::to_string(w) +
+                             " values per step, a position with a separate quaternion needs 3");
+        }
+        LASTCOT_ASSIGN_OR_RETURN(int64_t qw, Width(key.quaternion, arrays.at(key.quaternion), steps));
+        if (qw != 4) {
+          return InvalidData(key.quaternion + ": has " + std::to_string(qw) +
+                             " values per step, a quaternion needs 4");
+        }
+        have = 7;
+      }
+      if (have != PoseLayoutWidth(key.pose)) {
+        return InvalidData(key.key + ": has " + std::to_string(w) + " values per step (" +
+                           ShapeString(arrays.at(key.key).dims) + "), pose " +
+                           PoseLayoutName(key.pose) + " needs " +
+                           std::to_string(PoseLayoutWidth(key.pose)));
+      }
+      const std::vector<std::string>& suffixes = Last0PoseSuffixes();
+      for (size_t i = 0; i < suffixes.size(); ++i) {
+        names.push_back(key.names.empty() ? LastPart(key.key) + "_" + suffixes[i] : key.names[i]);
+      }
+      widths.push_back(w);
+      continue;
+    }
+    if (!key.names.empty() && static_cast<int64_t>(key.names.size()) != w) {
+      return InvalidData(key.key + ": has " + std::to_string(w) +
                          " values per step, the recipe names " +
-                         std::to_string(keys[k]->names.size()));
+                         std::to_string(key.names.size()));
     }
     for (int64_t i = 0; i < w; ++i) {
-      names.push_back(keys[k]->names.empty() ? LastPart(keys[k]->key) + "_" + std::to_string(i)
-                                             : keys[k]->names[i]);
+      names.push_back(key.names.empty() ? LastPart(key.key) + "_" + std::to_string(i)
+                                        : key.names[i]);
     }
     widths.push_back(w);
   }
   NamedMatrix m(names, steps);
   int64_t col = 0;
+  std::vector<double> pose(16);
   for (size_t k = 0; k < keys.size(); ++k) {
+    const Key& key = *keys[k];
     const int64_t w = widths[k];
+    const Array& a = arrays.at(key.key);
+    const Array* quat = key.quaternion.empty() ? nullptr : &arrays.at(key.quaternion);
     for (int64_t t = 0; t < steps; ++t) {
-      for (int64_t i = 0; i < w; ++i) m.at(t, col + i) = arrays[k]->values[t * w + i];
+      const double* v = a.values.data() + t * w;
+      if (key.pose == PoseLayout::kNone) {
+        for (int64_t i = 0; i < w; ++i) m.at(t, col + i) = v[i];
+        continue;
+      }
+      if (quat != nullptr) {  // position (3) then quaternion (4), as one 7-value pose
+        std::copy(v, v + 3, pose.begin());
+        std::copy(quat->values.data() + t * 4, quat->values.data() + t * 4 + 4, pose.begin() + 3);
+        v = pose.data();
+      }
+      Result<std::array<double, 6>> s = PoseToLast0State(v, key.pose);
+      if (!s.ok()) return s.status().WithContext(key.key + ": step " + std::to_string(t));
+      std::copy(s->begin(), s->end(), m.row(t) + col);
     }
-    col += w;
+    col += key.pose != PoseLayout::kNone ? static_cast<int64_t>(Last0PoseSuffixes().size()) : w;
   }
   return m;
 }

@@ -21,12 +21,14 @@
 #include <mutex>
 #include <optional>
 #include <filesystem>
+#include <map>
 #include <string>
 #include <vector>
 
 #include <nlohmann/json.hpp>
 
 #include "pipeline/episode.h"
+#include "pipeline/geometry.h"
 #include "pipeline/status.h"
 
 namespace lastcot::hdf5 {
@@ -150,9 +152,17 @@ Result<std::string> ReadString(const H5::Group& loc, const std::string& key);
 // A recipe's dataset selector: a key relative to the episode's group, and optional column names.
 struct Key {
   std::string key;                 // "" = not read
-  std::vector<std::string> names;  // empty = "<last key part>_<i>"
+  std::vector<std::string> names;  // empty = "<last key part>_<i>" (with a pose: "_x", ...)
+  // A pose to convert to LaST0's state (pipeline/geometry.h PoseToLast0State): the per-step values
+  // (trailing dims flattened) are a 4x4 matrix (16) or position + quaternion (7), and become 6
+  // columns x, y, z, euler_x, euler_y, euler_z (Euler xyz wrapped to [0, 2 pi)). kNone = as stored.
+  PoseLayout pose = PoseLayout::kNone;
+  // With a pos_quat pose: the dataset of the quaternion (T, 4) when `key` holds the position
+  // (T, 3) alone (robomimic's obs/eef_pos + obs/eef_quat); "" = both in `key` (T, 7).
+  std::string quaternion;
 };
-// "obs/ee_pos" or {key: obs/ee_pos, names: [x, y, z]}; `where` names the option in errors.
+// "obs/ee_pos" or {key: obs/ee_pos, names: [x, y, z], pose: none|matrix|pos_quat_xyzw|
+// pos_quat_wxyz, quaternion: obs/ee_quat}; `where` names the option in errors.
 Result<Key> ParseKey(const nlohmann::json& v, const std::string& where);
 nlohmann::json KeyJson(const Key& k);
 std::string LastPart(const std::string& key);
@@ -171,12 +181,15 @@ nlohmann::json GripperOpenJson(const GripperOpen& g);
 // The per-step signal; errors name the dataset (wrong rank / rows, index out of range).
 Result<std::vector<double>> GripperOpenSignal(const GripperOpen& g, const Array& a, int64_t steps);
 
-// Values per step of a (T) or (T, D) array (1 or D); checks rank and that it has `steps` rows.
+// Values per step of a (T, ...) array: 1 for (T), else the product of the trailing dimensions
+// ((T, 4, 4) -> 16, flattened row-major); checks that it has `steps` rows.
 Result<int64_t> Width(const std::string& key, const Array& a, int64_t steps);
 
-// The named (steps x sum D) matrix of `keys`' arrays concatenated column-wise.
+// The named (steps x sum D) matrix of `keys`' arrays concatenated column-wise; a key with a pose
+// contributes its 6 converted columns.
+// `arrays` holds every key's dataset (and every pose's quaternion dataset) by key.
 Result<NamedMatrix> ConcatColumns(const std::vector<const Key*>& keys,
-                                  const std::vector<const Array*>& arrays, int64_t steps);
+                                  const std::map<std::string, Array>& arrays, int64_t steps);
 
 // Image `t` of `im` as a lossless PNG: rotated by 180 degrees (flip_x and flip_y), flipped
 // vertically (flip_y), and with R and B swapped when the source is BGR.

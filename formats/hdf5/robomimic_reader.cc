@@ -165,7 +165,7 @@ class RobomimicReader : public EpisodeReader {
                                      ": " + fs::path(item.source_file).filename().string() + ": " +
                                      demo);
     }
-    LASTCOT_RETURN_IF_ERROR(ep->Validate());
+    LASTCOT_RETURN_IF_ERROR(ep->ValidateStructure());
     if (options_.noop_filter) {
       noop_steps_dropped_ += dropped;
       if (dropped > 0) ++demos_with_noops_;
@@ -179,7 +179,10 @@ class RobomimicReader : public EpisodeReader {
     std::vector<std::string> keys;
     auto add = [&](const std::string& k) { hdf5::AddUniqueKey(&keys, k); };
     add(options_.action.key);
-    for (const RobomimicKey& s : options_.state) add(s.key);
+    for (const RobomimicKey& s : options_.state) {
+      add(s.key);
+      add(s.quaternion);
+    }
     add(options_.joint_velocities.key);
     if (options_.gripper_open) add(options_.gripper_open->key);
     return keys;
@@ -267,9 +270,7 @@ class RobomimicReader : public EpisodeReader {
     std::vector<const RobomimicKey*> state_keys;
     for (const RobomimicKey& k : options_.state) state_keys.push_back(&k);
     auto matrix = [&](const std::vector<const RobomimicKey*>& keys) {
-      std::vector<const Array*> arrays;
-      for (const RobomimicKey* k : keys) arrays.push_back(&raw.arrays.at(k->key));
-      return hdf5::ConcatColumns(keys, arrays, steps);
+      return hdf5::ConcatColumns(keys, raw.arrays, steps);
     };
     LASTCOT_ASSIGN_OR_RETURN(ep.state, matrix(state_keys));
     if (!options_.action.key.empty()) {

@@ -25,12 +25,25 @@
 //                    effective options (and so in the manifest). A file whose
 //                    @macros_image_convention says "opencv" (stored upright) with rot180 or
 //                    flip_vertical is an error for each demo, never a silently flipped image.
-//   state:           list of entries, each a dataset key or {key, names}: numeric (T, ...) datasets
-//                    whose per-step values (trailing dims flattened) are concatenated in order.
-//                    names default to "<last key part>_<i>" ("ee_pos_0"). A (T, 0) dataset adds no
-//                    column. Default [] = no state.
+//   state:           list of entries, each a dataset key or {key, names, pose}: numeric (T, ...)
+//                    datasets whose per-step values (trailing dims flattened row-major: (T, 4, 4)
+//                    gives 16) are concatenated in order. names default to "<last key part>_<i>"
+//                    ("ee_pos_0"). A (T, 0) dataset adds no column. Default [] = no state.
+//                    pose: none (default) | matrix | pos_quat_xyzw | pos_quat_wxyz: the entry is
+//                    an end-effector pose, a 4x4 rigid transform (16 values per step, e.g. Isaac
+//                    Lab Mimic's obs/datagen_info/eef_pose/<name> (T, 4, 4)) or x, y, z and a
+//                    quaternion scalar-last (xyzw: scipy, robosuite) or scalar-first (wxyz:
+//                    Isaac Lab, MuJoCo), converted to LaST0's state, 6 columns: x, y, z as stored,
+//                    then the extrinsic x-y-z Euler angles of the rotation (scipy's
+//                    as_euler("xyz"), the RLBench reader's conversion) each wrapped to [0, 2 pi).
+//                    names then default to "<last key part>_x", _y, _z, _euler_x, _euler_y,
+//                    _euler_z; a matrix that is not rigid (within 1e-3) fails the demo.
+//                    quaternion: with pos_quat_*, the quaternion's dataset (T, 4) when `key` is
+//                    the position alone (T, 3): {key: obs/eef_pos, quaternion: obs/eef_quat,
+//                    pose: pos_quat_wxyz} (Isaac Lab's recorder).
 //   action:          a dataset key or {key, names}, default "actions"; "" = none. Names default to
-//                    "<last key part>_<i>".
+//                    "<last key part>_<i>". Sources without actions: "" plus ingest.derive_actions
+//                    (stages/ingest/ingest_stage.h) for LaST0's delta actions from a pose state.
 //   joint_velocities: a dataset key or {key, names}; default "" = none.
 //   instruction:     null (default): data@problem_info's language_instruction (LIBERO; a JSON
 //                    string attribute), else empty. A string: used for every demo instead.

@@ -5,6 +5,7 @@
 #include <unistd.h>
 
 #include <cmath>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <future>
@@ -444,7 +445,8 @@ TEST(SyntheticBadInputTest, MissingWrongRankWrongLengthFailOnlyThatDemo) {
     H5::Group d2 = h.openGroup("data/demo_2");
     d2.unlink("obs/ee_ori");
     H5::Group o2 = d2.openGroup("obs");
-    h5test::WriteNumbers(o2, "ee_ori", {5, 1, 3}, std::vector<double>(15, 0.0));
+    // (T, 2, 3) flattens to 6 values per step; the recipe names 3.
+    h5test::WriteNumbers(o2, "ee_ori", {5, 2, 3}, std::vector<double>(30, 0.0));
     H5::Group d3 = h.openGroup("data/demo_3");
     d3.unlink("actions");
     h5test::WriteNumbers(d3, "actions", {4, 7}, std::vector<double>(28, 0.0));
@@ -463,7 +465,8 @@ TEST(SyntheticBadInputTest, MissingWrongRankWrongLengthFailOnlyThatDemo) {
     EXPECT_NE(m->find("bad_synthetic.hdf5"), std::string::npos) << *m;
   }
   EXPECT_NE(m1.find("demo_1: obs/ee_pos: missing"), std::string::npos) << m1;
-  EXPECT_NE(m2.find("demo_2: obs/ee_ori: rank 3"), std::string::npos) << m2;
+  EXPECT_NE(m2.find("demo_2: obs/ee_ori: has 6 values per step, the recipe names 3"),
+            std::string::npos) << m2;
   EXPECT_NE(m3.find("demo_3: actions: has 4 steps"), std::string::npos) << m3;
   // A camera with the wrong rank.
   json o = LiberoOptions();
@@ -561,6 +564,161 @@ TEST(RealHdf5Test, RobosuiteV0SawyerLiftWithZeroWidthDatasets) {
   EXPECT_EQ(ep2->num_steps(), 837);
   EXPECT_EQ(ep2->state.at(0, 0), 0.01);
   EXPECT_EQ(ep2->joint_velocities.at(7, 6), 0.32149975406640596);
+}
+
+
+// ---- files written by h5py (gzip-compressed, as RoboHive and Isaac Lab write them) ----
+
+// Runs /usr/bin/python3 with `script`; the tests skip when h5py is not installed.
+bool HaveH5py() {
+  return std::system("/usr/bin/python3 -c 'import h5py, numpy' >/dev/null 2>&1") == 0;
+}
+void RunPython(const fs::path& dir, const std::string& script) {
+  const fs::path py = dir / "write.py";
+  std::ofstream(py) << script;
+  const std::string cmd = "/usr/bin/python3 " + py.string();
+  ASSERT_EQ(std::system(cmd.c_str()), 0) << script;
+}
+
+// Rotation helpers for the hand computations below (R = Rz(yaw) Ry(pitch) Rx(roll), written out).
+constexpr char kPyRotations[] = R"(
+import h5py, numpy as np
+def rot(roll, pitch, yaw):
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    return np.array([[cy*cp, cy*sp*sr - sy*cr, cy*sp*cr + sy*sr],
+                     [sy*cp, sy*sp*sr + cy*cr, sy*sp*cr - cy*sr],
+                     [-sp, cp*sr, cp*cr]])
+def quat_wxyz(roll, pitch, yaw):
+    cr, sr, cp, sp, cy, sy = [f(a / 2) for a in (roll, pitch, yaw) for f in (np.cos, np.sin)]
+    return [cy*cp*cr + sy*sp*sr, cy*cp*sr - sy*sp*cr, cy*sp*cr + sy*cp*sr, sy*cp*cr - cy*sp*sr]
+)";
+
+// (roll, pitch, yaw) per step: in range, a negative pitch and yaw (wrapped to [0, 2 pi)).
+const double kAngles[3][3] = {{0.1, 0.2, 0.3}, {-0.5, -0.25, 1.0}, {2.0, 0.4, -2.5}};
+
+TEST(H5pyFilesTest, IsaacLabMimicEefPoseMatrixBecomesLast0State) {
+  if (!HaveH5py()) GTEST_SKIP() << "/usr/bin/python3 with h5py and numpy is not installed";
+  const fs::path dir = TempDir();
+  const fs::path file = dir / "mimic.hdf5";
+  RunPython(dir, std::string(kPyRotations) + R"(
+angles = [(0.1, 0.2, 0.3), (-0.5, -0.25, 1.0), (2.0, 0.4, -2.5)]
+T = np.zeros((3, 4, 4), np.float32)
+for t, (r, p, y) in enumerate(angles):
+    T[t, :3, :3] = rot(r, p, y)
+    T[t, :3, 3] = [0.1 * t, 0.2, -0.3 * t]
+    T[t, 3, 3] = 1
+with h5py.File(')" + file.string() + R"(', 'w') as f:
+    d = f.create_group('data/demo_0')
+    d.attrs['num_samples'] = 3
+    d.create_dataset('obs/datagen_info/eef_pose/franka', data=T, compression='gzip')
+    d.create_dataset('actions', data=np.zeros((3, 7), np.float32), compression='gzip')
+)");
+  auto reader = MakeReader(json::parse(
+      R"({"state": [{"key": "obs/datagen_info/eef_pose/franka", "pose": "matrix"}]})"));
+  std::vector<RawItem> items = Items(*reader, file.string());
+  ASSERT_EQ(items.size(), 1u);
+  Result<Episode> ep = reader->Decode(items[0]);
+  ASSERT_TRUE(ep.ok()) << ep.status().ToString();
+  EXPECT_EQ(ep->state.names,
+            (std::vector<std::string>{"franka_x", "franka_y", "franka_z", "franka_euler_x",
+                                      "franka_euler_y", "franka_euler_z"}));
+  for (int t = 0; t < 3; ++t) {
+    EXPECT_NEAR(ep->state.at(t, 0), 0.1 * t, 1e-6);
+    EXPECT_NEAR(ep->state.at(t, 1), 0.2, 1e-6);
+    EXPECT_NEAR(ep->state.at(t, 2), -0.3 * t, 1e-6);
+    for (int c = 0; c < 3; ++c) {
+      const double want = kAngles[t][c] < 0 ? kAngles[t][c] + 2 * M_PI : kAngles[t][c];
+      EXPECT_NEAR(ep->state.at(t, 3 + c), want, 1e-6) << "step " << t << " angle " << c;
+    }
+  }
+  // Without `pose:` the (T, 4, 4) dataset is flattened to 16 columns, as documented.
+  auto flat = MakeReader(json::parse(R"({"state": ["obs/datagen_info/eef_pose/franka"]})"));
+  ep = flat->Decode(items[0]);
+  ASSERT_TRUE(ep.ok()) << ep.status().ToString();
+  ASSERT_EQ(ep->state.cols(), 16);
+  EXPECT_EQ(ep->state.names[15], "franka_15");
+  EXPECT_EQ(ep->state.at(1, 15), 1.0);
+  // A pose layout that does not fit the dataset fails the demo, naming both.
+  auto wrong = MakeReader(json::parse(
+      R"({"state": [{"key": "obs/datagen_info/eef_pose/franka", "pose": "pos_quat_wxyz"}]})"));
+  Result<Episode> bad = wrong->Decode(items[0]);
+  ASSERT_FALSE(bad.ok());
+  EXPECT_NE(bad.status().message().find("has 16 values per step (3x4x4), pose pos_quat_wxyz needs 7"),
+            std::string::npos) << bad.status().message();
+  fs::remove_all(dir);
+}
+
+TEST(H5pyFilesTest, PositionAndQuaternionInBothOrders) {
+  if (!HaveH5py()) GTEST_SKIP() << "/usr/bin/python3 with h5py and numpy is not installed";
+  const fs::path dir = TempDir();
+  const fs::path file = dir / "quat.hdf5";
+  RunPython(dir, std::string(kPyRotations) + R"(
+angles = [(0.1, 0.2, 0.3), (-0.5, -0.25, 1.0), (2.0, 0.4, -2.5)]
+pos = np.array([[0.1 * t, 0.2, -0.3 * t] for t in range(3)])
+wxyz = np.array([quat_wxyz(*a) for a in angles])
+xyzw = wxyz[:, [1, 2, 3, 0]]
+with h5py.File(')" + file.string() + R"(', 'w') as f:
+    d = f.create_group('data/demo_0')
+    d.create_dataset('obs/eef_pos', data=pos, compression='gzip')
+    d.create_dataset('obs/eef_quat', data=wxyz, compression='gzip')     # Isaac Lab: w first
+    d.create_dataset('obs/pose_xyzw', data=np.hstack([pos, xyzw]), compression='gzip')
+    d.create_dataset('actions', data=np.zeros((3, 7)), compression='gzip')
+)");
+  auto reader = MakeReader(json::parse(R"({"state": [
+      {"key": "obs/eef_pos", "quaternion": "obs/eef_quat", "pose": "pos_quat_wxyz"},
+      {"key": "obs/pose_xyzw", "pose": "pos_quat_xyzw",
+       "names": ["x", "y", "z", "euler_x", "euler_y", "euler_z"]}]})"));
+  std::vector<RawItem> items = Items(*reader, file.string());
+  ASSERT_EQ(items.size(), 1u);
+  Result<Episode> ep = reader->Decode(items[0]);
+  ASSERT_TRUE(ep.ok()) << ep.status().ToString();
+  ASSERT_EQ(ep->state.cols(), 12);
+  EXPECT_EQ(ep->state.names[3], "eef_pos_euler_x");
+  EXPECT_EQ(ep->state.names[9], "euler_x");
+  for (int t = 0; t < 3; ++t) {
+    for (int half : {0, 6}) {
+      EXPECT_NEAR(ep->state.at(t, half + 0), 0.1 * t, 1e-12);
+      EXPECT_NEAR(ep->state.at(t, half + 2), -0.3 * t, 1e-12);
+      for (int c = 0; c < 3; ++c) {
+        const double want = kAngles[t][c] < 0 ? kAngles[t][c] + 2 * M_PI : kAngles[t][c];
+        EXPECT_NEAR(ep->state.at(t, half + 3 + c), want, 1e-12) << "step " << t << " col " << half;
+      }
+    }
+  }
+  // The effective options keep the pose fields, so feeding them back reads the same.
+  Result<RobomimicOptions> again = RobomimicOptions::FromJson(reader->EffectiveOptions());
+  ASSERT_TRUE(again.ok()) << again.status().ToString();
+  EXPECT_EQ(again->ToJson(), reader->EffectiveOptions());
+  fs::remove_all(dir);
+}
+
+TEST(H5pyFilesTest, GzipRoboHiveStyleNanLastActionReachesIngestUnrejected) {
+  // The reader only checks structure: the NaN is left for ingest, which drops it when
+  // ingest.drop_trailing_nonfinite is set (stages/ingest/ingest_stage_test.cc).
+  if (!HaveH5py()) GTEST_SKIP() << "/usr/bin/python3 with h5py and numpy is not installed";
+  const fs::path dir = TempDir();
+  const fs::path file = dir / "trace.hdf5";
+  RunPython(dir, R"(
+import h5py, numpy as np
+a = np.arange(50 * 4, dtype=np.float64).reshape(50, 4) / 100
+a[-1] = np.nan
+with h5py.File(')" + file.string() + R"(', 'w') as f:
+    d = f.create_group('data/demo_0')
+    d.create_dataset('actions', data=a, compression='gzip', compression_opts=9, chunks=(8, 4))
+    d.create_dataset('obs/qp', data=np.ones((50, 3)), compression='gzip')
+)");
+  auto reader = MakeReader(json::parse(R"({"state": ["obs/qp"]})"));
+  std::vector<RawItem> items = Items(*reader, file.string());
+  Result<Episode> ep = reader->Decode(items[0]);
+  ASSERT_TRUE(ep.ok()) << ep.status().ToString();
+  EXPECT_EQ(ep->num_steps(), 50);
+  EXPECT_EQ(ep->action.at(48, 3), 1.95);  // gzip-filtered chunks read back exactly
+  EXPECT_TRUE(std::isnan(ep->action.at(49, 0)));
+  Status v = ep->Validate();
+  ASSERT_FALSE(v.ok());
+  EXPECT_NE(v.message().find("step 49: action[actions_0] is not finite"), std::string::npos)
+      << v.message();
+  fs::remove_all(dir);
 }
 
 }  // namespace

@@ -166,7 +166,7 @@ class TeleopReader : public EpisodeReader {
       return ep.status().WithContext(fs::path(item.source_file).filename().string() +
                                      ": episode " + item.episode_hint);
     }
-    LASTCOT_RETURN_IF_ERROR(ep->Validate());
+    LASTCOT_RETURN_IF_ERROR(ep->ValidateStructure());
     return ep;
   }
 
@@ -175,7 +175,10 @@ class TeleopReader : public EpisodeReader {
     std::vector<std::string> keys;
     auto add = [&](const std::string& k) { hdf5::AddUniqueKey(&keys, k); };
     add(options_.action.key);
-    for (const Key& s : options_.state) add(s.key);
+    for (const Key& s : options_.state) {
+      add(s.key);
+      add(s.quaternion);
+    }
     add(options_.joint_velocities.key);
     if (options_.gripper_open) add(options_.gripper_open->key);
     add(options_.timestamps_key);
@@ -331,9 +334,7 @@ class TeleopReader : public EpisodeReader {
     }
 
     auto matrix = [&](const std::vector<const Key*>& keys) {
-      std::vector<const Array*> arrays;
-      for (const Key* k : keys) arrays.push_back(&raw.arrays.at(k->key));
-      return hdf5::ConcatColumns(keys, arrays, steps);
+      return hdf5::ConcatColumns(keys, raw.arrays, steps);
     };
     std::vector<const Key*> state_keys;
     for (const Key& k : options_.state) state_keys.push_back(&k);

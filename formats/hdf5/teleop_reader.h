@@ -37,7 +37,9 @@
 //                    depth dataset, else of the rgb dataset), or a dataset key with 4 / 9 numbers
 //                    or one K per step (T, 3, 3); required when depth is given
 //     world_from_camera  16 numbers, row-major, fixed for the episode (default: none)
-//   state:           list of keys or {key, names}, concatenated column-wise (robomimic's rule).
+//   state:           list of keys or {key, names, pose}, concatenated column-wise (robomimic's rule:
+//                    trailing dims flattened; pose converts an end-effector pose to x, y, z,
+//                    euler_x, euler_y, euler_z, see robomimic_reader.h).
 //   action:          key or {key, names}; "" = none.
 //   joint_velocities: key or {key, names}; "" = none (keyframes then use state differences).
 //   gripper_open:    {key, index, threshold, open_above}: 1 = open when value > threshold

@@ -523,7 +523,7 @@ Result<Episode> FolderReader::Decode(const RawItem& item) const {
   const fs::path dir(item.source_file);
   Result<Episode> ep = DecodeFolder(dir);
   if (!ep.ok()) return ep.status().WithContext("episode " + EpisodeId(dir));
-  LASTCOT_RETURN_IF_ERROR(ep->Validate());
+  LASTCOT_RETURN_IF_ERROR(ep->ValidateStructure());
   return ep;
 }
 

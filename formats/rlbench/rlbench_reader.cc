@@ -22,7 +22,6 @@ namespace fs = std::filesystem;
 using pickle::Kind;
 using pickle::Value;
 
-constexpr double kTwoPi = 2.0 * M_PI;
 // RLBench packs normalised depth into 24 bits (rlbench/backend/utils.py, DEPTH_SCALE).
 constexpr double kDepthScale = 16777215.0;  // 2^24 - 1
 
@@ -246,7 +245,7 @@ class RlbenchReader : public EpisodeReader {
     LASTCOT_ASSIGN_OR_RETURN(EpisodeRef ref, ResolveEpisodeDir(fs::path(item.source_file)));
     Result<Episode> ep = DecodeEpisode(ref);
     if (!ep.ok()) return ep.status().WithContext("episode " + ref.id());
-    LASTCOT_RETURN_IF_ERROR(ep->Validate());
+    LASTCOT_RETURN_IF_ERROR(ep->ValidateStructure());
     return ep;
   }
 
@@ -541,35 +540,6 @@ const std::vector<std::string>& RlbenchCameraNames() {
   static const std::vector<std::string> kNames = {"front", "left_shoulder", "right_shoulder",
                                                   "overhead", "wrist"};
   return kNames;
-}
-
-std::array<double, 3> EulerXyzFromQuaternion(double x, double y, double z, double w) {
-  const double norm = std::sqrt(x * x + y * y + z * z + w * w);
-  x /= norm;
-  y /= norm;
-  z /= norm;
-  w /= norm;
-  // Rotation matrix entries used below (R = Rz(c) Ry(b) Rx(a) for extrinsic x-y-z).
-  const double r00 = 1 - 2 * (y * y + z * z);
-  const double r10 = 2 * (x * y + z * w);
-  const double r20 = 2 * (x * z - y * w);
-  const double r21 = 2 * (y * z + x * w);
-  const double r22 = 1 - 2 * (x * x + y * y);
-  const double r11 = 1 - 2 * (x * x + z * z);
-  const double r12 = 2 * (y * z - x * w);
-  const double cos_b = std::hypot(r00, r10);
-  const double b = std::atan2(-r20, cos_b);
-  // scipy calls |b| within 1e-7 of pi/2 gimbal lock and sets the last angle to 0; then
-  // R = Ry(b) Rx(a) and a follows from the second row.
-  if (cos_b < 1e-7) return {std::atan2(-r12, r11), b, 0.0};
-  return {std::atan2(r21, r22), b, std::atan2(r10, r00)};
-}
-
-double WrapToTwoPi(double angle) {
-  double a = std::fmod(angle, kTwoPi);
-  if (a < 0) a += kTwoPi;
-  if (a >= kTwoPi) a = 0.0;  // -1e-17 + 2 pi rounds to 2 pi
-  return a + 0.0;            // no -0.0
 }
 
 Result<RlbenchOptions> RlbenchOptions::FromJson(const nlohmann::json& j) {

@@ -57,6 +57,7 @@
 #include <string>
 #include <vector>
 
+#include "pipeline/geometry.h"
 #include "pipeline/reader.h"
 #include "pipeline/status.h"
 
@@ -78,11 +79,8 @@ struct RlbenchOptions {
 // The standard RLBench camera names, in the order the default `cameras` uses.
 const std::vector<std::string>& RlbenchCameraNames();
 
-// scipy's Rotation.from_quat([x, y, z, w]).as_euler('xyz'): extrinsic x-y-z angles in (-pi, pi],
-// the z angle 0 at gimbal lock. The quaternion is normalised first; it must not be zero.
-std::array<double, 3> EulerXyzFromQuaternion(double x, double y, double z, double w);
-// Maps an angle to [0, 2 pi), as LaST0 does with its Euler state.
-double WrapToTwoPi(double angle);
+// EulerXyzFromQuaternion and WrapToTwoPi (LaST0's Euler state) are in pipeline/geometry.h, shared
+// with the pose entries of other readers' state.
 
 ReaderRegistration RlbenchReaderRegistration();
 

@@ -38,16 +38,21 @@ Status ParseVector(const Json& j, const std::string& where, RldsVectorOptions* o
     return Status::Ok();
   }
   if (!j.is_object()) return InvalidArgument(where + ": expected a feature key or a mapping");
-  LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(j, {"key", "names", "indices"}, where));
+  LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(j, {"key", "names", "indices", "pose"}, where));
   if (!j.contains("key")) return InvalidArgument(where + ".key: required");
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "key", &out->key, where));
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "names", &out->names, where));
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "indices", &out->indices, where));
+  std::string pose = "none";
+  LASTCOT_RETURN_IF_ERROR(GetOptional(j, "pose", &pose, where));
+  LASTCOT_ASSIGN_OR_RETURN(out->pose, ParsePoseLayout(pose, where + ".pose"));
   return Status::Ok();
 }
 
 Json VectorToJson(const RldsVectorOptions& v) {
-  return Json{{"key", v.key}, {"names", v.names}, {"indices", v.indices}};
+  Json j{{"key", v.key}, {"names", v.names}, {"indices", v.indices}};
+  if (v.pose != PoseLayout::kNone) j["pose"] = PoseLayoutName(v.pose);
+  return j;
 }
 
 }  // namespace
@@ -109,7 +114,8 @@ Status RldsOptions::Validate() const {
     for (int64_t i : v->indices) {
       if (i < 0) return InvalidArgument(vw + ".indices: negative index " + std::to_string(i));
     }
-    if (!v->names.empty() && !v->indices.empty() && v->names.size() != v->indices.size()) {
+    if (v->pose == PoseLayout::kNone && !v->names.empty() && !v->indices.empty() &&
+        v->names.size() != v->indices.size()) {
       return InvalidArgument(vw + ": " + std::to_string(v->names.size()) + " names for " +
                              std::to_string(v->indices.size()) + " indices");
     }
@@ -172,6 +178,7 @@ struct VectorLayout {
   int64_t width = 0;             // values per step in the feature
   std::vector<int64_t> indices;  // selected values, in column order
   std::vector<std::string> names;
+  PoseLayout pose = PoseLayout::kNone;  // the selected values are converted (names: 6 columns)
 };
 
 struct CameraLayout {
@@ -244,6 +251,22 @@ Result<VectorLayout> ResolveVector(const FeatureSpecMap& spec, const RldsVectorO
     }
   }
   v.names = o.names;
+  v.pose = o.pose;
+  if (v.pose != PoseLayout::kNone) {
+    if (static_cast<int64_t>(v.indices.size()) != PoseLayoutWidth(v.pose)) {
+      return InvalidArgument(w + ".pose: " + PoseLayoutName(v.pose) + " needs " +
+                             std::to_string(PoseLayoutWidth(v.pose)) + " values, '" + o.key +
+                             "' gives " + std::to_string(v.indices.size()) +
+                             " (select them with indices)");
+    }
+    if (v.names.empty()) {
+      for (const std::string& s : Last0PoseSuffixes()) v.names.push_back(LastKeyPart(o.key) + "_" + s);
+    } else if (v.names.size() != Last0PoseSuffixes().size()) {
+      return InvalidArgument(w + ".names: a pose gives 6 columns (x, y, z, euler_x, euler_y, "
+                             "euler_z), the recipe names " + std::to_string(v.names.size()));
+    }
+    return v;
+  }
   if (v.names.empty()) {
     for (int64_t i : v.indices) v.names.push_back(LastKeyPart(o.key) + "_" + std::to_string(i));
   } else if (v.names.size() != v.indices.size()) {
@@ -510,11 +533,21 @@ Status CheckFinite(double v, int64_t step, const std::string& key, int64_t index
 
 Result<NamedMatrix> ReadMatrix(const tensorflow::Feature& f, const VectorLayout& v, int64_t steps) {
   NamedMatrix m(v.names, steps);
+  std::vector<double> pose(v.indices.size());
   for (int64_t t = 0; t < steps; ++t) {
     for (size_t c = 0; c < v.indices.size(); ++c) {
       const double x = NumericAt(f, t * v.width + v.indices[c]);
       LASTCOT_RETURN_IF_ERROR(CheckFinite(x, t, v.key, v.indices[c]));
-      m.at(t, static_cast<int64_t>(c)) = x;
+      if (v.pose != PoseLayout::kNone) {
+        pose[c] = x;
+      } else {
+        m.at(t, static_cast<int64_t>(c)) = x;
+      }
+    }
+    if (v.pose != PoseLayout::kNone) {
+      Result<std::array<double, 6>> s = PoseToLast0State(pose.data(), v.pose);
+      if (!s.ok()) return s.status().WithContext("step " + std::to_string(t) + ": " + v.key);
+      std::copy(s->begin(), s->end(), m.row(t));
     }
   }
   return m;
@@ -739,7 +772,7 @@ class RldsReader : public EpisodeReader {
     Result<Episode> ep = DecodeExample(**layout, options_, item, id);
     if (!ep.ok()) return ep.status().WithContext(where + ": episode " + id);
     // Validate() names the episode itself.
-    LASTCOT_RETURN_IF_ERROR(ep->Validate().WithContext(where));
+    LASTCOT_RETURN_IF_ERROR(ep->ValidateStructure().WithContext(where));
     return ep;
   }
 
@@ -752,10 +785,12 @@ class RldsReader : public EpisodeReader {
     }
     if (layout == nullptr) return j;  // nothing opened yet: input-dependent defaults unknown
     j["dataset"] = layout->dataset;
-    j["state"] = VectorToJson({layout->state.key, layout->state.names, layout->state.indices});
+    j["state"] = VectorToJson({layout->state.key, layout->state.names, layout->state.indices,
+                                 layout->state.pose});
     j["action"] =
         layout->action
-            ? VectorToJson({layout->action->key, layout->action->names, layout->action->indices})
+            ? VectorToJson({layout->action->key, layout->action->names, layout->action->indices,
+                                         layout->action->pose})
             : VectorToJson({});
     Json cams = Json::object();
     for (const CameraLayout& c : layout->cameras) cams[c.name] = c.key;

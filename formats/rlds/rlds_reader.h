@@ -18,6 +18,13 @@
 //                      names:   one per selected dimension. Default "<last key part>_<i>"
 //                               ("state_0"), i being the index in the feature.
 //                      indices: subset (and order) of the flattened feature's values. Default all.
+//                      pose:    none (default) | matrix | pos_quat_xyzw | pos_quat_wxyz: the
+//                               selected values are an end-effector pose (16 values of a row-major
+//                               4x4 matrix, or x, y, z + a quaternion scalar-last / scalar-first)
+//                               and become LaST0's state, 6 columns: x, y, z as stored, then the
+//                               extrinsic x-y-z Euler angles (scipy as_euler("xyz")) each wrapped
+//                               to [0, 2 pi), the RLBench reader's conversion. Names default to
+//                               "<last key part>_x", ..._y, _z, _euler_x, _euler_y, _euler_z.
 //   action:          like state. Default: "steps/action" when features.json has it; "" = none.
 //   language:        Text feature with the instruction; the first non-empty step's string is used.
 //                    Default "steps/language_instruction" when present; "" = none.
@@ -47,6 +54,7 @@
 #include <vector>
 
 #include "pipeline/reader.h"
+#include "pipeline/geometry.h"
 #include "pipeline/status.h"
 
 namespace lastcot {
@@ -55,6 +63,10 @@ struct RldsVectorOptions {
   std::string key;                 // feature key; "" = not read
   std::vector<std::string> names;  // empty = derived from the key
   std::vector<int64_t> indices;    // empty = all values of the feature
+  // The selected values are a pose to convert to LaST0's x, y, z, euler_x, euler_y, euler_z
+  // (pipeline/geometry.h PoseToLast0State): a row-major 4x4 matrix (16 values) or position +
+  // quaternion (7) in the order named. kNone (default) = the values as stored.
+  PoseLayout pose = PoseLayout::kNone;
 };
 
 struct RldsGripperOptions {

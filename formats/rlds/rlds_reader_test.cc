@@ -496,6 +496,46 @@ TEST_F(RldsSyntheticTest, WrongDtype) {
                   "the record has int64_list");
 }
 
+TEST_F(RldsSyntheticTest, PoseStateBecomesLast0XyzEuler) {
+  // A 7-value pose feature (x, y, z, qx, qy, qz, qw): a turn of -pi/2 about z at step 1.
+  Json features = SyntheticFeatures();
+  Json& obs = features["featuresDict"]["features"]["steps"]["sequence"]["feature"]["featuresDict"]
+                      ["features"]["observation"]["featuresDict"]["features"];
+  obs["pose"] = obs["state"];
+  obs["pose"]["tensor"]["shape"]["dimensions"] = {"7"};
+  std::ofstream(dir_ + "/features.json") << features.dump(2);
+  tensorflow::Example ex = SyntheticExample(0);
+  const float s45 = static_cast<float>(std::sqrt(0.5));
+  for (int t = 0; t < kSteps; ++t) {
+    const std::vector<float> v = t == 1 ? std::vector<float>{1, 2, 3, 0, 0, -s45, s45}
+                                        : std::vector<float>{0.5f, 0, 0, 0, 0, 0, 1};
+    for (float x : v) {
+      (*ex.mutable_features()->mutable_feature())["steps/observation/pose"]
+          .mutable_float_list()
+          ->add_value(x);
+    }
+  }
+  WriteShard(Shard(0), {ex.SerializeAsString()});
+  auto reader =
+      Reader({{"state", {{"key", "steps/observation/pose"}, {"pose", "pos_quat_xyzw"}}}});
+  std::vector<RawItem> items = AllItems(*reader, dir_);
+  Result<Episode> ep = reader->Decode(items[0]);
+  ASSERT_TRUE(ep.ok()) << ep.status().ToString();
+  EXPECT_EQ(ep->state.names, (std::vector<std::string>{"pose_x", "pose_y", "pose_z",
+                                                       "pose_euler_x", "pose_euler_y",
+                                                       "pose_euler_z"}));
+  EXPECT_NEAR(ep->state.at(1, 0), 1, 1e-6);
+  EXPECT_NEAR(ep->state.at(1, 5), 1.5 * M_PI, 1e-6);  // -pi/2 wrapped to [0, 2 pi)
+  EXPECT_NEAR(ep->state.at(0, 0), 0.5, 1e-6);
+  EXPECT_NEAR(ep->state.at(0, 5), 0, 1e-12);
+  EXPECT_EQ(reader->EffectiveOptions()["state"]["pose"], "pos_quat_xyzw");
+  // A pose layout that the selected values do not fit is an error naming the option.
+  auto bad = Reader({{"state", {{"key", "steps/observation/state"}, {"pose", "matrix"}}}});
+  Result<std::unique_ptr<ItemCursor>> e = bad->Open(dir_);
+  ASSERT_FALSE(e.ok());
+  EXPECT_CONTAINS(e.status().message(), "state.pose: matrix needs 16 values");
+}
+
 TEST_F(RldsSyntheticTest, NanInState) {
   tensorflow::Example ex = SyntheticExample(0);
   (*ex.mutable_features()->mutable_feature())["steps/observation/state"]

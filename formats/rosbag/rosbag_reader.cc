@@ -1656,7 +1656,7 @@ Result<Episode> ReadRosbagEpisode(const std::string& bag_path, const std::string
   BagDecoder decoder(bag_path, options, &s);
   Result<Episode> ep = decoder.Run(episode_id, dataset);
   if (!ep.ok()) return ep.status().WithContext("episode " + episode_id + ": " + bag_path);
-  LASTCOT_RETURN_IF_ERROR(ep->Validate().WithContext(bag_path));
+  LASTCOT_RETURN_IF_ERROR(ep->ValidateStructure().WithContext(bag_path));
   std::string summary = "rosbag: " + bag_path + ": " + std::to_string(s.steps) + " steps from " +
                         std::to_string(s.depth_frames) + " depth frames";
   if (!s.color_topic.empty()) {

@@ -5,7 +5,6 @@
 #include <urdf_model/model.h>
 #include <urdf_parser/urdf_parser.h>
 
-#include <Eigen/Geometry>
 #include <algorithm>
 #include <cerrno>
 #include <cmath>
@@ -35,16 +34,6 @@ struct KinematicChain::Impl {
 };
 
 namespace {
-
-using Matrix3Rm = Eigen::Matrix<double, 3, 3, Eigen::RowMajor>;
-
-Eigen::Matrix3d ToEigen(const Mat3& r) { return Eigen::Map<const Matrix3Rm>(r.data()); }
-
-Mat3 FromEigen(const Eigen::Matrix3d& m) {
-  Mat3 r;
-  Eigen::Map<Matrix3Rm>(r.data()) = m;
-  return r;
-}
 
 // urdfdom reports why it rejected a file through console_bridge, not through its return value.
 // While we parse, a handler collects those error messages (so the Status carries them) and forwards
@@ -288,119 +277,6 @@ Result<Mat4> KinematicChain::Forward(std::span<const double> q) const {
   }
   m[15] = 1.0;
   return m;
-}
-
-Mat3 RotationOfPose(const Mat4& pose) {
-  Mat3 r;
-  for (int i = 0; i < 3; ++i) {
-    for (int j = 0; j < 3; ++j) r[3 * i + j] = pose[4 * i + j];
-  }
-  return r;
-}
-
-std::array<double, 3> TranslationOfPose(const Mat4& pose) { return {pose[3], pose[7], pose[11]}; }
-
-Mat4 PoseFromRotationTranslation(const Mat3& rotation, const std::array<double, 3>& translation) {
-  Mat4 m{};
-  for (int i = 0; i < 3; ++i) {
-    for (int j = 0; j < 3; ++j) m[4 * i + j] = rotation[3 * i + j];
-    m[4 * i + 3] = translation[i];
-  }
-  m[15] = 1.0;
-  return m;
-}
-
-std::array<double, 3> EulerXyzFromRotation(const Mat3& r) {
-  // R = Rz(y) Ry(p) Rx(r) = [ cy cp, ., . ; sy cp, ., . ; -sp, cp sr, cp cr ].
-  const double cos_pitch = std::hypot(r[0], r[3]);
-  const double pitch = std::atan2(-r[6], cos_pitch);
-  constexpr double kGimbalEps = 1e-9;
-  if (cos_pitch < kGimbalEps) {
-    // pitch = +pi/2: R01 = sin(roll - yaw), R11 = cos(roll - yaw).
-    // pitch = -pi/2: R01 = -sin(roll + yaw), R11 = cos(roll + yaw). With yaw = 0 both give roll.
-    const double roll = r[6] < 0 ? std::atan2(r[1], r[4]) : std::atan2(-r[1], r[4]);
-    return {roll, pitch, 0.0};
-  }
-  return {std::atan2(r[7], r[8]), pitch, std::atan2(r[3], r[0])};
-}
-
-Mat3 RotationFromEulerXyz(const std::array<double, 3>& rpy) {
-  const Eigen::Matrix3d m = (Eigen::AngleAxisd(rpy[2], Eigen::Vector3d::UnitZ()) *
-                             Eigen::AngleAxisd(rpy[1], Eigen::Vector3d::UnitY()) *
-                             Eigen::AngleAxisd(rpy[0], Eigen::Vector3d::UnitX()))
-                                .toRotationMatrix();
-  return FromEigen(m);
-}
-
-std::array<double, 3> AxisAngleFromRotation(const Mat3& rotation) {
-  // Via the unit quaternion, made w >= 0 as scipy's as_rotvec does: angle = 2 atan2(|v|, w).
-  Eigen::Quaterniond q(ToEigen(rotation));
-  q.normalize();
-  if (q.w() < 0) q.coeffs() = -q.coeffs();
-  Eigen::Vector3d v = q.vec();
-  const double n = v.norm();
-  if (n == 0.0) return {0.0, 0.0, 0.0};
-  // Near a half turn w is round-off, so its sign (hence the axis sign) would be arbitrary. Pick the
-  // axis whose first non-negligible component (x, then y, then z) is positive.
-  constexpr double kHalfTurnW = 1e-12;  // |w| = cos(angle / 2): within 2e-12 rad of pi
-  if (q.w() < kHalfTurnW) {
-    for (int i = 0; i < 3; ++i) {
-      if (std::abs(v[i]) > 1e-9 * n) {
-        if (v[i] < 0) v = -v;
-        break;
-      }
-    }
-  }
-  const Eigen::Vector3d r = v / n * (2.0 * std::atan2(n, q.w()));
-  return {r.x(), r.y(), r.z()};
-}
-
-Mat3 RotationFromAxisAngle(const std::array<double, 3>& rotation_vector) {
-  const Eigen::Vector3d v(rotation_vector[0], rotation_vector[1], rotation_vector[2]);
-  const double angle = v.norm();
-  if (angle == 0.0) return FromEigen(Eigen::Matrix3d::Identity());
-  return FromEigen(Eigen::AngleAxisd(angle, v / angle).toRotationMatrix());
-}
-
-std::array<double, 6> EePoseDelta::AsArray() const {
-  return {translation[0],        translation[1],        translation[2],
-          rotation_euler_xyz[0], rotation_euler_xyz[1], rotation_euler_xyz[2]};
-}
-
-EePoseDelta ComputeEePoseDelta(const Mat4& pose0, const Mat4& pose1, DeltaFrame frame) {
-  const Eigen::Matrix3d r0 = ToEigen(RotationOfPose(pose0));
-  const Eigen::Matrix3d r1 = ToEigen(RotationOfPose(pose1));
-  const Eigen::Vector3d dp(pose1[3] - pose0[3], pose1[7] - pose0[7], pose1[11] - pose0[11]);
-  Eigen::Vector3d t;
-  Eigen::Matrix3d dr;
-  if (frame == DeltaFrame::kBase) {
-    t = dp;
-    dr = r1 * r0.transpose();
-  } else {
-    t = r0.transpose() * dp;
-    dr = r0.transpose() * r1;
-  }
-  EePoseDelta d;
-  d.translation = {t.x(), t.y(), t.z()};
-  d.rotation_euler_xyz = EulerXyzFromRotation(FromEigen(dr));
-  return d;
-}
-
-Mat4 ApplyEePoseDelta(const Mat4& pose0, const EePoseDelta& delta, DeltaFrame frame) {
-  const Eigen::Matrix3d r0 = ToEigen(RotationOfPose(pose0));
-  const Eigen::Matrix3d dr = ToEigen(RotationFromEulerXyz(delta.rotation_euler_xyz));
-  const Eigen::Vector3d p0(pose0[3], pose0[7], pose0[11]);
-  const Eigen::Vector3d t(delta.translation[0], delta.translation[1], delta.translation[2]);
-  Eigen::Vector3d p1;
-  Eigen::Matrix3d r1;
-  if (frame == DeltaFrame::kBase) {
-    p1 = p0 + t;
-    r1 = dr * r0;
-  } else {
-    p1 = p0 + r0 * t;
-    r1 = r0 * dr;
-  }
-  return PoseFromRotationTranslation(FromEigen(r1), {p1.x(), p1.y(), p1.z()});
 }
 
 }  // namespace lastcot

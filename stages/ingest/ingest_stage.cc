@@ -23,14 +23,28 @@ Status IngestOptions::Validate() const {
 }
 
 Json IngestOptions::ToJson() const {
-  return {{"episodes_per_shard", episodes_per_shard}, {"shard_max_bytes", shard_max_bytes}};
+  Json j = {{"episodes_per_shard", episodes_per_shard}, {"shard_max_bytes", shard_max_bytes}};
+  // Only when set, so that workspaces ingested before these options existed stay up to date.
+  if (post_read.drop_trailing_nonfinite) j["drop_trailing_nonfinite"] = true;
+  if (post_read.derive_actions) j["derive_actions"] = post_read.derive_actions->ToJson();
+  return j;
 }
 
 Result<IngestOptions> IngestOptions::FromJson(const Json& j) {
   IngestOptions o;
-  LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(j, {"episodes_per_shard", "shard_max_bytes"}, "ingest"));
+  LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(j, {"episodes_per_shard", "shard_max_bytes",
+                                             "drop_trailing_nonfinite", "derive_actions"},
+                                         "ingest"));
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "episodes_per_shard", &o.episodes_per_shard, "ingest"));
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "shard_max_bytes", &o.shard_max_bytes, "ingest"));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(j, "drop_trailing_nonfinite",
+                                      &o.post_read.drop_trailing_nonfinite, "ingest"));
+  if (j.contains("derive_actions") && !j["derive_actions"].is_null() &&
+      !(j["derive_actions"].is_boolean() && !j["derive_actions"].get<bool>())) {
+    LASTCOT_ASSIGN_OR_RETURN(o.post_read.derive_actions,
+                             DeriveActionsOptions::FromJson(j["derive_actions"],
+                                                            "ingest.derive_actions"));
+  }
   LASTCOT_RETURN_IF_ERROR(o.Validate());
   return o;
 }
@@ -44,6 +58,7 @@ struct Decoded {
   Status status;
   std::string id;
   int64_t steps = 0;
+  int64_t nonfinite_dropped = 0;  // trailing steps ingest.drop_trailing_nonfinite dropped
   std::string full, lowdim, sha256;
   Json schema;
 };
@@ -172,6 +187,7 @@ Result<StageOutcome> ReduceIngest(const CommonOptions& common, const Json& optio
       counts[k] = counts[k].get<int64_t>() + m["counts"][k].get<int64_t>();
     }
     AddCounts(&counts["reader"], m["counts"].value("reader", Json::object()));
+    if (m["counts"].contains("post_read")) AddCounts(&counts["post_read"], m["counts"]["post_read"]);
     AppendPreview(&failed_preview, m.value("failed_preview", Json::array()), kFailedPreview);
     const int64_t offset = static_cast<int64_t>(full_shards.size());
     for (const auto& [kind, list] : {std::pair{"episodes", &full_shards},
@@ -316,6 +332,7 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
 
   Progress progress(label, "episodes", std::max<int64_t>(expected, 0));
   int64_t ok_count = 0, failed_count = 0, steps = 0, taken = 0;
+  int64_t nonfinite_steps_dropped = 0, nonfinite_episodes = 0;
   Json schema;
   Json failed_preview = Json::array();
 
@@ -341,13 +358,16 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
           d.status = ep.status();
           return d;
         }
-        // Every reader validates its episodes; checked again here so that no reader can store
-        // an episode whose names (camera names become parts of file names downstream) or text
-        // the later stages rely on were not checked.
-        if (Status v = ep->Validate(); !v.ok()) {
-          d.status = std::move(v).WithContext("episode " + ep->id);
+        // Readers check their episodes' structure; the numbers are checked here, after the
+        // fix-ups that may drop trailing non-finite steps or derive actions. Checked here for
+        // every reader, too, so that none can store an episode whose names (camera names become
+        // parts of file names downstream) or text the later stages rely on were not checked.
+        Result<int64_t> dropped = ApplyPostRead(opts.post_read, &*ep);
+        if (!dropped.ok()) {
+          d.status = dropped.status();
           return d;
         }
+        d.nonfinite_dropped = *dropped;
         ep->provenance.source_file = d.source_file;
         d.id = ep->id;
         d.steps = ep->num_steps();
@@ -387,6 +407,8 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
         LASTCOT_RETURN_IF_ERROR(lowdim_writer.Add(d.lowdim));
         ++ok_count;
         steps += d.steps;
+        nonfinite_steps_dropped += d.nonfinite_dropped;
+        if (d.nonfinite_dropped > 0) ++nonfinite_episodes;
         return index_file->Write(DumpLine(IndexLine(d.id, shard, index, d.steps, d.sha256,
                                                     d.source_file, d.record_index)) + "\n");
       });
@@ -396,8 +418,12 @@ Result<StageOutcome> RunIngest(const CommonOptions& common, const Json& recipe,
   LASTCOT_ASSIGN_OR_RETURN(std::vector<ShardFile> lowdim_shards, lowdim_writer.Finish());
   LASTCOT_ASSIGN_OR_RETURN(FileInfo index_info, index_file->Commit());
   LASTCOT_ASSIGN_OR_RETURN(FileInfo failed_info, failed_file->Commit());
-  const Json counts = {{"episodes", ok_count}, {"failed", failed_count}, {"steps", steps},
-                       {"reader", reader->Counts()}};
+  Json counts = {{"episodes", ok_count}, {"failed", failed_count}, {"steps", steps},
+                 {"reader", reader->Counts()}};
+  if (opts.post_read.drop_trailing_nonfinite) {
+    counts["post_read"] = {{"trailing_nonfinite_steps_dropped", nonfinite_steps_dropped},
+                           {"episodes_with_trailing_nonfinite_dropped", nonfinite_episodes}};
+  }
   const Json manifest = IngestManifest(start.fingerprint, options, input_files, full_shards,
                                        lowdim_shards, index_info, failed_info, counts, schema,
                                        failed_preview);

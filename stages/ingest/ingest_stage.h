@@ -15,6 +15,7 @@
 #include <string>
 
 #include "pipeline/json_util.h"
+#include "pipeline/post_read.h"
 #include "pipeline/stage.h"
 
 namespace lastcot {
@@ -25,6 +26,21 @@ struct IngestOptions {
   int64_t episodes_per_shard = 256;
   // A new shard starts before a shard would exceed this many bytes (an episode is never split).
   int64_t shard_max_bytes = int64_t{1} << 30;
+  // Fix-ups applied to every reader's episodes before they are validated and stored
+  // (pipeline/post_read.h has the exact definitions):
+  //   drop_trailing_nonfinite: false (default) | true. Drop the trailing steps that have a NaN or
+  //     inf in state, action, joint_velocities or gripper_open (RoboHive traces log NaN as the
+  //     last action of every trial). A non-finite value before them still fails the episode.
+  //     counts.post_read in the manifest gives trailing_nonfinite_steps_dropped and
+  //     episodes_with_trailing_nonfinite_dropped.
+  //   derive_actions: null (default) | true | {prefix, position, rotation, rotation_format,
+  //     gripper, delta_frame, rotation_action}. LaST0's 7-DoF end-effector delta actions from a
+  //     pose in the state, for sources that store poses but no actions (VR teleoperation):
+  //     [dx, dy, dz] = next position - position (base frame), [droll, dpitch, dyaw] = the relative
+  //     rotation R[t+1] R[t]^T as extrinsic x-y-z Euler angles in [-pi, pi], gripper = the next
+  //     step's gripper state column; the last step does not move. Columns default to
+  //     <prefix>_x/_y/_z and <prefix>_euler_x/_y/_z, the names of a state entry with `pose:`.
+  PostReadOptions post_read;
 
   Status Validate() const;
   Json ToJson() const;

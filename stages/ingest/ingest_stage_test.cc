@@ -206,5 +206,118 @@ TEST_F(IngestStageTest, ShardsThenReduceEqualTheSingleRun) {
   EXPECT_NE(m["failed_preview"][0]["error"].get<std::string>().find("payload CRC"), std::string::npos);
 }
 
+// A RoboHive-like trace: gzip-compressed HDF5 whose every trial logs NaN as its last action
+// (robomimic layout, written by h5py); demo_2 also has a NaN in the middle of its state.
+std::string WriteNanTrace(const std::string& dir) {
+  fs::create_directories(dir);
+  const std::string file = dir + "/trace.hdf5";
+  std::ofstream(dir + "/write.py") << R"(
+import h5py, numpy as np, sys
+with h5py.File(sys.argv[1], 'w') as f:
+    for n in range(3):
+        d = f.create_group('data/demo_%d' % n)
+        a = np.arange(12 * 2, dtype=np.float64).reshape(12, 2) / 10 + n
+        a[-1] = np.nan
+        s = np.arange(12 * 3, dtype=np.float64).reshape(12, 3)
+        if n == 2:
+            s[5, 1] = np.nan
+        d.create_dataset('actions', data=a, compression='gzip')
+        d.create_dataset('obs/qp', data=s, compression='gzip')
+)";
+  const std::string cmd = "/usr/bin/python3 " + dir + "/write.py " + file;
+  return std::system(cmd.c_str()) == 0 ? file : std::string();
+}
+
+TEST_F(IngestStageTest, TrailingNonFiniteStepsFailNamingTheOptionOrAreDropped) {
+  if (std::system("/usr/bin/python3 -c 'import h5py, numpy' >/dev/null 2>&1") != 0) {
+    GTEST_SKIP() << "/usr/bin/python3 with h5py and numpy is not installed";
+  }
+  const std::string input = WriteNanTrace(ws_ + "/in");
+  ASSERT_FALSE(input.empty());
+  Json recipe = {{"name", "trace"},
+                 {"input", {{"format", "robomimic"}, {"state", {"obs/qp"}}}}};
+  // Default: every trial fails; the error says what to set; the middle NaN does not offer it.
+  CommonOptions off = common_;
+  off.workspace = ws_ + "/off";
+  Result<StageOutcome> r = RunIngest(off, recipe, input);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ(r->processed, 0);
+  EXPECT_EQ(r->failed, 3);
+  Json m = LoadJsonFile(off.workspace + "/ingest/manifest.json").value();
+  const std::string e0 = m["failed_preview"][0]["error"];
+  EXPECT_NE(e0.find("episode trace/demo_0: step 11: action[actions_0] is not finite"),
+            std::string::npos) << e0;
+  EXPECT_NE(e0.find("set ingest.drop_trailing_nonfinite: true to drop non-finite trailing steps"),
+            std::string::npos) << e0;
+  const std::string e2 = m["failed_preview"][2]["error"];
+  EXPECT_NE(e2.find("step 5: state[qp_1] is not finite"), std::string::npos) << e2;
+  EXPECT_EQ(e2.find("drop_trailing_nonfinite"), std::string::npos) << e2;
+  EXPECT_FALSE(m["counts"].contains("post_read"));
+
+  // With the option: the last step of each trial is dropped and counted; demo_2 still fails.
+  recipe["ingest"]["drop_trailing_nonfinite"] = true;
+  CommonOptions on = common_;
+  on.workspace = ws_ + "/on";
+  r = RunIngest(on, recipe, input);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ(r->processed, 2);
+  EXPECT_EQ(r->failed, 1);
+  m = LoadJsonFile(on.workspace + "/ingest/manifest.json").value();
+  EXPECT_EQ(m["counts"]["steps"], 22);
+  EXPECT_EQ(m["counts"]["post_read"]["trailing_nonfinite_steps_dropped"], 2);
+  EXPECT_EQ(m["counts"]["post_read"]["episodes_with_trailing_nonfinite_dropped"], 2);
+  EXPECT_EQ(m["options"]["ingest"]["drop_trailing_nonfinite"], true);
+  std::vector<std::string> files;
+  for (const Json& f : m["shards"]["episodes"]) files.push_back(f["file"]);
+  ShardedRecordReader full(on.workspace + "/ingest", files);
+  std::string bytes;
+  int n = 0;
+  while (full.Next(&bytes).value()) {
+    Episode ep = ParseEpisode(bytes, "full").value();
+    EXPECT_EQ(ep.num_steps(), 11) << ep.id;
+    EXPECT_EQ(ep.action.rows, 11);
+    EXPECT_EQ(ep.action.at(10, 1), 2.1 + n);  // (10 * 2 + 1) / 10 + n: the last kept step
+    ++n;
+  }
+  EXPECT_EQ(n, 2);
+
+  // Sharded (two shards, then the reduce): the same counts.
+  CommonOptions part = common_;
+  part.workspace = ws_ + "/sharded";
+  recipe["ingest"]["episodes_per_shard"] = 1;
+  part.shard.count = 2;
+  for (int64_t i : {0, 1}) {
+    part.shard.index = i;
+    ASSERT_TRUE(RunIngest(part, recipe, input).ok());
+  }
+  CommonOptions reduce = common_;
+  reduce.workspace = part.workspace;
+  reduce.shard = {.count = 2, .reduce = true};
+  r = RunIngest(reduce, recipe, input);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  m = LoadJsonFile(part.workspace + "/ingest/manifest.json").value();
+  EXPECT_EQ(m["counts"]["post_read"]["trailing_nonfinite_steps_dropped"], 2);
+  EXPECT_EQ(m["counts"]["steps"], 22);
+}
+
+TEST(IngestOptionsTest, PostReadOptionsParseAndKeepOldFingerprints) {
+  // Unset post-read options leave ToJson() as before they existed (workspaces stay up to date).
+  EXPECT_EQ(IngestOptions().ToJson(), Json({{"episodes_per_shard", 256},
+                                            {"shard_max_bytes", int64_t{1} << 30}}));
+  auto r = IngestOptions::FromJson({{"derive_actions", {{"prefix", "ee"}, {"gripper", "g"}}}});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  ASSERT_TRUE(r->post_read.derive_actions.has_value());
+  EXPECT_EQ(r->post_read.derive_actions->position,
+            (std::vector<std::string>{"ee_x", "ee_y", "ee_z"}));
+  EXPECT_EQ(r->ToJson()["derive_actions"]["rotation"],
+            Json({"ee_euler_x", "ee_euler_y", "ee_euler_z"}));
+  r = IngestOptions::FromJson({{"derive_actions", {{"delta_frame", "world"}}}});
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("ingest.derive_actions.delta_frame"), std::string::npos);
+  r = IngestOptions::FromJson({{"drop_trailing_nonfinite", "yes"}});
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("drop_trailing_nonfinite"), std::string::npos);
+}
+
 }  // namespace
 }  // namespace lastcot
