@@ -1,5 +1,5 @@
 // fuzz_example: one serialized tf.train.Example (an RLDS episode record) through lastcot's RLDS
-// decoding path (formats/rlds: RldsReader::Decode -> DecodeExample -> Episode::Validate), against
+// decoding path (formats/rlds: RldsReader::Decode -> DecodeExample -> Episode::ValidateStructure), against
 // the fixed features spec of the shipped Bridge sample (tests/data/bridge_debug/1.0.0/
 // features.json, read once). Two readers decode every input: the Bridge recipe's options
 // (configs/bridge.yaml: two cameras, named state/action, language, gripper_open from action[6])
@@ -62,7 +62,7 @@ void DecodeWith(const lastcot::EpisodeReader& reader, const std::string& bytes) 
     if (ep.status().message().empty()) std::abort();
     return;
   }
-  // A decoded episode passed Validate(); its effective options must still be producible.
+  // A decoded episode passed ValidateStructure(); its effective options must still be producible.
   (void)reader.EffectiveOptions().dump();
 }
 

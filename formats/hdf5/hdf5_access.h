@@ -159,7 +159,7 @@ struct Key {
   PoseLayout pose = PoseLayout::kNone;
   // With a pos_quat pose: the dataset of the quaternion (T, 4) when `key` holds the position
   // (T, 3) alone (robomimic's obs/eef_pos + obs/eef_quat); "" = both in `key` (T, 7).
-  std::string quaternion;
+  std::string quaternion = "";
 };
 // "obs/ee_pos" or {key: obs/ee_pos, names: [x, y, z], pose: none|matrix|pos_quat_xyzw|
 // pos_quat_wxyz, quaternion: obs/ee_quat}; `where` names the option in errors.
