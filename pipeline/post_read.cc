@@ -46,7 +46,7 @@ Result<int64_t> Column(const NamedMatrix& state, const std::string& name, const 
 
 Result<DeriveActionsOptions> DeriveActionsOptions::FromJson(const Json& j, const std::string& w) {
   DeriveActionsOptions o;
-  if (j.is_boolean() && j.get<bool>()) return o;
+  if (j.is_boolean() && j.get<bool>()) return FromJson(Json::object(), w);  // all defaults
   if (!j.is_object()) return InvalidArgument(w + ": expected true or a mapping");
   LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(j, {"prefix", "position", "rotation", "rotation_format",
                                              "gripper", "delta_frame", "rotation_action"}, w));

@@ -206,6 +206,10 @@ TEST(DeriveActions, ErrorsNameTheOptionAndColumn) {
   st = DeriveActions(Opts({{"prefix", "ee"}}), &ep);
   ASSERT_FALSE(st.ok());
   EXPECT_CONTAINS(st.message(), "already has actions");
+  Result<DeriveActionsOptions> defaults = DeriveActionsOptions::FromJson(true, "d");
+  ASSERT_TRUE(defaults.ok());
+  EXPECT_EQ(defaults->position, (std::vector<std::string>{"x", "y", "z"}));
+  EXPECT_EQ(defaults->rotation, (std::vector<std::string>{"euler_x", "euler_y", "euler_z"}));
   Result<DeriveActionsOptions> bad =
       DeriveActionsOptions::FromJson({{"rotation_format", "quat_xyzw"}}, "ingest.derive_actions");
   ASSERT_FALSE(bad.ok());

@@ -11,6 +11,8 @@
 #include <nlohmann/json.hpp>
 #include <string>
 
+#include "pipeline/post_read.h"
+
 namespace lastcot {
 namespace {
 
@@ -416,6 +418,28 @@ TEST_F(BrokenEpisodeTest, MissingMiscKey) {
             "episode reach_target/variation0/episode0: step 0: low_dim_obs.pkl: misc: "
             "'left_shoulder_camera_far': missing");
   EXPECT_TRUE(Decode({{"cameras", {"front"}}}).ok());
+}
+
+// ingest.derive_actions in next_absolute mode (pipeline/post_read.h) from the RLBench state
+// reproduces the reader's own LaST0 action, computed independently: both conventions agree.
+TEST(RlbenchDerivedActions, NextAbsoluteFromTheStateEqualsTheReadersAction) {
+  if (!fs::exists(kEpisode)) GTEST_SKIP() << "RLBench sample not found at " << kEpisode;
+  auto reader = MakeReader(json{{"cameras", json::array()}, {"depth", false}});
+  Result<Episode> ep = DecodeOnly(*reader, kEpisode.string());
+  ASSERT_TRUE(ep.ok()) << ep.status().ToString();
+  Episode derived = *ep;
+  derived.action = NamedMatrix();
+  Result<DeriveActionsOptions> o = DeriveActionsOptions::FromJson(
+      {{"rotation_action", "next_absolute"}, {"gripper", "gripper_open"}}, "derive_actions");
+  ASSERT_TRUE(o.ok()) << o.status().ToString();
+  ASSERT_TRUE(DeriveActions(*o, &derived).ok());
+  EXPECT_EQ(derived.action.names, ep->action.names);
+  ASSERT_EQ(derived.action.values.size(), ep->action.values.size());
+  for (int64_t t = 0; t < ep->action.rows; ++t) {
+    for (int64_t c = 0; c < ep->action.cols(); ++c) {
+      EXPECT_NEAR(derived.action.at(t, c), ep->action.at(t, c), 1e-12) << t << "," << c;
+    }
+  }
 }
 
 }  // namespace
