@@ -181,7 +181,7 @@ Status DeriveActions(const DeriveActionsOptions& o, Episode* ep) {
   } else {
     names.insert(names.end(), {"euler_x", "euler_y", "euler_z"});
   }
-  if (grip >= 0) names.push_back("gripper");
+  if (grip >= 0) names.push_back(o.gripper);  // named as the state column (RLBench: gripper_open)
   NamedMatrix action(names, n);
   const DeltaFrame frame = o.delta_frame == "tool" ? DeltaFrame::kTool : DeltaFrame::kBase;
   for (int64_t t = 0; t < n; ++t) {

@@ -37,8 +37,8 @@ namespace lastcot {
 //     [-pi, pi]: a signed small angle, not wrapped to [0, 2 pi) as the Euler *state* is, since a
 //     turn of -0.01 rad would otherwise read 6.27. rotation: next_absolute instead gives the next
 //     step's absolute Euler angles wrapped to [0, 2 pi), as the RLBench reader's LaST0 action does;
-//   - gripper = the `gripper` state column at t + 1 (the gripper's target), omitted when
-//     `gripper` is "";
+//   - gripper = the `gripper` state column at t + 1 (the gripper's target), in an action column
+//     of the same name, omitted when `gripper` is "";
 //   - the last step: zero motion (relative) or its own angles (next_absolute), its own gripper.
 // This is the computation the teleop reader's kinematics option uses (ComputeEePoseDelta).
 struct DeriveActionsOptions {

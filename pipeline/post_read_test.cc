@@ -133,7 +133,7 @@ TEST(DeriveActions, HandComputedBaseFrameDeltas) {
                             {0.1, 0.2, -0.25, 0, 0, 0.2, 0}});
   ASSERT_TRUE(DeriveActions(Opts({{"prefix", "ee"}, {"gripper", "grip"}}), &ep).ok());
   EXPECT_EQ(ep.action.names,
-            (std::vector<std::string>{"dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"}));
+            (std::vector<std::string>{"dx", "dy", "dz", "droll", "dpitch", "dyaw", "grip"}));
   const std::vector<std::array<double, 7>> want = {
       {0.1, 0.2, -0.3, 0, 0, 0.3, 1},  // gripper: the next step's
       {0, 0, 0.05, 0, 0, 0, 0},

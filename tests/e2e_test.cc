@@ -172,11 +172,16 @@ assemble:
   action: {mode: source, chunk: 4}
   ratios: [1]
 )";
-  const std::string ws = (tmp_ / "ws").string();
+  const std::string ws = (tmp_ / "ws").string(), ws7 = (tmp_ / "ws7").string();
   ASSERT_EQ(Run(kBin + "lastcot-run " + (tmp_ / "vr.yaml").string() + " --workspace " + ws +
-                " --input " + file),
+                " --input " + file + " --threads 1"),
             0)
       << Log();
+  ASSERT_EQ(Run(kBin + "lastcot-run " + (tmp_ / "vr.yaml").string() + " --workspace " + ws7 +
+                " --input " + file + " --threads 7"),
+            0)
+      << Log();
+  EXPECT_EQ(Tree(ws), Tree(ws7));  // deterministic across thread counts
   Json ingest = Manifest(ws, "ingest");
   EXPECT_EQ(ingest["counts"]["episodes"], 2);
   EXPECT_EQ(ingest["counts"]["failed"], 0);
