@@ -456,6 +456,30 @@ TEST(SyntheticBadTeleopTest, UnknownEnumValueIsAnErrorNamingTheDataset) {
       << eps.status().ToString();
 }
 
+// A VR rig's end-effector pose (T, 4, 4) as a state entry with `pose: matrix`: LaST0's x, y, z
+// and Euler xyz wrapped to [0, 2 pi); hand computation: a turn of -pi/2 about z reads 3 pi / 2.
+TEST(SyntheticTeleopTest, PoseMatrixStateBecomesLast0XyzEuler) {
+  const fs::path file = TempDir("pose") / "vr.hdf5";
+  {
+    H5::H5File f(file.string(), H5F_ACC_TRUNC);
+    // Step 0: identity at (1, 2, 3); step 1: Rz(-pi/2) = [0 1 0; -1 0 0; 0 0 1] at (0, 0, 0.5).
+    WriteNumbers(f, "ee_pose", {2, 4, 4},
+                 {1, 0, 0, 1, 0, 1, 0, 2, 0, 0, 1, 3, 0, 0, 0, 1,
+                  0, 1, 0, 0, -1, 0, 0, 0, 0, 0, 1, 0.5, 0, 0, 0, 1});
+  }
+  Result<std::vector<Episode>> eps =
+      ReadAll(file.string(), {{"state", {{{"key", "ee_pose"}, {"pose", "matrix"}}}}});
+  ASSERT_TRUE(eps.ok()) << eps.status().ToString();
+  const Episode& ep = (*eps)[0];
+  EXPECT_EQ(ep.state.names, (std::vector<std::string>{"ee_pose_x", "ee_pose_y", "ee_pose_z",
+                                                      "ee_pose_euler_x", "ee_pose_euler_y",
+                                                      "ee_pose_euler_z"}));
+  const double want[2][6] = {{1, 2, 3, 0, 0, 0}, {0, 0, 0.5, 0, 0, 1.5 * M_PI}};
+  for (int t = 0; t < 2; ++t) {
+    for (int c = 0; c < 6; ++c) EXPECT_NEAR(ep.state.at(t, c), want[t][c], 1e-12) << t << "," << c;
+  }
+}
+
 TEST(SyntheticBadTeleopTest, UndecodableEncodedFrameNamesStep) {
   const fs::path file = TempDir("bad_jpeg") / "e.hdf5";
   {
