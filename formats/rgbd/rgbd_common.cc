@@ -552,7 +552,7 @@ Result<Episode> FolderReader::Decode(const RawItem& item) const {
   int64_t dropped = 0;
   Result<Episode> ep = DecodeFolder(dir, &dropped);
   if (!ep.ok()) return ep.status().WithContext("episode " + EpisodeId(dir));
-  LASTCOT_RETURN_IF_ERROR(ep->Validate());
+  LASTCOT_RETURN_IF_ERROR(ep->ValidateStructure());
   missing_dropped_ += dropped;
   if (dropped > 0) ++episodes_with_missing_;
   return ep;
