@@ -6,6 +6,9 @@
 #include <cmath>
 #include <cstring>
 #include <filesystem>
+#include <unordered_map>
+#include <utility>
+#include <vector>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 
@@ -86,18 +89,88 @@ Status CheckEnumMembers(hid_t native, const std::vector<double>& values) {
 }
 }  // namespace
 
+namespace {
+constexpr size_t kHugePage = size_t{2} << 20, kLargeBuffer = size_t{4} << 20;
+
+// The recycled large read buffers (see ReadBufferAllocator) and the sizes of the large buffers
+// handed out, so that a returned block is accounted at its real size.
+struct ReadBufferPool {
+  std::mutex mu;
+  std::vector<std::pair<void*, size_t>> free_blocks;  // least recently freed first
+  size_t free_bytes = 0;
+  std::unordered_map<void*, size_t> live;  // large blocks in use -> their size
+};
+ReadBufferPool& Pool() {
+  static ReadBufferPool* pool = new ReadBufferPool;  // never destroyed: buffers may outlive exit
+  return *pool;
+}
+}  // namespace
+
 void* AllocateReadBuffer(size_t bytes) {
-  constexpr size_t kHuge = size_t{2} << 20, kLarge = size_t{4} << 20;
-  void* p = nullptr;
-  if (bytes >= kLarge) {
-    p = std::aligned_alloc(kHuge, (bytes + kHuge - 1) / kHuge * kHuge);
-    // Advice only: without transparent huge pages the buffer still works with 4 KiB pages.
-    if (p != nullptr) ::madvise(p, bytes, MADV_HUGEPAGE);
-  } else {
-    p = std::malloc(bytes == 0 ? 1 : bytes);
+  if (bytes < kLargeBuffer) {
+    void* p = std::malloc(bytes == 0 ? 1 : bytes);
+    if (p == nullptr) throw std::bad_alloc();
+    return p;
   }
+  const size_t rounded = (bytes + kHugePage - 1) / kHugePage * kHugePage;
+  ReadBufferPool& pool = Pool();
+  std::lock_guard<std::mutex> lock(pool.mu);
+  // The smallest pooled block that fits, unless it is more than twice the size asked for.
+  auto best = pool.free_blocks.end();
+  for (auto it = pool.free_blocks.begin(); it != pool.free_blocks.end(); ++it) {
+    if (it->second >= rounded && it->second <= 2 * rounded &&
+        (best == pool.free_blocks.end() || it->second < best->second)) {
+      best = it;
+    }
+  }
+  if (best != pool.free_blocks.end()) {
+    auto [p, size] = *best;
+    pool.free_blocks.erase(best);
+    pool.free_bytes -= size;
+    pool.live.emplace(p, size);
+    return p;
+  }
+  void* p = std::aligned_alloc(kHugePage, rounded);
   if (p == nullptr) throw std::bad_alloc();
+  // Advice only: without transparent huge pages the buffer still works with 4 KiB pages.
+  ::madvise(p, rounded, MADV_HUGEPAGE);
+  pool.live.emplace(p, rounded);
   return p;
+}
+
+void FreeReadBuffer(void* p) {
+  if (p == nullptr) return;
+  ReadBufferPool& pool = Pool();
+  std::unique_lock<std::mutex> lock(pool.mu);
+  auto it = pool.live.find(p);
+  if (it == pool.live.end()) {  // a small buffer, from malloc
+    lock.unlock();
+    std::free(p);
+    return;
+  }
+  const size_t size = it->second;
+  pool.live.erase(it);
+  std::vector<void*> drop;
+  if (size > kReadBufferPoolBytes) {
+    drop.push_back(p);
+  } else {
+    pool.free_blocks.emplace_back(p, size);
+    pool.free_bytes += size;
+    while (pool.free_blocks.size() > kReadBufferPoolBlocks ||
+           pool.free_bytes > kReadBufferPoolBytes) {
+      drop.push_back(pool.free_blocks.front().first);
+      pool.free_bytes -= pool.free_blocks.front().second;
+      pool.free_blocks.erase(pool.free_blocks.begin());
+    }
+  }
+  lock.unlock();
+  for (void* q : drop) std::free(q);
+}
+
+size_t PooledReadBufferBytes() {
+  ReadBufferPool& pool = Pool();
+  std::lock_guard<std::mutex> lock(pool.mu);
+  return pool.free_bytes;
 }
 
 std::mutex& Hdf5Mutex() {

@@ -77,6 +77,14 @@ Result<Array> ReadNumeric(const H5::Group& loc, const std::string& key);
 // and buffers of 4 MiB or more are 2 MiB-aligned and marked MADV_HUGEPAGE, as NumPy does for
 // large arrays: with 4 KiB pages, a fresh 15 MB camera dataset costs ~3,700 page faults per demo,
 // which made reading into arrays slower than h5py (README, "Benchmarks").
+//
+// Large buffers are also recycled: a freed one goes to a small process-wide pool (at most
+// kReadBufferPoolBlocks blocks and kReadBufferPoolBytes in all, least recently freed dropped
+// first), and the next allocation it fits (no more than twice the size asked for) takes it back.
+// Readers read demo after demo of the same shape, so from the second demo on HDF5's copy lands in
+// pages that are already mapped: faulting in (and zeroing) fresh pages, even 2 MiB ones, took
+// about half the raw read's time on this project's VM, and its cost varies from run to run with
+// what the kernel hands out (NOTES-hdf5-speed.md).
 template <typename T>
 struct ReadBufferAllocator {
   using value_type = T;
@@ -84,7 +92,7 @@ struct ReadBufferAllocator {
   template <typename U>
   ReadBufferAllocator(const ReadBufferAllocator<U>&) {}
   T* allocate(size_t n);
-  void deallocate(T* p, size_t) { std::free(p); }
+  void deallocate(T* p, size_t n);
   template <typename U>
   void construct(U* p) noexcept {
     ::new (static_cast<void*>(p)) U;  // default-initialise: no zero fill
@@ -96,10 +104,25 @@ struct ReadBufferAllocator {
   template <typename U>
   bool operator==(const ReadBufferAllocator<U>&) const { return true; }
 };
-void* AllocateReadBuffer(size_t bytes);  // aligned + MADV_HUGEPAGE when large; throws bad_alloc
+// The pool's bounds: enough for the buffers in flight of two readers' threads (two cameras of a
+// LIBERO demo at 128x128 are 2 x 15 MB; a teleop block of 32 steps of four 640x480 cameras is
+// 4 x 29.5 MB), small enough that the memory held idle after ingest stays modest.
+inline constexpr size_t kReadBufferPoolBlocks = 8;
+inline constexpr size_t kReadBufferPoolBytes = size_t{256} << 20;
+// A buffer of at least `bytes`: a pooled one when one fits, else aligned + MADV_HUGEPAGE when
+// large; throws bad_alloc. Thread-safe (the pool has its own mutex, not Hdf5Mutex()).
+void* AllocateReadBuffer(size_t bytes);
+// Returns a buffer of AllocateReadBuffer to the pool (large ones) or to malloc.
+void FreeReadBuffer(void* p);
+// Bytes of the buffers the pool holds now (for tests and benchmarks).
+size_t PooledReadBufferBytes();
 template <typename T>
 T* ReadBufferAllocator<T>::allocate(size_t n) {
   return static_cast<T*>(AllocateReadBuffer(n * sizeof(T)));
+}
+template <typename T>
+void ReadBufferAllocator<T>::deallocate(T* p, size_t) {
+  FreeReadBuffer(p);
 }
 using PixelBuffer = std::vector<uint8_t, ReadBufferAllocator<uint8_t>>;
 

@@ -10,9 +10,10 @@
 //             each frame by 180 degrees and PNG-encodes it (cv::imencode) outside the lock.
 //
 // Each measurement reads the file once first (warm page cache), repeats --repeats times and
-// reports the best; prints one JSON line: mode, threads, demos, steps, seconds, steps_per_s,
-// peak_rss_mib (getrusage RUSAGE_SELF ru_maxrss), vm_hwm_mib (/proc/self/status VmHWM, this
-// process image only), file_bytes.
+// reports the best and the median; prints one JSON line: mode, threads, demos, steps, seconds
+// (best), steps_per_s (best), median_steps_per_s, all_seconds, minor_faults (getrusage ru_minflt
+// during the best repeat), all_minor_faults, all_cpu_seconds (user + system), peak_rss_mib (getrusage RUSAGE_SELF ru_maxrss),
+// vm_hwm_mib (/proc/self/status VmHWM, this process image only), file_bytes.
 //
 //   build/tools/bench_hdf5_ingest --write /tmp/libero.hdf5 [--demos 50 --steps 300 --size 128]
 //   build/tools/bench_hdf5_ingest --mode arrays /tmp/libero.hdf5 [--repeats 3]
@@ -20,6 +21,7 @@
 // tools/bench/bench_hdf5_ingest.py runs these next to h5py + NumPy reading the same datasets.
 #include <sys/resource.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <cstdint>
@@ -68,6 +70,22 @@ double RuMaxRssMiB() {
   rusage u{};
   getrusage(RUSAGE_SELF, &u);
   return u.ru_maxrss / 1024.0;  // kB on Linux
+}
+
+// Minor page faults of this process so far: fresh buffer pages are faulted in (and zeroed) on
+// first touch, which on a VM costs about as much as copying them.
+int64_t MinorFaults() {
+  rusage u{};
+  getrusage(RUSAGE_SELF, &u);
+  return u.ru_minflt;
+}
+
+// User + system CPU seconds of this process so far (all threads): on a shared machine the wall
+// time includes waiting for a core, the CPU time does not.
+double CpuSeconds() {
+  rusage u{};
+  getrusage(RUSAGE_SELF, &u);
+  return u.ru_utime.tv_sec + u.ru_stime.tv_sec + (u.ru_utime.tv_usec + u.ru_stime.tv_usec) * 1e-6;
 }
 
 // VmHWM: this process image's peak RSS (ru_maxrss also counts the parent's RSS before exec).
@@ -207,9 +225,13 @@ int Measure(const Flags& flags) {
     std::fprintf(stderr, "%s\n", s.ToString().c_str());
     return 1;
   }
-  double best_s = 0.0;
+  std::vector<double> seconds;
+  std::vector<double> cpu_seconds;
+  std::vector<int64_t> faults;
   Measurement m;
   for (int r = 0; r < flags.repeats; ++r) {
+    const int64_t faults0 = MinorFaults();
+    const double cpu0 = CpuSeconds();
     const auto t0 = std::chrono::steady_clock::now();
     Result<Measurement> got = flags.mode == "arrays"
                                   ? ReadArrays(flags.file)
@@ -220,16 +242,27 @@ int Measure(const Flags& flags) {
       return 1;
     }
     m = *got;
-    if (r == 0 || s < best_s) best_s = s;
+    seconds.push_back(s);
+    faults.push_back(MinorFaults() - faults0);
+    cpu_seconds.push_back(CpuSeconds() - cpu0);
   }
+  const size_t best = std::min_element(seconds.begin(), seconds.end()) - seconds.begin();
+  std::vector<double> sorted = seconds;
+  std::sort(sorted.begin(), sorted.end());
+  const double median_s = sorted[sorted.size() / 2];
   nlohmann::json j = {{"impl", "lastcot"},
                       {"mode", flags.mode},
                       {"threads", flags.mode == "arrays" ? 1 : flags.threads},
                       {"demos", m.demos},
                       {"steps", m.steps},
                       {"repeats", flags.repeats},
-                      {"seconds", best_s},
-                      {"steps_per_s", m.steps / best_s},
+                      {"seconds", seconds[best]},
+                      {"steps_per_s", m.steps / seconds[best]},
+                      {"median_steps_per_s", m.steps / median_s},
+                      {"all_seconds", seconds},
+                      {"all_cpu_seconds", cpu_seconds},
+                      {"minor_faults", faults[best]},
+                      {"all_minor_faults", faults},
                       {"peak_rss_mib", RuMaxRssMiB()},
                       {"vm_hwm_mib", VmHwmMiB()},
                       {"file_bytes", std::filesystem::file_size(flags.file)}};

@@ -9,7 +9,8 @@ python3-h5py and python3-numpy (hence /usr/bin/python3). `bench_hdf5_ingest --wr
 LIBERO-layout file (formats/hdf5/hdf5_test_writer.h, synthetic values: --demos demos of --steps
 steps, two --size x --size RGB cameras, contiguous datasets as the test writer makes them) into a
 temporary folder (or FILE with --keep, kept afterwards). Then, each in its own process so peak RSS
-is that measurement's own, with the file read once first (warm page cache), best of --repeats:
+is that measurement's own, with the file read once first (warm page cache), best and median of
+--repeats, with the minor page faults of the best repeat:
 
   lastcot arrays       per demo actions, obs/{ee_pos, ee_ori, gripper_states, joint_states,
                        agentview_rgb, eye_in_hand_rgb} into memory (hdf5_access.h), then dropped
@@ -77,14 +78,22 @@ def worker_main(path, mode, repeats):
     with open(path, "rb") as f:  # warm page cache
         while f.read(1 << 20):
             pass
-    best = None
+    seconds, faults, cpu = [], [], []
     for _ in range(repeats):
+        f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        c0 = time.process_time()
         t0 = time.perf_counter()
         demos, steps = read_h5py(path, rot180=(mode == "arrays+rot180"))
-        s = time.perf_counter() - t0
-        best = s if best is None else min(best, s)
+        seconds.append(time.perf_counter() - t0)
+        faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
+        cpu.append(time.process_time() - c0)
+    best = min(range(repeats), key=lambda i: seconds[i])
+    median = sorted(seconds)[repeats // 2]
     print(json.dumps({"impl": "h5py", "mode": mode, "threads": 1, "demos": demos, "steps": steps,
-                      "repeats": repeats, "seconds": best, "steps_per_s": steps / best,
+                      "repeats": repeats, "seconds": seconds[best],
+                      "steps_per_s": steps / seconds[best], "median_steps_per_s": steps / median,
+                      "all_seconds": seconds, "all_cpu_seconds": cpu, "minor_faults": faults[best],
+                      "all_minor_faults": faults,
                       "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
                       "vm_hwm_mib": vm_hwm_mib(), "file_bytes": os.path.getsize(path)}))
 
@@ -105,7 +114,7 @@ def main():
     ap.add_argument("--demos", type=int, default=50)
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--size", type=int, default=128, help="camera width = height")
-    ap.add_argument("--repeats", type=int, default=3, help="runs per measurement; the best counts")
+    ap.add_argument("--repeats", type=int, default=3, help="runs per measurement; best and median reported")
     ap.add_argument("--keep", metavar="FILE", help="write the HDF5 file here and keep it")
     args = ap.parse_args()
     exe = os.path.join(args.build, "tools", "bench_hdf5_ingest")
@@ -121,6 +130,8 @@ def main():
             os.path.basename(path), args.demos, args.steps, args.size, args.size,
             os.path.getsize(path) / 2**20, time.perf_counter() - t0), file=sys.stderr, flush=True)
         rep = str(args.repeats)
+        # Other processes on a small machine move these figures: the load says how busy it was.
+        load = "%.2f %.2f %.2f" % os.getloadavg()
         rows = [last_json([exe, "--mode", "arrays", path, "--repeats", rep])]
         for threads in (1, 2):
             rows.append(last_json([exe, "--mode", "episodes", path, "--threads", str(threads),
@@ -132,24 +143,35 @@ def main():
         sys.stderr.flush()
 
     h5py_rate = {r["mode"]: r["steps_per_s"] for r in rows if r["impl"] == "h5py"}
+    h5py_median = {r["mode"]: r["median_steps_per_s"] for r in rows if r["impl"] == "h5py"}
     print()
-    print("| implementation | mode | threads | steps/s | peak RSS MiB | C++ / h5py |")
-    print("|---|---|---|---|---|---|")
+    def cpu_rate(r):  # steps per CPU second, median repeat: less moved by a busy machine
+        return r["steps"] / sorted(r["all_cpu_seconds"])[len(r["all_cpu_seconds"]) // 2]
+
+    print("| implementation | mode | threads | steps/s best | steps/s median | steps/CPU-s median "
+          "| page faults (best run) | peak RSS MiB | C++ / h5py (best; median) |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         if r["impl"] == "h5py":
             ratio = ""
         elif r["mode"] == "arrays":
-            ratio = "%.2fx (vs h5py arrays)" % (r["steps_per_s"] / h5py_rate["arrays"])
+            ratio = "%.2fx; %.2fx (vs h5py arrays)" % (
+                r["steps_per_s"] / h5py_rate["arrays"],
+                r["median_steps_per_s"] / h5py_median["arrays"])
         else:
-            ratio = "%.2fx (vs h5py arrays+rot180; C++ also PNG-encodes)" % (
-                r["steps_per_s"] / h5py_rate["arrays+rot180"])
+            ratio = "%.2fx; %.2fx (vs h5py arrays+rot180; C++ also PNG-encodes)" % (
+                r["steps_per_s"] / h5py_rate["arrays+rot180"],
+                r["median_steps_per_s"] / h5py_median["arrays+rot180"])
         mode = r["mode"] + (" (read + rot180 + PNG)" if r["mode"] == "episodes" else "")
-        print("| %s | %s | %d | %s | %.1f | %s |" % (
+        print("| %s | %s | %d | %s | %s | %s | %s | %.1f | %s |" % (
             "lastcot C++" if r["impl"] == "lastcot" else "h5py + NumPy", mode, r["threads"],
-            "{:,.0f}".format(r["steps_per_s"]), r["peak_rss_mib"], ratio))
-    print("\nfile: %d demos x %d steps (%d steps), two %dx%d cameras, %.1f MiB; best of %d, warm page cache"
+            "{:,.0f}".format(r["steps_per_s"]), "{:,.0f}".format(r["median_steps_per_s"]),
+            "{:,.0f}".format(cpu_rate(r)),
+            "{:,}".format(r["minor_faults"]), r["peak_rss_mib"], ratio))
+    print("\nfile: %d demos x %d steps (%d steps), two %dx%d cameras, %.1f MiB; best and median of %d, "
+          "warm page cache; load average before: %s"
           % (args.demos, args.steps, rows[0]["steps"], args.size, args.size,
-             rows[0]["file_bytes"] / 2**20, args.repeats))
+             rows[0]["file_bytes"] / 2**20, args.repeats, load))
     print("command: /usr/bin/python3 tools/bench/bench_hdf5_ingest.py --build %s --demos %d --steps %d "
           "--size %d --repeats %d" % (os.path.relpath(os.path.abspath(args.build), REPO), args.demos,
                                       args.steps, args.size, args.repeats))
