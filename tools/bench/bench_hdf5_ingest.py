@@ -22,11 +22,16 @@ is that measurement's own, with the file read once first (warm page cache), best
 "episodes" does more than "h5py arrays+rot180": it PNG-encodes every frame (and builds the
 Episode); h5py has no counterpart to that, so the episodes / rot180 ratio is not like for like.
 
-Where page faults are expensive (this project's sandboxed machine), the C++ rates depend on the
-allocator: each demo's image buffers (~15 MiB per camera at 128x128x300) are fresh mmap'd
-allocations, faulted 4 KiB at a time, while NumPy madvises huge pages. Setting
-GLIBC_TUNABLES=glibc.malloc.hugetlb=1 for the run (inherited by every measurement) shows the
-difference.
+Where the time goes (NOTES-hdf5-speed.md has the profiles): both sides read each dataset with
+one H5Dread, which for these contiguous datasets is one pread() from the page cache straight into
+the array. What else a read costs is the destination's memory: h5py reads into numpy.zeros, so it
+either faults in fresh zeroed pages (4 KiB each when glibc mmaps the array) or, when glibc reuses
+heap memory, memsets it; lastcot recycles its large read buffers (hdf5_access.h,
+ReadBufferAllocator), uninitialised, so after the first demo the copy is all. Whether glibc gives
+NumPy fresh pages or reused ones changes from run to run (minor faults per repeat are reported;
+GLIBC_TUNABLES=glibc.malloc.mmap_threshold=67108864:glibc.malloc.trim_threshold=1073741824 makes
+h5py's workers reuse heap memory). On a shared machine the CPU-time rate (steps/CPU-s) moves less
+than the wall-clock ones.
 """
 import argparse
 import json
