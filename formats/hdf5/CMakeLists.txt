@@ -18,7 +18,7 @@ add_library(lastcot_hdf5_testing STATIC hdf5_test_writer.cc)
 target_link_libraries(lastcot_hdf5_testing PUBLIC ${HDF5_LIBRARIES} lastcot_pipeline)
 target_include_directories(lastcot_hdf5_testing PUBLIC ${LASTCOT_SOURCE_DIR} ${HDF5_INCLUDE_DIRS})
 
-lastcot_test(hdf5_access_test SOURCES hdf5_access_test.cc LIBS lastcot_hdf5 ${HDF5_LIBRARIES})
+lastcot_test(hdf5_access_test SOURCES hdf5_access_test.cc LIBS lastcot_hdf5 ${HDF5_LIBRARIES} ${OpenCV_LIBS})
 lastcot_test(robomimic_reader_test SOURCES robomimic_reader_test.cc
              LIBS lastcot_hdf5 lastcot_hdf5_testing ${HDF5_LIBRARIES} ${OpenCV_LIBS})
 # CreateReader("teleop", ...) goes through the registry (formats/registry, lastcot_formats).

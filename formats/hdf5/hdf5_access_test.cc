@@ -5,6 +5,7 @@
 #include <unistd.h>
 
 #include <cstring>
+#include <opencv2/imgcodecs.hpp>
 #include <filesystem>
 #include <mutex>
 #include <string>
@@ -195,6 +196,48 @@ TEST(ReadNumeric, ConvertedAndUnconvertedFileTypes) {
     EXPECT_EQ(a->values, values) << name;
   }
   fs::remove_all(dir);
+}
+
+// EncodePng against a per-pixel computation of the same frame: every flip, 1, 3 and 4 channels,
+// RGB and BGR sources; decoded losslessly (OpenCV hands back B, G, R[, A]).
+TEST(EncodePng, FlipsAndChannelOrderPixelForPixel) {
+  constexpr int kH = 5, kW = 7, kSteps = 3;
+  for (int c : {1, 3, 4}) {
+    Images im;
+    im.dims = c == 1 ? std::vector<hsize_t>{kSteps, kH, kW} : std::vector<hsize_t>{kSteps, kH, kW,
+                                                                                  hsize_t(c)};
+    im.pixels.resize(static_cast<size_t>(kSteps) * kH * kW * c);
+    for (size_t i = 0; i < im.pixels.size(); ++i) im.pixels[i] = static_cast<uint8_t>(i * 37 + 11);
+    const PixelBuffer before = im.pixels;
+    for (int flips = 0; flips < 4; ++flips) {
+      const bool flip_x = flips & 1, flip_y = flips & 2;
+      for (bool bgr : {false, true}) {
+        const int64_t t = 1;
+        Result<std::string> png = EncodePng(im, t, flip_x, flip_y, bgr);
+        ASSERT_TRUE(png.ok()) << png.status().ToString();
+        const cv::Mat got = cv::imdecode(
+            cv::Mat(1, static_cast<int>(png->size()), CV_8U, png->data()), cv::IMREAD_UNCHANGED);
+        ASSERT_EQ(got.rows, kH);
+        ASSERT_EQ(got.cols, kW);
+        ASSERT_EQ(got.channels(), c);
+        for (int y = 0; y < kH; ++y) {
+          for (int x = 0; x < kW; ++x) {
+            const int sy = flip_y ? kH - 1 - y : y, sx = flip_x ? kW - 1 - x : x;
+            const uint8_t* p = im.pixels.data() + ((t * kH + sy) * kW + sx) * c;
+            const uint8_t* q = got.ptr<uint8_t>(y) + x * c;
+            for (int k = 0; k < c; ++k) {
+              // Stored channel k lands at BGR position k for a BGR source; RGB's R and B swap.
+              const int want = (c >= 3 && !bgr && k < 3) ? 2 - k : k;
+              ASSERT_EQ(q[want], p[k]) << "c=" << c << " flip_x=" << flip_x << " flip_y="
+                                       << flip_y << " bgr=" << bgr << " (" << x << ", " << y
+                                       << ") channel " << k;
+            }
+          }
+        }
+      }
+    }
+    EXPECT_TRUE(im.pixels == before) << "the source frame was modified";
+  }
 }
 
 }  // namespace
