@@ -709,24 +709,24 @@ Result<std::string> EncodePng(const Images& im, int64_t t, bool flip_x, bool fli
   const int h = static_cast<int>(im.dims[1]), w = static_cast<int>(im.dims[2]);
   const int c = im.dims.size() == 4 ? static_cast<int>(im.dims[3]) : 1;
   const uint8_t* src = im.pixels.data() + static_cast<size_t>(t) * h * w * c;
-  // OpenCV's vectorised flip and channel shuffle: a per-pixel loop doing both was ~12 % of the
-  // robomimic reader's time (NOTES-hdf5-speed.md).
-  const cv::Mat frame(h, w, CV_8UC(c), const_cast<uint8_t*>(src));
-  // Fresh destination Mats: one sharing its source's data would be written in place.
-  cv::Mat flipped;
-  if (flip_x || flip_y) {
-    cv::flip(frame, flipped, flip_x && flip_y ? -1 : flip_y ? 0 : 1);
-  } else {
-    flipped = frame;  // a view: imencode only reads it
-  }
-  cv::Mat out;
-  if (c < 3 || source_is_bgr) {
-    out = flipped;
-  } else {
-    // OpenCV writes BGR(A): swap an RGB source, keep a BGR one.
-    out.create(h, w, CV_8UC(c));
-    static constexpr int kSwap3[] = {0, 2, 1, 1, 2, 0}, kSwap4[] = {0, 2, 1, 1, 2, 0, 3, 3};
-    cv::mixChannels(&flipped, 1, &out, 1, c == 3 ? kSwap3 : kSwap4, static_cast<size_t>(c));
+  cv::Mat out(h, w, CV_8UC(c));
+  for (int y = 0; y < h; ++y) {
+    const int sy = flip_y ? h - 1 - y : y;
+    uint8_t* dst = out.ptr<uint8_t>(y);
+    for (int x = 0; x < w; ++x) {
+      const int sx = flip_x ? w - 1 - x : x;
+      const uint8_t* p = src + (static_cast<size_t>(sy) * w + sx) * c;
+      uint8_t* q = dst + x * c;
+      if (c == 1) {
+        q[0] = p[0];
+      } else {
+        // OpenCV writes BGR(A): swap an RGB source, copy a BGR one.
+        q[0] = source_is_bgr ? p[0] : p[2];
+        q[1] = p[1];
+        q[2] = source_is_bgr ? p[2] : p[0];
+        if (c == 4) q[3] = p[3];
+      }
+    }
   }
   std::vector<uchar> png;
   try {
