@@ -92,6 +92,20 @@ Status CheckEnumMembers(hid_t native, const std::vector<double>& values) {
 namespace {
 constexpr size_t kHugePage = size_t{2} << 20, kLargeBuffer = size_t{4} << 20;
 
+// Under AddressSanitizer buffers are not pooled, so that a use after free of one is still caught
+// (a pooled block is never freed, its stale contents would be read silently).
+#if defined(__SANITIZE_ADDRESS__)
+constexpr bool kPoolReadBuffers = false;
+#elif defined(__has_feature)
+#if __has_feature(address_sanitizer)
+constexpr bool kPoolReadBuffers = false;
+#else
+constexpr bool kPoolReadBuffers = true;
+#endif
+#else
+constexpr bool kPoolReadBuffers = true;
+#endif
+
 // The recycled large read buffers (see ReadBufferAllocator) and the sizes of the large buffers
 // handed out, so that a returned block is accounted at its real size.
 struct ReadBufferPool {
@@ -151,7 +165,7 @@ void FreeReadBuffer(void* p) {
   const size_t size = it->second;
   pool.live.erase(it);
   std::vector<void*> drop;
-  if (size > kReadBufferPoolBytes) {
+  if (!kPoolReadBuffers || size > kReadBufferPoolBytes) {
     drop.push_back(p);
   } else {
     pool.free_blocks.emplace_back(p, size);
@@ -166,6 +180,8 @@ void FreeReadBuffer(void* p) {
   lock.unlock();
   for (void* q : drop) std::free(q);
 }
+
+bool ReadBufferPoolEnabled() { return kPoolReadBuffers; }
 
 size_t PooledReadBufferBytes() {
   ReadBufferPool& pool = Pool();

@@ -116,6 +116,9 @@ void* AllocateReadBuffer(size_t bytes);
 void FreeReadBuffer(void* p);
 // Bytes of the buffers the pool holds now (for tests and benchmarks).
 size_t PooledReadBufferBytes();
+// False in AddressSanitizer builds, where freed buffers go straight back to the allocator so that
+// a use after free is still reported.
+bool ReadBufferPoolEnabled();
 template <typename T>
 T* ReadBufferAllocator<T>::allocate(size_t n) {
   return static_cast<T*>(AllocateReadBuffer(n * sizeof(T)));

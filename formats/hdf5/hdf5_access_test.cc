@@ -29,6 +29,7 @@ fs::path TempDir() {
 // assert only on blocks they freed themselves.
 
 TEST(ReadBufferPool, RecyclesAFreedLargeBufferForTheNextThatFits) {
+  if (!ReadBufferPoolEnabled()) GTEST_SKIP() << "no read buffer pool in AddressSanitizer builds";
   constexpr size_t kMiB = size_t{1} << 20;
   void* a = AllocateReadBuffer(15 * kMiB);
   std::memset(a, 0xAB, 15 * kMiB);  // faulted in once
@@ -43,6 +44,7 @@ TEST(ReadBufferPool, RecyclesAFreedLargeBufferForTheNextThatFits) {
 }
 
 TEST(ReadBufferPool, NeitherTooSmallNorMoreThanTwiceTheSizeIsTaken) {
+  if (!ReadBufferPoolEnabled()) GTEST_SKIP() << "no read buffer pool in AddressSanitizer builds";
   constexpr size_t kMiB = size_t{1} << 20;
   void* big = AllocateReadBuffer(40 * kMiB);
   FreeReadBuffer(big);
