@@ -4,8 +4,7 @@
 # variant, front camera for the slow and the fast image, LIFT3D's crop and FPS to 1,024 points,
 # 7-d state (xyz, Euler xyz wrapped to [0, 2 pi), gripper_open) and 7-d keyframe actions (delta
 # xyz, absolute Euler, gripper); futures past the end are a black PNG, a zero cloud, a zero state.
-# Train with: --data_path DIR/assemble/last0/last0_rlbench_train.json (README, "Train LaST0 on
-# your own data").
+# Train with: --data_path DIR/assemble/last0/last0_rlbench_train.json (docs/last0.md).
 name: last0_rlbench
 input:
   format: rlbench

@@ -1,6 +1,6 @@
 // The canonical episode model: every reader converts its source into this, every stage reads it.
 //
-// Conventions (fixed here, documented in the README):
+// Conventions (fixed here, documented in docs/inputs.md):
 // - Per-step matrices are row-major, rows = steps, with one name per column ("x", "gripper_open").
 // - Camera poses are `world_from_camera`: a 4x4 row-major rigid transform that maps a point in the
 //   camera frame to the world (robot base) frame. Intrinsics are the 3x3 row-major K as the source

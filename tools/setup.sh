@@ -30,7 +30,7 @@ fi
 
 # libtorch's CPU speed depends on the BLAS behind libblas.so.3: OpenBLAS with OpenMP (what
 # libtorch's own threads use) is 2x faster than ATLAS and does not fight torch's threads as the
-# pthread build does (README, "Encoders"). Prefer it when something else was selected by hand.
+# pthread build does (docs/encoders.md). Prefer it when something else was selected by hand.
 OPENBLAS=/usr/lib/x86_64-linux-gnu/openblas-openmp/libblas.so.3
 if [ -e "$OPENBLAS" ] && command -v update-alternatives >/dev/null; then
   current=$(readlink -f /etc/alternatives/libblas.so.3-x86_64-linux-gnu 2>/dev/null || true)

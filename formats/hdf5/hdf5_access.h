@@ -76,7 +76,7 @@ Result<Array> ReadNumeric(const H5::Group& loc, const std::string& key);
 // Allocator of large read buffers. Elements are left uninitialised (HDF5 overwrites them all),
 // and buffers of 4 MiB or more are 2 MiB-aligned and marked MADV_HUGEPAGE, as NumPy does for
 // large arrays: with 4 KiB pages, a fresh 15 MB camera dataset costs ~3,700 page faults per demo,
-// which made reading into arrays slower than h5py (README, "Benchmarks").
+// which made reading into arrays slower than h5py (docs/benchmarks.md).
 template <typename T>
 struct ReadBufferAllocator {
   using value_type = T;

@@ -64,7 +64,7 @@ struct Last0ExportOptions {
   std::string pointclouds = "auto";
   // zlib level of the written PNGs (OpenCV's default, 1, is the fastest that compresses: on
   // camera frames levels 3-9 were slower for < 0.5 % fewer bytes, level 0 ~20 % more bytes;
-  // README, "Benchmarks"). PNG sources that are already 8-bit RGB are copied unchanged.
+  // docs/benchmarks.md). PNG sources that are already 8-bit RGB are copied unchanged.
   int png_compression = 1;
   bool latents = false;  // also write the precomputed latents (output_latent_<m>)
   std::string prompt = "{instruction}";  // input_prompt; "{instruction}" is replaced

@@ -26,7 +26,7 @@
 // A padded future step (future_valid false) holds, in every array, what the repeated step holds
 // (keyframes.padding: repeat_last), or, at index -1 (padding: zeros), a zero state, the tokens of
 // the zero state, and zero latents or the encoder's latent of a black image / zero cloud
-// (padded_latents: encoder). README, "Padded futures". Latents float32 by option.
+// (padded_latents: encoder). docs/output.md, "Padded futures". Latents float32 by option.
 // The CoT sequence is, for k in 0..H-1, for m in manifest["schema"]["modality_order"]: z_m[k].
 //
 // Episodes the validate stage found errors in are left out when its recipe has

@@ -37,7 +37,7 @@ struct Finding {
 };
 
 // One check's configuration: enabled, severity, and its thresholds (documented per check in
-// kChecks in checks.cc and in the README table).
+// kChecks in checks.cc and in the table of docs/validation.md).
 struct CheckConfig {
   bool enabled = true;
   Severity severity = Severity::kWarning;

@@ -14,7 +14,7 @@ Checks:
   1. every stage exits 0 and the outputs hold every episode (counts in the manifests);
   2. peak RSS (ru_maxrss of the stage process, from wait4) of every stage <= RSS_BOUND_MIB at
      every episode count, and at the largest count <= its value at the smallest count +
-     RSS_GROWTH_MIB. Memory that is O(episodes) and allowed (documented in README "Scale"):
+     RSS_GROWTH_MIB. Memory that is O(episodes) and allowed (documented in docs/benchmarks.md, "Scale"):
      the validate stage's duplicate-episode map (a 32-byte content hash per episode,
      ~3.2 MB plus map overhead at 100,000), ingest's duplicate-id set and the stages'
      shard/ordinal bookkeeping (a few tens of bytes per episode). Anything that holds whole
@@ -39,7 +39,7 @@ import time
 
 import numpy as np
 
-# Bounds (see the module docstring and README "Scale").
+# Bounds (see the module docstring and docs/benchmarks.md, "Scale").
 RSS_BOUND_MIB = 160.0   # absolute, per stage process, 2 threads (measured 35-95 MiB)
 RSS_GROWTH_MIB = 24.0   # allowed growth from 10,000 to 100,000 episodes (measured <= 10 MiB)
 NOFILE_LIMIT = 64       # RLIMIT_NOFILE of every stage process
