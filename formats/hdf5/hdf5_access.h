@@ -78,7 +78,7 @@ Result<Array> ReadNumeric(const H5::Group& loc, const std::string& key);
 // Allocator of large read buffers. Elements are left uninitialised (HDF5 overwrites them all),
 // and buffers of 4 MiB or more are 2 MiB-aligned and marked MADV_HUGEPAGE, as NumPy does for
 // large arrays: with 4 KiB pages, a fresh 15 MB camera dataset costs ~3,700 page faults per demo,
-// which made reading into arrays slower than h5py (README, "Benchmarks").
+// which made reading into arrays slower than h5py (docs/benchmarks.md).
 //
 // Large buffers are also recycled: a freed one goes to a small process-wide pool (at most
 // kReadBufferPoolBlocks blocks and kReadBufferPoolBytes in all, least recently freed dropped
@@ -86,7 +86,7 @@ Result<Array> ReadNumeric(const H5::Group& loc, const std::string& key);
 // Readers read demo after demo of the same shape, so from the second demo on HDF5's copy lands in
 // pages that are already mapped: faulting in (and zeroing) fresh pages, even 2 MiB ones, took
 // about half the raw read's time on this project's VM, and its cost varies from run to run with
-// what the kernel hands out (NOTES-hdf5-speed.md).
+// what the kernel hands out (docs/benchmarks.md, "HDF5").
 template <typename T>
 struct ReadBufferAllocator {
   using value_type = T;
