@@ -4,7 +4,7 @@
 Usage: padding_test.py LASTCOT_RUN REPO_DIR [SHARED_DATA_DIR]
 
 Runs the real lastcot-run and reads what it wrote with tarfile, json, numpy and PIL only, as a
-trainer would, checking each cell of the "Padded futures" table (NOTES-padding.md):
+trainer would, checking each cell of the "Padded futures" table (docs/output.md#padded-futures):
 
   1. Bridge (the RLDS sample in the repo; its first 2 episodes of 10 steps, re-framed here), stride
      2, H = 4, so step t has futures t+2..t+8 of which 4, 1-3 or none exist. Visual latents from

@@ -22,7 +22,7 @@ is that measurement's own, with the file read once first (warm page cache), best
 "episodes" does more than "h5py arrays+rot180": it PNG-encodes every frame (and builds the
 Episode); h5py has no counterpart to that, so the episodes / rot180 ratio is not like for like.
 
-Where the time goes (NOTES-hdf5-speed.md has the profiles): both sides read each dataset with
+Where the time goes (docs/benchmarks.md#hdf5-ingest has the profiles): both sides read each dataset with
 one H5Dread, which for these contiguous datasets is one pread() from the page cache straight into
 the array. What else a read costs is the destination's memory: h5py reads into numpy.zeros, so it
 either faults in fresh zeroed pages (4 KiB each when glibc mmaps the array) or, when glibc reuses
