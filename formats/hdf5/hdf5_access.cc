@@ -463,6 +463,16 @@ Result<Key> ParseKey(const Json& v, const std::string& where) {
   return k;
 }
 
+Result<Key> ParseNonStateKey(const Json& v, const std::string& where) {
+  LASTCOT_ASSIGN_OR_RETURN(Key k, ParseKey(v, where));
+  if (k.pose != PoseLayout::kNone || !k.quaternion.empty()) {
+    return InvalidArgument(where + ": pose and quaternion are for state entries only (they make "
+                           "LaST0's state columns); for actions from poses put the pose in the "
+                           "state and set ingest.derive_actions");
+  }
+  return k;
+}
+
 Json KeyJson(const Key& k) {
   if (k.names.empty() && k.pose == PoseLayout::kNone) return k.key;
   Json j = {{"key", k.key}, {"names", k.names}};

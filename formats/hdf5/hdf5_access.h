@@ -190,6 +190,10 @@ struct Key {
 // "obs/ee_pos" or {key: obs/ee_pos, names: [x, y, z], pose: none|matrix|pos_quat_xyzw|
 // pos_quat_wxyz, quaternion: obs/ee_quat}; `where` names the option in errors.
 Result<Key> ParseKey(const nlohmann::json& v, const std::string& where);
+// ParseKey for an action or joint-velocity entry: `pose` and `quaternion` are state-only (they make
+// LaST0's state columns) and are an error here naming `where` (actions from poses:
+// ingest.derive_actions).
+Result<Key> ParseNonStateKey(const nlohmann::json& v, const std::string& where);
 nlohmann::json KeyJson(const Key& k);
 std::string LastPart(const std::string& key);
 

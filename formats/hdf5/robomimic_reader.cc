@@ -429,11 +429,11 @@ Result<RobomimicOptions> RobomimicOptions::FromJson(const nlohmann::json& j) {
     }
   }
   if (j.contains("action") && !j["action"].is_null()) {
-    LASTCOT_ASSIGN_OR_RETURN(o.action, hdf5::ParseKey(j["action"], w + ".action"));
+    LASTCOT_ASSIGN_OR_RETURN(o.action, hdf5::ParseNonStateKey(j["action"], w + ".action"));
   }
   if (j.contains("joint_velocities") && !j["joint_velocities"].is_null()) {
     LASTCOT_ASSIGN_OR_RETURN(o.joint_velocities,
-                             hdf5::ParseKey(j["joint_velocities"], w + ".joint_velocities"));
+                             hdf5::ParseNonStateKey(j["joint_velocities"], w + ".joint_velocities"));
   }
   if (j.contains("gripper_open") && !j["gripper_open"].is_null()) {
     LASTCOT_ASSIGN_OR_RETURN(o.gripper_open, hdf5::ParseGripperOpen(j["gripper_open"], w + ".gripper_open"));

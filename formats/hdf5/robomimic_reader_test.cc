@@ -120,6 +120,14 @@ TEST(RobomimicOptionsTest, BadOptionsAreNamed) {
   EXPECT_NE(err({{"state", "obs/ee_pos"}}).find("state"), std::string::npos);
   EXPECT_NE(err({{"gripper_open", {{"index", 6}}}}).find("gripper_open.key"), std::string::npos);
   EXPECT_NE(err({{"noop_filter", true}, {"action", ""}}).find("noop_filter"), std::string::npos);
+  // A pose is a state entry's: on an action or joint-velocity entry it is an error naming the
+  // option (its quaternion dataset used to be read for state entries only: an abort).
+  const json pose = {{"key", "obs/eef_pos"}, {"quaternion", "obs/eef_quat"}, {"pose", "pos_quat_wxyz"}};
+  EXPECT_NE(err({{"action", pose}}).find("action: pose and quaternion are for state entries"),
+            std::string::npos);
+  EXPECT_NE(err({{"joint_velocities", {{"key", "obs/m"}, {"pose", "matrix"}}}})
+                .find("joint_velocities: pose and quaternion are for state entries"),
+            std::string::npos);
 }
 
 // ---- synthetic LIBERO-layout files ----

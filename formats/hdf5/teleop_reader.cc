@@ -868,10 +868,10 @@ Result<TeleopOptions> TeleopOptions::FromJson(const nlohmann::json& j_in) {
     }
   }
   if (const Json& a = get("action"); !a.is_null()) {
-    LASTCOT_ASSIGN_OR_RETURN(o.action, hdf5::ParseKey(a, w + ".action"));
+    LASTCOT_ASSIGN_OR_RETURN(o.action, hdf5::ParseNonStateKey(a, w + ".action"));
   }
   if (const Json& a = get("joint_velocities"); !a.is_null()) {
-    LASTCOT_ASSIGN_OR_RETURN(o.joint_velocities, hdf5::ParseKey(a, w + ".joint_velocities"));
+    LASTCOT_ASSIGN_OR_RETURN(o.joint_velocities, hdf5::ParseNonStateKey(a, w + ".joint_velocities"));
   }
   if (j.contains("gripper_open") && !j["gripper_open"].is_null()) {
     LASTCOT_ASSIGN_OR_RETURN(o.gripper_open, hdf5::ParseGripperOpen(j["gripper_open"], w + ".gripper_open"));

@@ -179,6 +179,9 @@ TEST(TeleopOptionsTest, BadOptionsAreNamed) {
             std::string::npos);
   EXPECT_NE(err({{"timestamps", {{"key", "t"}, {"scale_s", 0}}}}).find("scale_s"),
             std::string::npos);
+  EXPECT_NE(err({{"action", {{"key", "p"}, {"quaternion", "q"}, {"pose", "pos_quat_xyzw"}}}})
+                .find("action: pose and quaternion are for state entries"),
+            std::string::npos);
 }
 
 TEST(SyntheticAlohaTest, RawImagesEveryValueRoundTrips) {
