@@ -166,6 +166,7 @@ TEST_F(EncodeE2e, BridgeSamplesCarryVisualLatents) {
 // without it, a forced run execs lastcot-encode-torch. LD_DEBUG=files logs every library the
 // dynamic loader opens, in this process and in what it execs.
 TEST_F(EncodeE2e, UpToDateEncodeNeverLoadsLibtorch) {
+  UseSmallBridge();
   const std::string ws = (tmp_ / "ws").string();
   ASSERT_EQ(RunBridge(ws, ""), 0) << Log();
   ASSERT_EQ(Run("LD_DEBUG=files " + kBin + "lastcot-encode --workspace " + ws), 0) << Log();
