@@ -155,10 +155,18 @@ def f16(b):
     return np.frombuffer(b, "<f2")
 
 
-def state_tokens(rows, stats):
+def state_tokens(rows, stats, man):
+    """Token ids of `rows` as the dataset writes them: OpenVLA's bin d = digitize(clip(x)),
+    mapped to the id of the dataset's vocabulary through the schema's table (ids[vocab][d - 1]);
+    for vocab openvla that is VOCAB - d, checked here too."""
     ps = stats["proprio"]
     norm = ct.bounds_q99(rows, np.array(ps["q01"]), np.array(ps["q99"]), np.array(ps["mask"]))
-    return VOCAB - np.digitize(np.clip(norm, -1, 1), BINS)
+    d = np.digitize(np.clip(norm, -1, 1), BINS)
+    mapping = man["schema"]["latents"]["state"]["mapping"]
+    ids = np.array(mapping["ids"][mapping["vocab"]])
+    if mapping["vocab"] == "openvla":
+        assert (ids == VOCAB - np.arange(1, 257)).all(), "the openvla table is not 32000 - d"
+    return ids[d - 1]
 
 
 def close(a, b, what, half=False):
@@ -260,7 +268,7 @@ def check_bridge(lastcot_run, repo, tmp, eager):
                 zeros = np.zeros(st.shape[1])
                 rows = np.stack([st[f] if f >= 0 else zeros for f in future])
                 np.testing.assert_array_equal(s["future_state"], rows.astype(np.float32), where)
-                np.testing.assert_array_equal(s["z_state"], state_tokens(rows, stats), where)
+                np.testing.assert_array_equal(s["z_state"], state_tokens(rows, stats, man), where)
                 eid = meta["episode_id"]
                 for k, f in enumerate(future):
                     if f >= 0:
@@ -328,7 +336,7 @@ def check_rlbench(lastcot_run, repo, shared, tmp, eager):
     valid_futures = None
     for mode, padded_latents in (("repeat_last", "zeros"), ("zeros", "zeros"), ("zeros", "encoder")):
         label = f"rlbench {mode}/{padded_latents}"
-        run(lastcot_run, repo, "rlbench.yaml", ws, src,
+        run(lastcot_run, repo, "rlbench-encode.yaml", ws, src,
             base + ["keyframes.padding=" + mode, "assemble.padded_latents=" + padded_latents])
         man, samples = read_samples(ws)
         cache, pad = encode_cache(ws, "geometric")
@@ -355,7 +363,7 @@ def check_rlbench(lastcot_run, repo, shared, tmp, eager):
                     np.testing.assert_array_equal(s["future_state"][k], np.zeros(d), where)
                     np.testing.assert_array_equal(s["z_state"][k], zero_tokens, where)
                     np.testing.assert_array_equal(
-                        s["z_state"][k], state_tokens(np.zeros((1, d)), stats)[0], where)
+                        s["z_state"][k], state_tokens(np.zeros((1, d)), stats, man)[0], where)
                 else:
                     np.testing.assert_array_equal(s["future_state"][k], s["future_state"][nv - 1], where)
                     np.testing.assert_array_equal(s["z_state"][k], s["z_state"][nv - 1], where)
