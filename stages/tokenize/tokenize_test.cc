@@ -776,8 +776,9 @@ TEST(ActionTokenizer, BinsAndMapping) {
   EXPECT_FALSE(wide->MappingJson()["ids"].contains("last0"));
 }
 
-// LaST0's tokenizer path reimplemented in numpy from its code: a tokenizer of length L whose last
-// 259 tokens are <action_0>..<action_255> and the 3 latent tokens (processing_vlm.py, train.py),
+// LaST0's tokenizer path reimplemented in numpy from its code (tests/python/last0_reference.py,
+// shared with the LaST0 conformance test): a tokenizer of length L whose last 259 tokens are
+// <action_0>..<action_255> and the 3 latent tokens (processing_vlm.py, train.py),
 // ActionTokenizer(tokenizer, need_to_sub=3).__call__ (clip, np.digitize, tokenizer.decode of
 // my_vocab_size - d), then collate_fn's tokenizer.encode of that string back to ids.
 constexpr const char* kLast0Script = R"PY(
@@ -786,31 +787,8 @@ import sys
 import numpy as np
 base, x_path, out = int(sys.argv[1]), sys.argv[2], sys.argv[3]
 
-class JanusLikeTokenizer:
-    def __init__(self, base):
-        self.names = {}
-        self.n = base
-        for t in [f"<action_{i}>" for i in range(256)] + ["<|latent_start|>", "<|latent_pad|>",
-                                                          "<|latent_end|>"]:
-            self.names[self.n] = t
-            self.n += 1
-        self.ids = {t: i for i, t in self.names.items()}
-    def __len__(self):
-        return self.n
-    def decode(self, ids):
-        return "".join(self.names[int(i)] for i in ids)
-    def encode(self, text, add_special_tokens=False):
-        return [self.ids[t] for t in re.findall(r"<[^>]*>", text)]
-
-class ActionTokenizer:  # janus/models/action_tokenizer.py
-    def __init__(self, tokenizer, need_to_sub=0, bins=256, min_action=-1, max_action=1):
-        self.tokenizer, self.n_bins, self.min_action, self.max_action = tokenizer, bins, min_action, max_action
-        self.bins = np.linspace(min_action, max_action, self.n_bins)
-        self.my_vocab_size = len(self.tokenizer) - need_to_sub
-    def __call__(self, action):
-        action = np.clip(action, a_min=float(self.min_action), a_max=float(self.max_action))
-        discretized_action = np.digitize(action, self.bins)
-        return self.tokenizer.decode(list(self.my_vocab_size - discretized_action))
+sys.path.insert(0, sys.argv[4])
+from last0_reference import JanusLikeTokenizer, Last0ActionTokenizer as ActionTokenizer
 
 tok = JanusLikeTokenizer(base)
 at = ActionTokenizer(tok, need_to_sub=3)
@@ -845,7 +823,8 @@ TEST(ActionTokenizer, Last0MatchesLast0Code) {
     TempDir dir;
     WriteRaw(dir.file("x.f64"), x);
     ASSERT_TRUE(RunPython(dir, kLast0Script,
-                          std::to_string(base) + " " + dir.file("x.f64") + " " + dir.file("out")));
+                          std::to_string(base) + " " + dir.file("x.f64") + " " + dir.file("out") + " " +
+                              LASTCOT_SOURCE_DIR "/tests/python"));
     const auto ids = ReadRaw<int64_t>(dir.file("out.ids"));
     const auto k = ReadRaw<int64_t>(dir.file("out.k"));
     ASSERT_EQ(ids.size(), x.size());

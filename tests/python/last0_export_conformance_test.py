@@ -34,7 +34,6 @@ import json
 import os
 import struct
 import subprocess
-import re
 import sys
 import tarfile
 import tempfile
@@ -42,6 +41,8 @@ from collections import defaultdict
 
 import numpy as np
 import PIL.Image
+
+from last0_reference import JanusLikeTokenizer, Last0ActionTokenizer  # beside this file
 
 TRAIN_PY = "buaaplay/last0 scripts/train.py@410f43fb"
 HORIZON = 4          # LaST0 FUTURE_STEPS; every recipe here uses keyframes.horizon: 4
@@ -423,41 +424,8 @@ def check_futures_consistent(ex):
 # State tokens: z_state.npy of the WebDataset shards against LaST0's state-token code
 # --------------------------------------------------------------------------------------------
 
-class JanusLikeTokenizer:
-    """LaST0's tokenizer as far as its state path reaches: `base` tokens of Janus' own (state ids
-    never land there), then the 256 <action_i> tokens processing_vlm.py adds, then the 3 latent
-    tokens (<|latent_start|>, <|latent_pad|>, <|latent_end|>) that need_to_sub=3 skips."""
-
-    def __init__(self, base):
-        extra = [f"<action_{i}>" for i in range(256)]
-        extra += ["<|latent_start|>", "<|latent_pad|>", "<|latent_end|>"]
-        self.names = {base + i: t for i, t in enumerate(extra)}
-        self.ids = {t: i for i, t in self.names.items()}
-        self.length = base + len(extra)
-
-    def __len__(self):
-        return self.length
-
-    def decode(self, ids):
-        return "".join(self.names[int(i)] for i in ids)
-
-    def encode(self, text, add_special_tokens=False):
-        return [self.ids[t] for t in re.findall(r"<[^>]*>", text)]
-
-
-class Last0ActionTokenizer:
-    """janus/models/action_tokenizer.py: __init__ and __call__."""
-
-    def __init__(self, tokenizer, need_to_sub=0, bins=256, min_action=-1, max_action=1):
-        self.tokenizer, self.n_bins = tokenizer, bins
-        self.min_action, self.max_action = min_action, max_action
-        self.bins = np.linspace(min_action, max_action, self.n_bins)
-        self.my_vocab_size = len(self.tokenizer) - need_to_sub
-
-    def __call__(self, action):
-        action = np.clip(action, a_min=float(self.min_action), a_max=float(self.max_action))
-        discretized_action = np.digitize(action, self.bins)
-        return self.tokenizer.decode(list(self.my_vocab_size - discretized_action))
+# JanusLikeTokenizer, Last0ActionTokenizer: tests/python/last0_reference.py (shared with
+# stages/tokenize/tokenize_test.cc).
 
 
 def last0_normalise(state, stats):
