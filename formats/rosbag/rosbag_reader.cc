@@ -854,12 +854,21 @@ Result<Series> ReadMappedTopic(BagFile& bag, const RosbagTopicMapping& map, bool
                              std::to_string(full_names.size()) + " values)");
     }
   }
+  const bool pose = map.pose != PoseLayout::kNone;
+  if (pose && static_cast<int>(indices.size()) != PoseLayoutWidth(map.pose)) {
+    return InvalidArgument("topic " + map.topic + ": pose " + PoseLayoutName(map.pose) + " needs " +
+                           std::to_string(PoseLayoutWidth(map.pose)) + " values, " +
+                           std::to_string(indices.size()) + " are selected (indices)");
+  }
+  const size_t columns = pose ? Last0PoseSuffixes().size() : indices.size();
   if (!map.names.empty()) {
-    if (map.names.size() != indices.size()) {
+    if (map.names.size() != columns) {
       return InvalidArgument("topic " + map.topic + ": " + std::to_string(map.names.size()) +
-                             " names for " + std::to_string(indices.size()) + " values");
+                             " names for " + std::to_string(columns) + " values");
     }
     s.names = map.names;
+  } else if (pose) {
+    s.names = Last0PoseSuffixes();
   } else {
     for (int64_t i : indices) s.names.push_back(full_names[i]);
   }
@@ -869,6 +878,14 @@ Result<Series> ReadMappedTopic(BagFile& bag, const RosbagTopicMapping& map, bool
     s.times.push_back(t);
     std::vector<double> v;
     for (int64_t i : indices) v.push_back(full[i]);
+    if (pose) {
+      Result<std::array<double, 6>> p = PoseToLast0State(v.data(), map.pose);
+      if (!p.ok()) {
+        return p.status().WithContext("topic " + map.topic + ": message at " + std::to_string(t) +
+                                      " ns");
+      }
+      v.assign(p->begin(), p->end());
+    }
     s.values.push_back(std::move(v));
   }
   return s;
@@ -1506,7 +1523,8 @@ Status ParseMapping(const Json& j, const std::string& where, RosbagTopicMapping*
     return InvalidArgument(where + ": expected \"timestamp\" or a mapping with a topic");
   }
   LASTCOT_RETURN_IF_ERROR(
-      CheckKnownKeys(j, {"topic", "fields", "joints", "indices", "names", "tolerance_s"}, where));
+      CheckKnownKeys(j, {"topic", "fields", "joints", "indices", "names", "tolerance_s", "pose"},
+                     where));
   if (!j.contains("topic") || j["topic"].is_null())
     return InvalidArgument(where + ".topic: required");
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "topic", &out->topic, where));
@@ -1519,6 +1537,11 @@ Status ParseMapping(const Json& j, const std::string& where, RosbagTopicMapping*
     LASTCOT_RETURN_IF_ERROR(GetOptional(j, "tolerance_s", &t, where));
     if (!std::isfinite(t) || t < 0) return InvalidArgument(where + ".tolerance_s: must be >= 0");
     out->tolerance_s = t;
+  }
+  if (j.contains("pose") && !j["pose"].is_null()) {
+    std::string pose;
+    LASTCOT_RETURN_IF_ERROR(GetOptional(j, "pose", &pose, where));
+    LASTCOT_ASSIGN_OR_RETURN(out->pose, ParsePoseLayout(pose, where + ".pose"));
   }
   if (out->topic.empty()) return InvalidArgument(where + ".topic: must not be empty");
   for (const std::string& f : out->fields) {
@@ -1549,7 +1572,8 @@ Json MappingToJson(const RosbagTopicMapping& m) {
   return Json{
       {"topic", m.topic},   {"fields", m.fields},
       {"joints", m.joints}, {"indices", m.indices},
-      {"names", m.names},   {"tolerance_s", m.tolerance_s ? Json(*m.tolerance_s) : Json(nullptr)}};
+      {"names", m.names},   {"tolerance_s", m.tolerance_s ? Json(*m.tolerance_s) : Json(nullptr)},
+      {"pose", PoseLayoutName(m.pose)}};
 }
 
 class RosbagReader : public EpisodeReader {
@@ -1726,6 +1750,10 @@ Result<RosbagOptions> RosbagOptions::FromJson(const Json& j) {
   if (j.contains("action") && !j["action"].is_null()) {
     o.action.emplace();
     LASTCOT_RETURN_IF_ERROR(ParseMapping(j["action"], w + ".action", &*o.action));
+    if (o.action->pose != PoseLayout::kNone) {
+      return InvalidArgument(w + ".action.pose: a pose is for the state only (for actions from "
+                             "poses put the pose in the state and set ingest.derive_actions)");
+    }
   }
 
   if (o.dataset && o.dataset->empty()) return InvalidArgument(w + ".dataset: must not be empty");

@@ -96,6 +96,10 @@
 //                       tolerance_s: a step takes the topic's message nearest in time, which must
 //                                be within this. Default null = sync_tolerance_s. A message may
 //                                serve several steps.
+//                       pose:    none (default) | pos_quat_xyzw | pos_quat_wxyz | matrix: the
+//                                selected values (7 or 16) are an end-effector pose, converted to
+//                                LaST0's x, y, z, euler_x, euler_y, euler_z (pipeline/geometry.h);
+//                                a PoseStamped topic is pos_quat_xyzw. State only.
 //   action:           null = none, or a mapping like state's.
 //   instruction:      "". Episode::instruction (bags carry no language).
 //   control_rate_hz:  null = the depth fps from the bag, else 0. >= 0.
@@ -127,6 +131,7 @@
 
 #include "pipeline/episode.h"
 #include "pipeline/reader.h"
+#include "pipeline/geometry.h"
 #include "pipeline/status.h"
 
 namespace lastcot {
@@ -139,6 +144,10 @@ struct RosbagTopicMapping {
   std::vector<int64_t> indices;     // empty = all values
   std::vector<std::string> names;   // empty = derived
   std::optional<double> tolerance_s;
+  // State only: the selected values are a pose (pipeline/geometry.h; a PoseStamped's 7 values are
+  // pos_quat_xyzw) converted to LaST0's x, y, z, euler_x, euler_y, euler_z (Euler xyz wrapped to
+  // [0, 2 pi)); `names`, when given, names those 6 columns. kNone = as stored.
+  PoseLayout pose = PoseLayout::kNone;
 };
 
 struct RosbagOptions {

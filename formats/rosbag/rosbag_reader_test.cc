@@ -839,6 +839,64 @@ TEST_F(TempDir, SyntheticErrorsNameFileEpisodeAndTopic) {
   }
 }
 
+// A PoseStamped state topic with `pose: pos_quat_xyzw` becomes LaST0's x, y, z, Euler xyz state.
+// By hand: q = (x, y, z, w) = (-s, 0, 0, s), s = sqrt(1/2), is -90 degrees about x: euler_x =
+// atan2(2 (y z + x w), 1 - 2 (x^2 + y^2)) = atan2(-1, 0) = -pi/2, wrapped to [0, 2 pi): 3 pi / 2;
+// euler_y = euler_z = 0.
+TEST_F(TempDir, PoseStateTopicBecomesLast0XyzEuler) {
+  Synth s;
+  s.depth_ns = Times(6);
+  s.color_ns = Times(6);
+  const double h = std::sqrt(0.5);
+  {
+    testbags::Writer w(Path("pose.bag"));
+    w.StreamInfo("/device_0/sensor_0/Depth_0/info", 1, 30, "mono16");
+    w.CameraInfo(kRsDepthInfo, 1, s.dw, s.dh, kDepthK);
+    w.CameraInfo(kRsColorInfo, 1, s.cw, s.ch, kColorK);
+    w.Transform("/device_0/sensor_0/Depth_0/tf/0", 1, {0, 0, 0}, {0, 0, 0, 1});
+    w.Transform("/device_0/sensor_1/Color_0/tf/0", 1, s.color_t, s.color_q);
+    for (size_t i = 0; i < 6; ++i) {
+      w.Image(kRsDepth, BagNs(s.depth_ns[i]), s.depth_ns[i], s.dw, s.dh, "16UC1", DepthBytes(s, i));
+      w.Image(kRsColor, BagNs(s.color_ns[i]), s.color_ns[i], s.cw, s.ch, "rgb8", ColorBytes(s, i));
+    }
+    for (int k = 0; k < 12; ++k) {
+      const int64_t t = kT0 + k * kFrame / 2;
+      w.PoseStamped("/ee", BagNs(t), t, {0.1 * k, 0.2, 0.3}, {-h, 0, 0, h});
+    }
+  }
+  Result<Episode> ep = Read(Path("pose.bag"), {{"state", {{"topic", "/ee"}, {"pose", "pos_quat_xyzw"}}}});
+  ASSERT_TRUE(ep.ok()) << ep.status().message();
+  EXPECT_EQ(ep->state.names,
+            (std::vector<std::string>{"x", "y", "z", "euler_x", "euler_y", "euler_z"}));
+  ASSERT_EQ(ep->num_steps(), 6);
+  for (int64_t i = 0; i < 6; ++i) {
+    EXPECT_DOUBLE_EQ(ep->state.at(i, 0), 0.1 * (2 * i)) << i;  // the pose at the frame's time
+    EXPECT_DOUBLE_EQ(ep->state.at(i, 2), 0.3);
+    EXPECT_NEAR(ep->state.at(i, 3), 1.5 * M_PI, 1e-12) << i;
+    EXPECT_NEAR(ep->state.at(i, 4), 0.0, 1e-12);
+    EXPECT_NEAR(ep->state.at(i, 5), 0.0, 1e-12);
+  }
+  // Named columns; a pose needs its 7 values; a pose is the state's only.
+  ep = Read(Path("pose.bag"), {{"state", {{"topic", "/ee"}, {"pose", "pos_quat_xyzw"},
+                                          {"names", {"a", "b", "c", "d", "e", "f"}}}}});
+  ASSERT_TRUE(ep.ok()) << ep.status().message();
+  EXPECT_EQ(ep->state.names[3], "d");
+  ep = Read(Path("pose.bag"), {{"state", {{"topic", "/ee"}, {"pose", "pos_quat_xyzw"},
+                                          {"indices", {0, 1, 2}}}}});
+  ASSERT_FALSE(ep.ok());
+  EXPECT_NE(ep.status().message().find("pose pos_quat_xyzw needs 7 values, 3 are selected"),
+            std::string::npos)
+      << ep.status().message();
+  ep = Read(Path("pose.bag"), {{"state", "timestamp"}, {"action", {{"topic", "/ee"}, {"pose", "matrix"}}}});
+  ASSERT_FALSE(ep.ok());
+  EXPECT_NE(ep.status().message().find("action.pose: a pose is for the state only"),
+            std::string::npos)
+      << ep.status().message();
+  ep = Read(Path("pose.bag"), {{"state", {{"topic", "/ee"}, {"pose", "quat"}}}});
+  ASSERT_FALSE(ep.ok());
+  EXPECT_NE(ep.status().message().find("state.pose"), std::string::npos) << ep.status().message();
+}
+
 TEST_F(TempDir, StateAndActionTopics) {
   Synth s;
   s.depth_ns = Times(6);
