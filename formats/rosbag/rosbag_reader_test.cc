@@ -839,6 +839,20 @@ TEST_F(TempDir, SyntheticErrorsNameFileEpisodeAndTopic) {
   }
 }
 
+// The RealSense streams of a Synth (stream info, camera infos, extrinsics, every depth and
+// colour frame) into `w`, for tests that add their own state / action topics to a bag.
+void WriteCameraStreams(testbags::Writer* w, const Synth& s) {
+  w->StreamInfo("/device_0/sensor_0/Depth_0/info", 1, 30, "mono16");
+  w->CameraInfo(kRsDepthInfo, 1, s.dw, s.dh, kDepthK);
+  w->CameraInfo(kRsColorInfo, 1, s.cw, s.ch, kColorK);
+  w->Transform("/device_0/sensor_0/Depth_0/tf/0", 1, {0, 0, 0}, {0, 0, 0, 1});
+  w->Transform("/device_0/sensor_1/Color_0/tf/0", 1, s.color_t, s.color_q);
+  for (size_t i = 0; i < s.depth_ns.size(); ++i) {
+    w->Image(kRsDepth, BagNs(s.depth_ns[i]), s.depth_ns[i], s.dw, s.dh, "16UC1", DepthBytes(s, i));
+    w->Image(kRsColor, BagNs(s.color_ns[i]), s.color_ns[i], s.cw, s.ch, "rgb8", ColorBytes(s, i));
+  }
+}
+
 // A PoseStamped state topic with `pose: pos_quat_xyzw` becomes LaST0's x, y, z, Euler xyz state.
 // By hand: q = (x, y, z, w) = (-s, 0, 0, s), s = sqrt(1/2), is -90 degrees about x: euler_x =
 // atan2(2 (y z + x w), 1 - 2 (x^2 + y^2)) = atan2(-1, 0) = -pi/2, wrapped to [0, 2 pi): 3 pi / 2;
@@ -850,15 +864,7 @@ TEST_F(TempDir, PoseStateTopicBecomesLast0XyzEuler) {
   const double h = std::sqrt(0.5);
   {
     testbags::Writer w(Path("pose.bag"));
-    w.StreamInfo("/device_0/sensor_0/Depth_0/info", 1, 30, "mono16");
-    w.CameraInfo(kRsDepthInfo, 1, s.dw, s.dh, kDepthK);
-    w.CameraInfo(kRsColorInfo, 1, s.cw, s.ch, kColorK);
-    w.Transform("/device_0/sensor_0/Depth_0/tf/0", 1, {0, 0, 0}, {0, 0, 0, 1});
-    w.Transform("/device_0/sensor_1/Color_0/tf/0", 1, s.color_t, s.color_q);
-    for (size_t i = 0; i < 6; ++i) {
-      w.Image(kRsDepth, BagNs(s.depth_ns[i]), s.depth_ns[i], s.dw, s.dh, "16UC1", DepthBytes(s, i));
-      w.Image(kRsColor, BagNs(s.color_ns[i]), s.color_ns[i], s.cw, s.ch, "rgb8", ColorBytes(s, i));
-    }
+    WriteCameraStreams(&w, s);
     for (int k = 0; k < 12; ++k) {
       const int64_t t = kT0 + k * kFrame / 2;
       w.PoseStamped("/ee", BagNs(t), t, {0.1 * k, 0.2, 0.3}, {-h, 0, 0, h});
@@ -905,15 +911,7 @@ TEST_F(TempDir, StateAndActionTopics) {
   // The same bag plus a 100 Hz JointState that starts after the second frame, and a pose topic.
   {
     testbags::Writer w(Path("robot.bag"));
-    w.StreamInfo("/device_0/sensor_0/Depth_0/info", 1, 30, "mono16");
-    w.CameraInfo(kRsDepthInfo, 1, s.dw, s.dh, kDepthK);
-    w.CameraInfo(kRsColorInfo, 1, s.cw, s.ch, kColorK);
-    w.Transform("/device_0/sensor_0/Depth_0/tf/0", 1, {0, 0, 0}, {0, 0, 0, 1});
-    w.Transform("/device_0/sensor_1/Color_0/tf/0", 1, s.color_t, s.color_q);
-    for (size_t i = 0; i < 6; ++i) {
-      w.Image(kRsDepth, BagNs(s.depth_ns[i]), s.depth_ns[i], s.dw, s.dh, "16UC1", DepthBytes(s, i));
-      w.Image(kRsColor, BagNs(s.color_ns[i]), s.color_ns[i], s.cw, s.ch, "rgb8", ColorBytes(s, i));
-    }
+    WriteCameraStreams(&w, s);
     for (int k = 0; k < 30; ++k) {
       const int64_t t = kT0 + 2 * kFrame - 3000000 + k * 10000000;  // from frame 2 - 3 ms
       const double x = k;
