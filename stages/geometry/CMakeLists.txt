@@ -3,32 +3,12 @@
 #   lastcot_geometry: options, VGGT's preprocessing map, Sim(3) alignment (Ceres), the per-camera
 #                     import; no workspace I/O.
 #   lastcot_geometry_stage: the stage, used by tools/lastcot-geometry.
-# (ATLAS: below.) The generic BLAS for the SuiteSparse targets Ceres' config makes.
-set(BLA_VENDOR Generic)
-find_package(Ceres 2.1 QUIET)
+# Ceres without ATLAS (cmake/LastcotCeres.cmake says why).
+lastcot_find_ceres()
 if(NOT Ceres_FOUND)
   message(WARNING "geometry: Ceres not found (apt-get install libceres-dev); stage not built")
   return()
 endif()
-# Debian's Ceres config links its static libceres.a with ATLAS's libf77blas and libatlas. Linked
-# into an executable with libtorch, ATLAS's sgemm_ would then serve libtorch's matrix products
-# (the exe's own NEEDED entries come first in symbol lookup): slower than the OpenBLAS that
-# libblas.so.3 selects (tools/setup.sh) and different in the last bits from Python's torch. Any
-# BLAS serves Ceres, so the generic libblas / liblapack stay and ATLAS goes.
-get_target_property(_ceres_libs Ceres::ceres INTERFACE_LINK_LIBRARIES)
-if(_ceres_libs)
-  list(FILTER _ceres_libs EXCLUDE REGEX "libf77blas|libatlas")
-  set_property(TARGET Ceres::ceres PROPERTY INTERFACE_LINK_LIBRARIES "${_ceres_libs}")
-endif()
-foreach(_t BLAS::BLAS LAPACK::LAPACK)
-  if(TARGET ${_t})
-    get_target_property(_l ${_t} INTERFACE_LINK_LIBRARIES)
-    if(_l)
-      list(FILTER _l EXCLUDE REGEX "libf77blas|libatlas")
-      set_property(TARGET ${_t} PROPERTY INTERFACE_LINK_LIBRARIES "${_l}")
-    endif()
-  endif()
-endforeach()
 if(NOT TARGET lastcot_predictions)
   message(WARNING "geometry: formats/predictions not configured; stage not built")
   return()
