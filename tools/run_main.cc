@@ -23,11 +23,15 @@ namespace {
 // decision both modes share: run here, or submit as a Slurm job chain (--slurm).
 Result<std::vector<std::string>> PlanStages(const Json& recipe_json, std::vector<std::string>* all_out) {
   const Json* recipe = &recipe_json;
-  // Every stage this build has, in run order: geometry (predicted depth) right after keyframes,
+  // Every stage this build has, in run order: calibrate (cameras registered to the robot) after
+  // ingest, before anything reads extrinsics; geometry (predicted depth) right after keyframes,
   // the frames it predicts; validate after keyframes (it checks their count and spacing) and
   // before anything spends compute on the data; pointcloud before encode
   // (geometric latents read its clouds); encode before tokenize and assemble.
   std::vector<std::string> all = {"ingest", "keyframes"};
+#if defined(LASTCOT_HAVE_CALIBRATE)
+  all.push_back("calibrate");
+#endif
 #if defined(LASTCOT_HAVE_GEOMETRY)
   all.push_back("geometry");
 #endif
@@ -46,7 +50,8 @@ Result<std::vector<std::string>> PlanStages(const Json& recipe_json, std::vector
   std::vector<std::string> stages;
   for (const std::string& s : all) {
     const bool optional =
-        s == "geometry" || s == "validate" || s == "pointcloud" || s == "encode";
+        s == "calibrate" || s == "geometry" || s == "validate" || s == "pointcloud" ||
+        s == "encode";
     if (!optional || recipe->contains(s)) stages.push_back(s);
   }
   if (recipe->contains("stages")) stages = recipe->at("stages").get<std::vector<std::string>>();
@@ -115,7 +120,7 @@ int RunLocally(const CommonOptions& common, const std::string& input,
 
 int main(int argc, char** argv) {
   using namespace lastcot;
-  CLI::App app{"lastcot-run: run a recipe's stages in order (ingest, keyframes, geometry, validate, "
+  CLI::App app{"lastcot-run: run a recipe's stages in order (ingest, keyframes, calibrate, geometry, validate, "
                "pointcloud, encode, tokenize, assemble: those the recipe has), each skipped when "
                "up to date"};
   CommonOptions common;

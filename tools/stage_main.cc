@@ -1,6 +1,7 @@
 // One executable per stage, each runnable alone on a workspace (in lastcot-run's order):
 //   lastcot-ingest     --workspace DIR --recipe R [--input PATH]
 //   lastcot-keyframes  --workspace DIR [--recipe R] [--set keyframes.policy=stride]
+//   lastcot-calibrate  --workspace DIR [--set calibrate.prior=none]
 //   lastcot-geometry   --workspace DIR [--set geometry.import.manifest=predictions.jsonl]
 //   lastcot-validate   --workspace DIR [--set validate.gate.max_errors=0]
 //   lastcot-pointcloud --workspace DIR [--set pointcloud.num_points=2048]
@@ -36,6 +37,12 @@
 #define STAGE_HELP \
   "write the sharded, interleaved CoT dataset (WebDataset tar shards; LaST0's own layout with " \
   "writers: [..., last0])"
+#elif defined(LASTCOT_STAGE_calibrate)
+#include "stages/calibrate/calibrate_stage.h"
+#define STAGE_NAME "calibrate"
+#define STAGE_HELP \
+  "register every camera with depth to the robot from the robot itself (URDF meshes, forward " \
+  "kinematics, depth), with a verdict per camera"
 #elif defined(LASTCOT_STAGE_geometry)
 #include <unistd.h>
 
@@ -132,6 +139,8 @@ int main(int argc, char** argv) {
   return lastcot::ExitCodeFor(lastcot::RunTokenize(common, *recipe));
 #elif defined(LASTCOT_STAGE_assemble)
   return lastcot::ExitCodeFor(lastcot::RunAssemble(common, *recipe));
+#elif defined(LASTCOT_STAGE_calibrate)
+  return lastcot::ExitCodeFor(lastcot::RunCalibrate(common, *recipe));
 #elif defined(LASTCOT_STAGE_geometry) && !defined(LASTCOT_GEOMETRY_TORCH)
   // The model source runs in lastcot-geometry-torch (libtorch), when there is work; the import
   // source, the up-to-date check and the reduce run here.

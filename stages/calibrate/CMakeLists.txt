@@ -21,9 +21,18 @@ target_include_directories(lastcot_calibrate_register SYSTEM PRIVATE ${PCL_INCLU
 target_compile_definitions(lastcot_calibrate_register PRIVATE ${PCL_DEFINITIONS})
 target_link_libraries(lastcot_calibrate_register
   PUBLIC lastcot_pipeline PRIVATE Ceres::ceres ${PCL_LIBRARIES})
+# Its tests ray cast stages/pointcloud/synthetic's scenes, so they are cross-cutting tests:
+# tests/calibrate/.
 
-# Uses the synthetic scenes of stages/pointcloud/synthetic (ray-cast depth) when configured.
-if(NOT LASTCOT_COMPONENTS OR "pointcloud" IN_LIST LASTCOT_COMPONENTS)
-  lastcot_test(calibrate_register_test SOURCES register_test.cc
-               LIBS lastcot_calibrate_register lastcot_synthetic_scenes)
+# The per-episode calibration (robot model, frame choice, verdicts, overlays) and the stage.
+if(TARGET lastcot_robot_model)
+  find_package(OpenCV REQUIRED COMPONENTS core imgcodecs imgproc)
+  add_library(lastcot_calibrate options.cc calibrate.cc)
+  target_link_libraries(lastcot_calibrate
+    PUBLIC lastcot_calibrate_register lastcot_robot_model lastcot_pipeline
+    PRIVATE lastcot_image opencv_core opencv_imgcodecs opencv_imgproc)
+  add_library(lastcot_calibrate_stage calibrate_stage.cc)
+  target_link_libraries(lastcot_calibrate_stage PUBLIC lastcot_pipeline PRIVATE lastcot_calibrate)
+else()
+  message(WARNING "calibrate: formats/urdf's robot model not configured; stage not built")
 endif()

@@ -1,0 +1,507 @@
+#include "stages/calibrate/calibrate.h"
+
+#include <Eigen/Eigenvalues>
+#include <algorithm>
+#include <cmath>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "pipeline/files.h"
+#include "pipeline/geometry.h"
+#include "pipeline/image.h"
+
+namespace lastcot::calibrate {
+namespace {
+
+constexpr double kMm = 1000.0;
+constexpr double kDeg = 180.0 / M_PI;
+
+Mat3 Invert3(const Mat3& k, bool* ok) {
+  Eigen::Matrix3d m;
+  for (int i = 0; i < 9; ++i) m(i / 3, i % 3) = k[i];
+  Eigen::FullPivLU<Eigen::Matrix3d> lu(m);
+  *ok = lu.isInvertible();
+  Mat3 r{};
+  if (!*ok) return r;
+  const Eigen::Matrix3d inv = lu.inverse();
+  for (int i = 0; i < 9; ++i) r[i] = inv(i / 3, i % 3);
+  return r;
+}
+
+// Camera-frame points of one depth image: p = d K^-1 [u, v, 1] (pointcloud/backproject.h's
+// convention), on a regular pixel stride so that at most `max_points` are kept.
+std::vector<Vec3> DepthPoints(const std::vector<float>& depth, int w, int h, const Mat3& kinv,
+                              const Options& o) {
+  const double cells = static_cast<double>(w) * h / o.max_points_per_frame;
+  const int stride = std::max(1, static_cast<int>(std::ceil(std::sqrt(cells))));
+  std::vector<Vec3> pts;
+  for (int v = 0; v < h; v += stride) {
+    for (int u = 0; u < w; u += stride) {
+      const double d = depth[static_cast<size_t>(v) * w + u];
+      if (!std::isfinite(d) || d < o.min_depth_m || d > o.max_depth_m) continue;
+      pts.push_back({d * (kinv[0] * u + kinv[1] * v + kinv[2]),
+                     d * (kinv[3] * u + kinv[4] * v + kinv[5]),
+                     d * (kinv[6] * u + kinv[7] * v + kinv[8])});
+    }
+  }
+  return pts;
+}
+
+double JointDistance(const std::vector<double>& a, const std::vector<double>& b) {
+  double s = 0;
+  for (size_t i = 0; i < a.size(); ++i) s += (a[i] - b[i]) * (a[i] - b[i]);
+  return std::sqrt(s);
+}
+
+// Largest eigenvalue of a 3x3 block of the 6x6 covariance, as a standard deviation.
+double BlockStd(const std::array<double, 36>& c, int offset) {
+  Eigen::Matrix3d m;
+  for (int i = 0; i < 3; ++i) {
+    for (int j = 0; j < 3; ++j) m(i, j) = c[(offset + i) * 6 + offset + j];
+  }
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(m, Eigen::EigenvaluesOnly);
+  return std::sqrt(std::max(0.0, es.eigenvalues().maxCoeff()));
+}
+
+bool SamePose(const Mat4& a, const Mat4& b) {
+  const auto [dt, dr] = PoseDifference(a, b);
+  return dt < 1e-3 && dr < 0.1;
+}
+
+// A camera at `eye` looking at `target`, OpenCV axes (x right, y down, z forward), rolled by
+// `roll` about its axis; `up` is the world direction that appears up in the image.
+Mat4 LookAt(const Vec3& eye, const Vec3& target, double roll) {
+  Eigen::Vector3d z(target[0] - eye[0], target[1] - eye[1], target[2] - eye[2]);
+  z.normalize();
+  Eigen::Vector3d up(0, 0, 1);
+  if (std::abs(z.dot(up)) > 0.99) up = Eigen::Vector3d(1, 0, 0);
+  Eigen::Vector3d x = z.cross(up).normalized();  // right = forward x up... y = down
+  Eigen::Vector3d y = z.cross(x);
+  const Eigen::Matrix3d r0 = (Eigen::Matrix3d() << x, y, z).finished();
+  const Eigen::Matrix3d r = r0 * Eigen::AngleAxisd(roll, Eigen::Vector3d::UnitZ()).toRotationMatrix();
+  Mat4 m{};
+  for (int i = 0; i < 3; ++i) {
+    for (int j = 0; j < 3; ++j) m[4 * i + j] = r(i, j);
+  }
+  m[3] = eye[0];
+  m[7] = eye[1];
+  m[11] = eye[2];
+  m[15] = 1;
+  return m;
+}
+
+// No prior: poses facing the robot from a sphere around it (radius: the median depth), scored
+// by a short coarse registration each; the best starts the full one. 12 azimuths x 4 elevations
+// x 4 rolls. Deterministic (fixed order, first best kept).
+Result<Mat4> CoarseSearch(const std::vector<RegistrationFrame>& frames, const Options& o) {
+  const PosedSurface& s = frames[0].surface->surface();
+  Vec3 c = {0, 0, 0};
+  for (const Vec3& p : s.points) {
+    for (int i = 0; i < 3; ++i) c[i] += p[i];
+  }
+  for (double& x : c) x /= static_cast<double>(s.points.size());
+  std::vector<double> depths;
+  for (const RegistrationFrame& f : frames) {
+    for (const Vec3& p : f.observed) depths.push_back(std::hypot(p[0], p[1], p[2]));
+  }
+  std::nth_element(depths.begin(), depths.begin() + depths.size() / 2, depths.end());
+  const double radius = depths[depths.size() / 2];
+  // Thinned frames for scoring.
+  std::vector<RegistrationFrame> thin = frames;
+  for (RegistrationFrame& f : thin) {
+    const size_t step = std::max<size_t>(1, f.observed.size() / 1500);
+    std::vector<Vec3> kept;
+    for (size_t i = 0; i < f.observed.size(); i += step) kept.push_back(f.observed[i]);
+    f.observed = std::move(kept);
+  }
+  RegisterOptions coarse;
+  coarse.gates_m = {0.4, 0.2, 0.1, 0.05};
+  coarse.rounds_per_gate = 2;
+  coarse.max_iterations = 10;
+  coarse.min_correspondences = 30;
+  RegisterOptions score;
+  score.gates_m = {0.02};
+  int64_t best_points = -1;
+  Mat4 best{};
+  for (int el = 0; el < 4; ++el) {
+    const double elev = (10.0 + 25.0 * el) / kDeg;
+    for (int az = 0; az < 12; ++az) {
+      const double a = az * 30.0 / kDeg;
+      const Vec3 eye = {c[0] + radius * std::cos(elev) * std::cos(a),
+                        c[1] + radius * std::cos(elev) * std::sin(a),
+                        c[2] + radius * std::sin(elev)};
+      for (int roll = 0; roll < 4; ++roll) {
+        const Mat4 start = LookAt(eye, c, roll * M_PI / 2);
+        Result<Registration> r = RegisterCamera(thin, start, coarse);
+        if (!r.ok()) continue;
+        if (r->robot_points > best_points) {
+          best_points = r->robot_points;
+          best = r->base_from_camera;
+        }
+      }
+    }
+  }
+  (void)o;
+  if (best_points < 0) {
+    return InvalidData("the coarse search found no pose that puts the robot's surface near the "
+                       "depth points: the robot is not in view");
+  }
+  return best;
+}
+
+}  // namespace
+
+const char* VerdictName(Verdict v) {
+  switch (v) {
+    case Verdict::kOk: return "ok";
+    case Verdict::kDegenerate: return "degenerate";
+    case Verdict::kFailed: return "failed";
+  }
+  return "?";
+}
+
+Result<RobotSurfaceModel> RobotSurfaceModel::Load(const Options& opts) {
+  RobotSurfaceModel m;
+  LASTCOT_ASSIGN_OR_RETURN(RobotModel robot, RobotModel::FromUrdfFile(opts.urdf, opts.base_link));
+  m.robot_ = std::make_shared<const RobotModel>(std::move(robot));
+  LASTCOT_ASSIGN_OR_RETURN(m.sha256_, Sha256OfFile(opts.urdf));
+  const std::vector<RobotLinkGeometry>& links = m.robot_->links();
+  for (size_t i = 0; i < links.size(); ++i) {
+    m.link_samples_.push_back(SampleSurfaceWithNormals(links[i].mesh, opts.surface_spacing_m,
+                                                       /*seed=*/i + 1));
+    m.samples_ += static_cast<int64_t>(m.link_samples_.back().points.size());
+  }
+  if (m.samples_ == 0) {
+    return InvalidData(opts.urdf + ": the robot has no visual geometry below " + opts.base_link);
+  }
+  // Every joint needs a source: a mapping entry, or a state column of its name.
+  for (const JointSource& j : opts.joints) {
+    const auto& names = m.robot_->joint_names();
+    if (std::find(names.begin(), names.end(), j.joint) == names.end()) {
+      std::string known;
+      for (const std::string& n : names) known += (known.empty() ? "" : ", ") + n;
+      return InvalidArgument("calibrate.robot.joints: '" + j.joint + "' is not a movable joint of " +
+                             opts.urdf + " below " + opts.base_link + " (its joints: " + known +
+                             ")");
+    }
+  }
+  m.opts_ = opts;
+  return m;
+}
+
+Result<std::vector<std::vector<double>>> RobotSurfaceModel::JointValues(const Episode& ep) const {
+  const std::vector<std::string>& names = robot_->joint_names();
+  std::vector<std::vector<double>> q(ep.num_steps(), std::vector<double>(names.size()));
+  for (size_t k = 0; k < names.size(); ++k) {
+    JointSource src{names[k], names[k], 1.0, 0.0};
+    for (const JointSource& j : opts_.joints) {
+      if (j.joint == names[k]) src = j;
+    }
+    const auto it = std::find(ep.state.names.begin(), ep.state.names.end(), src.column);
+    if (it == ep.state.names.end()) {
+      std::string cols;
+      for (const std::string& n : ep.state.names) cols += (cols.empty() ? "" : ", ") + n;
+      return InvalidData("joint " + names[k] + " of " + opts_.urdf + " reads state column '" +
+                         src.column + "', which the episode does not have (its state columns: " +
+                         cols + "; map it in calibrate.robot.joints)");
+    }
+    const int64_t c = it - ep.state.names.begin();
+    for (int64_t t = 0; t < ep.num_steps(); ++t) {
+      const double v = src.scale * ep.state.at(t, c) + src.offset;
+      if (!std::isfinite(v)) {
+        return InvalidData("step " + std::to_string(t) + ": joint " + names[k] + " (column " +
+                           src.column + ") is not finite");
+      }
+      q[t][k] = v;
+    }
+  }
+  return q;
+}
+
+Result<PosedSurface> RobotSurfaceModel::Posed(std::span<const double> q) const {
+  LASTCOT_ASSIGN_OR_RETURN(std::vector<Mat4> poses, robot_->LinkPoses(q));
+  PosedSurface s;
+  s.points.reserve(samples_);
+  s.normals.reserve(samples_);
+  for (size_t i = 0; i < poses.size(); ++i) {
+    const Mat4& T = poses[i];
+    const SurfaceSamples& ls = link_samples_[i];
+    for (size_t k = 0; k < ls.points.size(); ++k) {
+      s.points.push_back(TransformPoint(T, ls.points[k]));
+      const Vec3& n = ls.normals[k];
+      s.normals.push_back({T[0] * n[0] + T[1] * n[1] + T[2] * n[2],
+                           T[4] * n[0] + T[5] * n[1] + T[6] * n[2],
+                           T[8] * n[0] + T[9] * n[1] + T[10] * n[2]});
+    }
+  }
+  return s;
+}
+
+std::vector<int64_t> ChooseSteps(const std::vector<std::vector<double>>& q,
+                                 const std::vector<int64_t>& candidates, int count,
+                                 double min_distance, int* distinct) {
+  std::vector<int64_t> chosen;
+  *distinct = 0;
+  if (candidates.empty()) return chosen;
+  std::vector<double> dist(candidates.size(), 1e300);
+  size_t next = 0;
+  while (static_cast<int>(chosen.size()) < count) {
+    const int64_t step = candidates[next];
+    if (dist[next] > min_distance) ++*distinct;
+    chosen.push_back(step);
+    for (size_t i = 0; i < candidates.size(); ++i) {
+      dist[i] = std::min(dist[i], JointDistance(q[candidates[i]], q[step]));
+    }
+    // Farthest remaining; ties go to the earliest step (deterministic).
+    size_t best = 0;
+    for (size_t i = 1; i < candidates.size(); ++i) {
+      if (dist[i] > dist[best]) best = i;
+    }
+    if (dist[best] <= 0) break;  // every candidate's configuration is already chosen
+    next = best;
+  }
+  std::sort(chosen.begin(), chosen.end());
+  return chosen;
+}
+
+Json CameraCalibration::ToJson() const {
+  Json j = {{"camera", camera}, {"verdict", VerdictName(verdict)}, {"reasons", reasons},
+            {"steps", steps}, {"configurations", configurations}};
+  j["prior"] = prior ? Json(*prior) : Json();
+  j["time_offset_s"] = Json();  // not estimated yet (docs/calibrate.md#what-it-does-not-do-yet)
+  if (registered) {
+    const Registration& r = registration;
+    j["world_from_camera"] = world_from_camera;
+    if (prior) {
+      const auto [dt, dr] = PoseDifference(*prior, world_from_camera);
+      j["change_mm"] = dt * kMm;
+      j["change_deg"] = dr;
+    } else {
+      j["change_mm"] = Json();
+      j["change_deg"] = Json();
+    }
+    j["rms_mm"] = r.rms_m * kMm;
+    j["inlier_fraction"] = r.inlier_fraction;
+    j["robot_points"] = r.robot_points;
+    j["robot_points_per_frame"] = r.robot_points_per_frame;
+    j["covariance"] = r.covariance_ok ? Json(r.covariance) : Json();
+    j["rotation_std_deg"] = r.covariance_ok ? Json(BlockStd(r.covariance, 0) * kDeg) : Json();
+    j["translation_std_mm"] = r.covariance_ok ? Json(BlockStd(r.covariance, 3) * kMm) : Json();
+    j["rounds"] = r.rounds;
+  } else {
+    j["world_from_camera"] = Json();
+  }
+  return j;
+}
+
+Result<EpisodeCalibration> CalibrateEpisode(const Episode& ep, const RobotSurfaceModel& robot,
+                                            const Options& opts) {
+  LASTCOT_ASSIGN_OR_RETURN(std::vector<std::vector<double>> q, robot.JointValues(ep));
+  EpisodeCalibration out;
+  std::vector<const CameraStream*> cams;
+  if (opts.cameras.empty()) {
+    for (const CameraStream& c : ep.cameras) {
+      if (!c.depth_m.empty()) cams.push_back(&c);
+    }
+  } else {
+    for (const std::string& name : opts.cameras) {
+      const CameraStream* found = nullptr;
+      for (const CameraStream& c : ep.cameras) {
+        if (c.name == name) found = &c;
+      }
+      if (!found) {
+        std::string known;
+        for (const CameraStream& c : ep.cameras) known += (known.empty() ? "" : ", ") + c.name;
+        return InvalidData("calibrate.cameras names '" + name + "', which the episode does not "
+                           "have (its cameras: " + known + ")");
+      }
+      cams.push_back(found);
+    }
+  }
+  const Mat4 base_from_world = InverseRigid(opts.world_from_base);
+  for (const CameraStream* cam : cams) {
+    CameraCalibration cc;
+    cc.camera = cam->name;
+    auto finish = [&](Verdict v, std::string reason) {
+      cc.verdict = v;
+      if (!reason.empty()) cc.reasons.push_back("camera " + cam->name + ": " + reason);
+      out.cameras.push_back(cc);
+    };
+    if (cam->depth_m.empty()) {
+      finish(Verdict::kFailed, "no depth (calibration registers depth to the robot)");
+      continue;
+    }
+    if (cam->intrinsics.empty()) {
+      finish(Verdict::kFailed, "no intrinsics");
+      continue;
+    }
+    if (!cam->world_from_camera.empty()) {
+      cc.prior = cam->world_from_camera[0];
+      bool moves = false;
+      for (const Mat4& m : cam->world_from_camera) moves = moves || !SamePose(m, *cc.prior);
+      if (moves) {
+        finish(Verdict::kFailed,
+               "the camera's extrinsic changes during the episode (a wrist camera?): camera-to-"
+               "flange calibration is not implemented yet; the source's extrinsics are kept");
+        continue;
+      }
+    }
+    // Candidate steps: enough valid depth.
+    std::vector<int64_t> candidates;
+    std::vector<std::vector<Vec3>> points(ep.num_steps());
+    const int w = cam->depth_width, h = cam->depth_height;
+    bool bad_k = false;
+    for (int64_t t = 0; t < ep.num_steps(); ++t) {
+      if (cam->depth_m[t].size() != static_cast<size_t>(w) * h) continue;
+      bool ok = false;
+      const Mat3 kinv = Invert3(cam->intrinsics[std::min<size_t>(t, cam->intrinsics.size() - 1)], &ok);
+      if (!ok) {
+        bad_k = true;
+        break;
+      }
+      points[t] = DepthPoints(cam->depth_m[t], w, h, kinv, opts);
+      if (static_cast<int64_t>(points[t].size()) >= opts.registration.min_correspondences) {
+        candidates.push_back(t);
+      }
+    }
+    if (bad_k) {
+      finish(Verdict::kFailed, "its intrinsic matrix is not invertible");
+      continue;
+    }
+    if (candidates.empty()) {
+      finish(Verdict::kFailed, "no step has enough valid depth in [" +
+                                   DumpLine(opts.min_depth_m) + ", " + DumpLine(opts.max_depth_m) +
+                                   "] m (depth holes?)");
+      continue;
+    }
+    cc.steps = ChooseSteps(q, candidates, opts.frames, opts.configuration_distance_rad,
+                           &cc.configurations);
+    std::vector<RegistrationFrame> frames;
+    Status posed = Status::Ok();
+    for (int64_t t : cc.steps) {
+      RegistrationFrame f;
+      f.step = t;
+      f.observed = std::move(points[t]);
+      Result<PosedSurface> s = robot.Posed(q[t]);
+      if (!s.ok()) {
+        posed = s.status();
+        break;
+      }
+      f.surface = std::make_shared<const SurfaceIndex>(std::move(s).value());
+      frames.push_back(std::move(f));
+    }
+    if (!posed.ok()) {
+      finish(Verdict::kFailed, "forward kinematics: " + posed.message());
+      continue;
+    }
+    Mat4 init{};
+    if (cc.prior && opts.use_prior) {
+      init = Compose(base_from_world, *cc.prior);
+    } else {
+      Result<Mat4> s = CoarseSearch(frames, opts);
+      if (!s.ok()) {
+        finish(Verdict::kFailed, s.status().message());
+        continue;
+      }
+      init = *s;
+    }
+    Result<Registration> r = RegisterCamera(frames, init, opts.registration);
+    if (!r.ok()) {
+      finish(Verdict::kFailed, "registration: " + r.status().message());
+      continue;
+    }
+    cc.registered = true;
+    cc.registration = *r;
+    cc.world_from_camera = Compose(opts.world_from_base, r->base_from_camera);
+    std::vector<std::string> failed, degenerate;
+    if (r->rms_m * kMm > opts.max_rms_mm) {
+      failed.push_back("inlier RMS " + DumpLine(r->rms_m * kMm) + " mm > verdict.max_rms_mm " +
+                       DumpLine(opts.max_rms_mm));
+    }
+    if (r->robot_points < opts.min_robot_points) {
+      failed.push_back(std::to_string(r->robot_points) + " robot points < verdict.min_robot_points " +
+                       std::to_string(opts.min_robot_points) + " (is the robot in view?)");
+    }
+    if (r->inlier_fraction < opts.min_inlier_fraction) {
+      failed.push_back("inlier fraction " + DumpLine(r->inlier_fraction) +
+                       " < verdict.min_inlier_fraction " + DumpLine(opts.min_inlier_fraction));
+    }
+    if (cc.configurations < opts.min_configurations) {
+      degenerate.push_back(std::to_string(cc.configurations) +
+                           " distinct arm configurations < min_configurations " +
+                           std::to_string(opts.min_configurations) + " (the arm barely moves)");
+    }
+    if (!r->covariance_ok) {
+      degenerate.push_back("the problem is rank deficient (no covariance)");
+    } else {
+      const double rs = BlockStd(r->covariance, 0) * kDeg, ts = BlockStd(r->covariance, 3) * kMm;
+      if (rs > opts.max_rotation_std_deg) {
+        degenerate.push_back("rotation 1-sigma " + DumpLine(rs) + " deg > " +
+                             DumpLine(opts.max_rotation_std_deg));
+      }
+      if (ts > opts.max_translation_std_mm) {
+        degenerate.push_back("translation 1-sigma " + DumpLine(ts) + " mm > " +
+                             DumpLine(opts.max_translation_std_mm));
+      }
+    }
+    cc.verdict = !failed.empty() ? Verdict::kFailed
+                 : !degenerate.empty() ? Verdict::kDegenerate
+                                       : Verdict::kOk;
+    for (const auto* list : {&failed, &degenerate}) {
+      for (const std::string& s : *list) cc.reasons.push_back("camera " + cam->name + ": " + s);
+    }
+    out.cameras.push_back(cc);
+  }
+  out.line = {{"id", ep.id}, {"cameras", Json::array()}};
+  for (const CameraCalibration& c : out.cameras) out.line["cameras"].push_back(c.ToJson());
+  return out;
+}
+
+Result<std::string> RenderOverlay(const Episode& ep, const CameraStream& cam, int64_t step,
+                                  const PosedSurface& surface, const Mat4& before,
+                                  const Mat4& after) {
+  (void)ep;
+  cv::Mat img;
+  const Mat3& K = cam.intrinsics[std::min<size_t>(step, cam.intrinsics.size() - 1)];
+  const bool colour_registered = !cam.rgb.empty() && cam.color_intrinsics.empty() &&
+                                 static_cast<size_t>(step) < cam.rgb.size();
+  if (colour_registered) {
+    LASTCOT_ASSIGN_OR_RETURN(img, DecodeImage(cam.rgb[step], cv::IMREAD_COLOR));
+    if (img.cols != cam.depth_width || img.rows != cam.depth_height) {
+      cv::resize(img, img, cv::Size(cam.depth_width, cam.depth_height), 0, 0, cv::INTER_AREA);
+    }
+  } else {
+    const std::vector<float>& d = cam.depth_m[step];
+    cv::Mat depth(cam.depth_height, cam.depth_width, CV_32F, const_cast<float*>(d.data()));
+    cv::Mat grey;
+    double lo = 0, hi = 0;
+    cv::minMaxLoc(depth, &lo, &hi);
+    depth.convertTo(grey, CV_8U, hi > 0 ? 255.0 / hi : 1.0);
+    cv::cvtColor(grey, img, cv::COLOR_GRAY2BGR);
+  }
+  // Upscale small images so the dots are visible.
+  const int scale = std::max(1, 512 / std::max(img.cols, 1));
+  if (scale > 1) cv::resize(img, img, cv::Size(), scale, scale, cv::INTER_NEAREST);
+  for (const auto& [pose, colour] : {std::pair<Mat4, cv::Scalar>{before, {0, 0, 255}},
+                                      std::pair<Mat4, cv::Scalar>{after, {0, 220, 0}}}) {
+    const Mat4 camera_from_base = InverseRigid(pose);
+    const size_t stride = std::max<size_t>(1, surface.points.size() / 20000);
+    for (size_t i = 0; i < surface.points.size(); i += stride) {
+      const Vec3 p = TransformPoint(camera_from_base, surface.points[i]);
+      const double x = K[0] * p[0] + K[1] * p[1] + K[2] * p[2];
+      const double y = K[3] * p[0] + K[4] * p[1] + K[5] * p[2];
+      const double z = K[6] * p[0] + K[7] * p[1] + K[8] * p[2];
+      if (!(z > 0)) continue;
+      const int u = static_cast<int>(std::lround(x / z * scale));
+      const int v = static_cast<int>(std::lround(y / z * scale));
+      if (u < 0 || v < 0 || u >= img.cols || v >= img.rows) continue;
+      img.at<cv::Vec3b>(v, u) = cv::Vec3b(colour[0], colour[1], colour[2]);
+    }
+  }
+  std::vector<uchar> png;
+  if (!cv::imencode(".png", img, png)) return Internal("PNG encoding of the overlay failed");
+  return std::string(png.begin(), png.end());
+}
+
+}  // namespace lastcot::calibrate

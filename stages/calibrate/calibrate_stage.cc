@@ -1,0 +1,270 @@
+#include "stages/calibrate/calibrate_stage.h"
+
+#include <filesystem>
+
+#include "pipeline/episode_io.h"
+#include "pipeline/files.h"
+#include "pipeline/ingested.h"
+#include "pipeline/log.h"
+#include "pipeline/ordered_pipeline.h"
+#include "pipeline/shard.h"
+#include "stages/calibrate/calibrate.h"
+
+namespace lastcot {
+namespace {
+
+constexpr size_t kPreview = 100;
+using calibrate::Options;
+
+struct Item {
+  std::string record, where;
+  int64_t ordinal = 0;
+};
+
+struct Out {
+  std::string id, error;
+  Json line;
+  std::vector<std::pair<std::string, std::string>> previews;  // file name, PNG bytes
+  int64_t ok = 0, degenerate = 0, failed_cameras = 0;
+};
+
+// File-name-safe form of an episode id or camera name.
+std::string Safe(const std::string& s) {
+  std::string r;
+  for (char c : s) r += (std::isalnum(static_cast<unsigned char>(c)) || c == '-' || c == '.') ? c : '_';
+  return r;
+}
+
+Out ProcessEpisode(Item&& it, const Options& opts, const calibrate::RobotSurfaceModel& robot) {
+  Out o;
+  Result<Episode> ep = ParseEpisode(it.record, it.where);
+  if (!ep.ok()) {
+    o.error = ep.status().message();
+    o.line = {{"id", ""}, {"error", o.error}};
+    return o;
+  }
+  o.id = ep->id;
+  Result<calibrate::EpisodeCalibration> c = calibrate::CalibrateEpisode(*ep, robot, opts);
+  if (!c.ok()) {
+    o.error = c.status().WithContext("episode " + ep->id).message();
+    o.line = {{"id", ep->id}, {"error", o.error}};
+    return o;
+  }
+  o.line = c->line;
+  for (const calibrate::CameraCalibration& cc : c->cameras) {
+    switch (cc.verdict) {
+      case calibrate::Verdict::kOk: ++o.ok; break;
+      case calibrate::Verdict::kDegenerate: ++o.degenerate; break;
+      case calibrate::Verdict::kFailed: ++o.failed_cameras; break;
+    }
+    if (it.ordinal >= opts.previews || !cc.registered || cc.steps.empty()) continue;
+    const CameraStream* cam = nullptr;
+    for (const CameraStream& s : ep->cameras) {
+      if (s.name == cc.camera) cam = &s;
+    }
+    const int64_t step = cc.steps.front();
+    Result<std::vector<std::vector<double>>> q = robot.JointValues(*ep);
+    if (!cam || !q.ok()) continue;
+    Result<calibrate::PosedSurface> surface = robot.Posed((*q)[step]);
+    if (!surface.ok()) continue;
+    const Mat4 base_from_world = calibrate::InverseRigid(opts.world_from_base);
+    const Mat4 before = cc.prior ? calibrate::Compose(base_from_world, *cc.prior)
+                                 : cc.registration.base_from_camera;
+    Result<std::string> png = calibrate::RenderOverlay(*ep, *cam, step, *surface, before,
+                                                       cc.registration.base_from_camera);
+    if (png.ok()) o.previews.emplace_back(Safe(ep->id) + "__" + Safe(cc.camera) + ".png", *png);
+  }
+  return o;
+}
+
+Result<Json> ComputeRange(const CommonOptions& common, const Options& opts,
+                          const calibrate::RobotSurfaceModel& robot, const std::string& dir,
+                          int64_t first, int64_t last, const std::string& label) {
+  LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes,
+                           IngestedEpisodes::Open(common.workspace, /*lowdim=*/false));
+  if (last < 0) last = episodes.num_episodes();
+  LASTCOT_RETURN_IF_ERROR(episodes.Restrict(first, last));
+  LASTCOT_ASSIGN_OR_RETURN(std::unique_ptr<AtomicFile> lines,
+                           AtomicFile::Create(dir + "/calibrate.jsonl"));
+  LASTCOT_ASSIGN_OR_RETURN(std::unique_ptr<AtomicFile> failed,
+                           AtomicFile::Create(dir + "/failed.jsonl"));
+  const std::string previews_dir = dir + "/previews";
+  std::error_code ec;
+  std::filesystem::remove_all(previews_dir, ec);
+  std::filesystem::create_directories(previews_dir, ec);
+  if (ec) return IoError(previews_dir + ": " + ec.message());
+  Progress progress(label, "episodes", last - first);
+  int64_t ordinal = first;
+  Json counts = {{"episodes", 0}, {"failed", 0}, {"cameras_ok", 0}, {"cameras_degenerate", 0},
+                 {"cameras_failed", 0}};
+  Json failed_preview = Json::array(), cameras_preview = Json::array();
+  const int threads = common.ResolvedThreads();
+  Status run = RunOrdered<Item, Out>(
+      threads, 2 * threads,
+      [&](Item* it) -> Result<bool> {
+        LASTCOT_ASSIGN_OR_RETURN(bool more, episodes.NextRecord(&it->record));
+        if (!more) return false;
+        it->where = episodes.where();
+        it->ordinal = ordinal++;
+        return true;
+      },
+      [&](Item&& it) -> Out { return ProcessEpisode(std::move(it), opts, robot); },
+      [&](Out&& o) -> Status {
+        progress.Add();
+        if (!o.error.empty()) {
+          counts["failed"] = counts["failed"].get<int64_t>() + 1;
+          LogWarn("calibrate: episode failed, skipped: " + o.error);
+          const Json line = {{"id", o.id}, {"error", o.error}};
+          if (failed_preview.size() < kPreview) failed_preview.push_back(line);
+          LASTCOT_RETURN_IF_ERROR(failed->Write(DumpLine(line) + "\n"));
+        } else {
+          counts["episodes"] = counts["episodes"].get<int64_t>() + 1;
+        }
+        counts["cameras_ok"] = counts["cameras_ok"].get<int64_t>() + o.ok;
+        counts["cameras_degenerate"] = counts["cameras_degenerate"].get<int64_t>() + o.degenerate;
+        counts["cameras_failed"] = counts["cameras_failed"].get<int64_t>() + o.failed_cameras;
+        if (o.line.contains("cameras")) {
+          for (const Json& c : o.line["cameras"]) {
+            if (cameras_preview.size() >= kPreview) break;
+            Json s = {{"id", o.id}};
+            for (const char* k : {"camera", "verdict", "reasons", "change_mm", "change_deg",
+                                  "rms_mm", "inlier_fraction", "robot_points",
+                                  "rotation_std_deg", "translation_std_mm"}) {
+              if (c.contains(k)) s[k] = c[k];
+            }
+            cameras_preview.push_back(s);
+          }
+        }
+        for (const auto& [name, png] : o.previews) {
+          LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(previews_dir + "/" + name, png));
+        }
+        return lines->Write(DumpLine(o.line) + "\n");
+      });
+  LASTCOT_RETURN_IF_ERROR(run);
+  LASTCOT_ASSIGN_OR_RETURN(FileInfo lines_info, lines->Commit());
+  LASTCOT_ASSIGN_OR_RETURN(FileInfo failed_info, failed->Commit());
+  Json m;
+  m["outputs"] = Json::array({OutputEntry("calibrate.jsonl", lines_info),
+                              OutputEntry("failed.jsonl", failed_info)});
+  m["counts"] = counts;
+  m["failed_preview"] = failed_preview;
+  m["cameras_preview"] = cameras_preview;
+  progress.Finish(std::to_string(counts["episodes"].get<int64_t>()) + " episodes: " +
+                  std::to_string(counts["cameras_ok"].get<int64_t>()) + " cameras ok, " +
+                  std::to_string(counts["cameras_degenerate"].get<int64_t>()) + " degenerate, " +
+                  std::to_string(counts["cameras_failed"].get<int64_t>()) + " failed");
+  return m;
+}
+
+Json FullManifest(const std::string& fingerprint, const Json& options, const Json& extra, Json m) {
+  Json out;
+  out["fingerprint"] = fingerprint;
+  out["options"] = options;
+  out["inputs"] = extra;
+  out["format"] = {
+      {"calibrate.jsonl", "one line per ingested episode in ingest order (docs/calibrate.md)"},
+      {"world_from_camera", "row-major 4x4, the episode's world frame; the refined pose is used "
+                            "downstream only for verdict ok"},
+      {"covariance", "6x6 row-major, tangent space of base_from_camera: rotation (rad, base "
+                     "side) then translation (m)"}};
+  out["outputs"] = std::move(m["outputs"]);
+  out["counts"] = std::move(m["counts"]);
+  out["failed_preview"] = std::move(m["failed_preview"]);
+  out["cameras_preview"] = std::move(m["cameras_preview"]);
+  return out;
+}
+
+Result<StageOutcome> Reduce(const CommonOptions& common, const Json& options, const Json& extra,
+                            const std::vector<std::string>& upstream) {
+  const ShardSpec& shard = common.shard;
+  LASTCOT_ASSIGN_OR_RETURN(StageStart start,
+                           BeginStage(common, "calibrate", options, upstream, extra));
+  if (start.skipped) return *start.skipped;
+  const std::string& dir = start.dir;
+  LASTCOT_ASSIGN_OR_RETURN(std::unique_ptr<AtomicFile> lines,
+                           AtomicFile::Create(dir + "/calibrate.jsonl"));
+  LASTCOT_ASSIGN_OR_RETURN(std::unique_ptr<AtomicFile> failed,
+                           AtomicFile::Create(dir + "/failed.jsonl"));
+  const std::string previews_dir = dir + "/previews";
+  std::error_code ec;
+  std::filesystem::remove_all(previews_dir, ec);
+  std::filesystem::create_directories(previews_dir, ec);
+  Json counts, failed_preview = Json::array(), cameras_preview = Json::array();
+  for (int64_t i = 0; i < shard.count; ++i) {
+    const std::string part_dir = StageDir(common.workspace, ShardPart("calibrate", shard, i));
+    LASTCOT_ASSIGN_OR_RETURN(Json m, LoadFinishedPart(common, "calibrate", options, upstream, i,
+                                                      extra));
+    AddCounts(&counts, m["counts"]);
+    AppendPreview(&failed_preview, m["failed_preview"], kPreview);
+    AppendPreview(&cameras_preview, m["cameras_preview"], kPreview);
+    LASTCOT_RETURN_IF_ERROR(AppendFileTo(part_dir + "/calibrate.jsonl", lines.get()));
+    LASTCOT_RETURN_IF_ERROR(AppendFileTo(part_dir + "/failed.jsonl", failed.get()));
+    for (const auto& e : std::filesystem::directory_iterator(part_dir + "/previews", ec)) {
+      std::filesystem::copy_file(e.path(), previews_dir + "/" + e.path().filename().string(),
+                                 std::filesystem::copy_options::overwrite_existing, ec);
+      if (ec) return IoError(e.path().string() + ": " + ec.message());
+    }
+  }
+  LASTCOT_ASSIGN_OR_RETURN(FileInfo lines_info, lines->Commit());
+  LASTCOT_ASSIGN_OR_RETURN(FileInfo failed_info, failed->Commit());
+  Json m;
+  m["outputs"] = Json::array({OutputEntry("calibrate.jsonl", lines_info),
+                              OutputEntry("failed.jsonl", failed_info)});
+  m["counts"] = counts;
+  m["failed_preview"] = failed_preview;
+  m["cameras_preview"] = cameras_preview;
+  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, "calibrate",
+                                             FullManifest(start.fingerprint, options, extra, std::move(m))));
+  return ReduceDone("calibrate", dir, shard.count, counts["episodes"].get<int64_t>(),
+                    counts["failed"].get<int64_t>());
+}
+
+}  // namespace
+
+Result<StageOutcome> RunCalibrate(const CommonOptions& common, const Json& recipe) {
+  if (!recipe.contains("calibrate")) {
+    return InvalidArgument("the recipe has no calibrate: section (docs/calibrate.md)");
+  }
+  LASTCOT_ASSIGN_OR_RETURN(Options opts, Options::FromJson(recipe.at("calibrate")));
+  const Json options = opts.ToJson();
+  // The URDF's bytes are an input (a new robot model re-runs the stage); its meshes are read
+  // through it.
+  LASTCOT_ASSIGN_OR_RETURN(std::string urdf_sha, Sha256OfFile(opts.urdf));
+  const Json extra = {{"urdf_sha256", urdf_sha}};
+  const std::vector<std::string> upstream = {"ingest"};
+  if (common.shard.reduce) return Reduce(common, options, extra, upstream);
+  const bool sharded = common.shard.sharded();
+  const std::string name = sharded ? ShardPart("calibrate", common.shard, common.shard.index)
+                                   : "calibrate";
+  const Json run_extra = sharded ? ShardPartExtra(common.shard, common.shard.index, extra) : extra;
+  LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, name, options, upstream, run_extra));
+  if (start.skipped) return *start.skipped;
+  LASTCOT_ASSIGN_OR_RETURN(calibrate::RobotSurfaceModel robot,
+                           calibrate::RobotSurfaceModel::Load(opts));
+  int64_t first = 0, last = -1;
+  if (sharded) {
+    LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes,
+                             IngestedEpisodes::Open(common.workspace, true));
+    std::tie(first, last) =
+        ShardRange(episodes.num_episodes(), common.shard.index, common.shard.count);
+  }
+  LASTCOT_ASSIGN_OR_RETURN(Json m, ComputeRange(common, opts, robot, start.dir, first, last, name));
+  m["robot"] = {{"urdf", opts.urdf}, {"urdf_sha256", urdf_sha},
+                {"joints", robot.robot().joint_names()}, {"surface_samples", robot.samples()}};
+  const int64_t ok = m["counts"]["episodes"].get<int64_t>();
+  const int64_t failed = m["counts"]["failed"].get<int64_t>();
+  if (sharded) {
+    m["fingerprint"] = start.fingerprint;
+    m["options"] = options;
+    LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, name, m));
+    return StageOutcome{false, ok, failed};
+  }
+  Json robot_json = m["robot"];
+  Json full = FullManifest(start.fingerprint, options, extra, std::move(m));
+  full["robot"] = robot_json;
+  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, "calibrate", full));
+  RemoveShardParts(start.dir);
+  return StageOutcome{false, ok, failed};
+}
+
+}  // namespace lastcot

@@ -1,0 +1,93 @@
+// Options of the calibrate stage (the recipe's `calibrate:` section; docs/calibrate.md).
+//
+//   calibrate:
+//     robot:
+//       urdf: ../shared/data/robots/panda/panda.urdf   # plain URDF, meshes relative to it
+//       base_link: panda_link0
+//       joints:                      # URDF joint -> state column (a name, or {column, scale, offset})
+//         panda_joint1: joint_0
+//         panda_finger_joint1: {column: gripper_open, scale: 0.04}
+//       world_from_base: identity    # identity | [16 numbers, row-major]
+//     cameras: [front, overhead]     # default: every camera with depth
+#pragma once
+
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "pipeline/episode.h"
+#include "pipeline/json_util.h"
+#include "pipeline/status.h"
+#include "stages/calibrate/register.h"
+
+namespace lastcot::calibrate {
+
+// A URDF joint's value from a state column: value = scale * state[column] + offset
+// (radians or metres).
+struct JointSource {
+  std::string joint;
+  std::string column;
+  double scale = 1.0;
+  double offset = 0.0;
+};
+
+struct Options {
+  // The robot. urdf: path of a plain URDF (mesh paths relative to it, or package:// found beside
+  // it), as given (relative paths from the working directory). base_link: the link whose frame is
+  // the robot base; the registration finds base_from_camera.
+  std::string urdf;
+  std::string base_link;
+  // Every independent movable joint of the URDF below base_link needs a source: listed here, or a
+  // state column with the joint's own name. Unknown joints are an error.
+  std::vector<JointSource> joints;
+  // The base's pose in the episode's world frame (what world_from_camera refers to): identity
+  // when the dataset's world is the robot base (most real rigs), else the 16 numbers.
+  Mat4 world_from_base = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1};
+
+  // Cameras to calibrate; empty = every camera of the episode with depth.
+  std::vector<std::string> cameras;
+  // Use the episode's world_from_camera as the starting pose (prior: auto, when it has one) or
+  // ignore it and search (prior: none).
+  bool use_prior = true;
+
+  // Frames: up to `frames` steps (2..64, default 6) chosen for different arm configurations
+  // (farthest point in joint space, starting from the first step with depth).
+  int frames = 6;
+  // Two configurations are distinct when their joint vectors differ by more than this (radians,
+  // Euclidean over the arm joints; (0, 10], default 0.15). Fewer than min_configurations distinct
+  // ones (1..64, default 3) make the verdict degenerate: one pose of the arm constrains the camera
+  // along the arm's symmetries only weakly.
+  double configuration_distance_rad = 0.15;
+  int min_configurations = 3;
+  // Depth pixels used per frame, at most (a regular stride over the image; 100..10^7, default
+  // 20000), and the depth range kept (metres; default 0.05 .. 5).
+  int max_points_per_frame = 20000;
+  double min_depth_m = 0.05;
+  double max_depth_m = 5.0;
+  // Robot surface sample spacing, metres ((0.0005, 0.05], default 0.003): finer costs memory
+  // (~1.5 m^2 of Panda surface -> ~170k samples at 3 mm) and build time, coarser biases edges.
+  double surface_spacing_m = 0.003;
+
+  RegisterOptions registration;
+
+  // Verdict thresholds. failed: the inlier RMS above max_rms_mm (default 10), fewer robot points
+  // than min_robot_points (default 500), an inlier fraction below min_inlier_fraction (default
+  // 0.3). degenerate: fewer distinct configurations than min_configurations, a rank-deficient
+  // problem, or a 1-sigma rotation above max_rotation_std_deg (default 0.5) or translation above
+  // max_translation_std_mm (default 5). Otherwise ok, and pointcloud uses the refined extrinsic.
+  double max_rms_mm = 10;
+  int64_t min_robot_points = 500;
+  double min_inlier_fraction = 0.3;
+  double max_rotation_std_deg = 0.5;
+  double max_translation_std_mm = 5;
+
+  // Overlay previews (posed robot over the image, before and after) for the first `previews`
+  // episodes (0..1000, default 4) in DIR/calibrate/previews/.
+  int previews = 4;
+
+  static Result<Options> FromJson(const Json& j);
+  Json ToJson() const;
+  Status Validate() const;
+};
+
+}  // namespace lastcot::calibrate
