@@ -74,6 +74,7 @@ struct Item {
   int64_t ordinal = 0;
   Json keyframes;  // the episode's keyframes.jsonl line (frames: keyframes)
   std::string geometry;  // the geometry stage's record (source: predicted)
+  Json calibration;      // the episode's calibrate.jsonl line (the recipe has calibrate:)
 };
 
 struct InspectFile {
@@ -86,6 +87,7 @@ struct Out {
   std::string id, error;  // error: the episode failed
   std::string bytes;     // serialised EpisodeClouds
   int64_t frames = 0, valid = 0, padded = 0, nonfinite_frames = 0;
+  int64_t cameras_calibrated = 0, cameras_source = 0;  // whose extrinsic (calibrate: in the recipe)
   FrameCounts counts;
   std::map<std::string, int64_t> invalid_by_reason;
   std::vector<std::string> warnings;  // "episode E step S: ..."
@@ -206,6 +208,34 @@ Status UsePredicted(const std::string& record, const Options& opts,
   return Status::Ok();
 }
 
+// The calibrate stage's refined world_from_camera for every camera of `opts.cameras` whose verdict
+// is ok, for all steps; the others keep the episode's own. `used` gets, per camera, which.
+Status UseCalibration(const Json& line, const Options& opts, Episode* ep,
+                      std::vector<std::string>* used) {
+  used->assign(opts.cameras.size(), "source");
+  if (line.contains("error")) return Status::Ok();  // calibration failed: the source's poses
+  for (size_t k = 0; k < opts.cameras.size(); ++k) {
+    const Json* entry = nullptr;
+    for (const Json& c : line.value("cameras", Json::array())) {
+      if (c.value("camera", std::string()) == opts.cameras[k]) entry = &c;
+    }
+    if (!entry || entry->value("verdict", std::string()) != "ok") continue;
+    const Json& w = (*entry)["world_from_camera"];
+    if (!w.is_array() || w.size() != 16) {
+      return Internal("calibrate.jsonl: camera " + opts.cameras[k] + " of episode " + ep->id +
+                      " has verdict ok but no world_from_camera (re-run lastcot-calibrate)");
+    }
+    Mat4 pose;
+    for (int i = 0; i < 16; ++i) pose[i] = w[i].get<double>();
+    for (CameraStream& cam : ep->cameras) {
+      if (cam.name != opts.cameras[k]) continue;
+      cam.world_from_camera.assign(static_cast<size_t>(ep->num_steps()), pose);
+      (*used)[k] = "calibrated";
+    }
+  }
+  return Status::Ok();
+}
+
 Out ProcessEpisode(Item&& it, const Options& opts, const std::string& stage_dir) {
   Out o;
   Result<Episode> ep = ParseEpisode(it.record, it.where);
@@ -263,6 +293,26 @@ Out ProcessEpisode(Item&& it, const Options& opts, const std::string& stage_dir)
       }
       return fail(s);
     }
+  }
+  if (!it.calibration.is_null() && !predicted) {
+    if (it.calibration.value("id", std::string()) != ep->id) {
+      o.fatal = InvalidData("calibrate.jsonl line " + std::to_string(it.ordinal + 1) +
+                            " is for episode '" + it.calibration.value("id", std::string()) +
+                            "' but ingest record " + std::to_string(it.ordinal) + " is '" +
+                            ep->id + "' (re-run lastcot-calibrate)");
+      return o;
+    }
+    std::vector<std::string> used;
+    if (Status s = UseCalibration(it.calibration, opts, &*ep, &used); !s.ok()) {
+      o.fatal = s;
+      return o;
+    }
+    for (const std::string& u : used) {
+      rec.add_extrinsics(u);
+      ++(u == "calibrated" ? o.cameras_calibrated : o.cameras_source);
+    }
+  } else {
+    for (size_t k = 0; k < opts.cameras.size(); ++k) rec.add_extrinsics(predicted ? "predicted" : "source");
   }
   Result<std::vector<int>> cams = pointcloud::ResolveCameras(*ep, opts);
   if (!cams.ok()) return fail(cams.status());
@@ -364,7 +414,7 @@ Result<std::unique_ptr<ShardedRecordReader>> OpenGeometry(const CommonOptions& c
 // `dir`: clouds-NNNNN.tfrecord, failed.jsonl, inspect/. Returns the manifest without its
 // fingerprint and options; a shard's part manifest and the single run's have the same fields.
 Result<Json> ComputeRange(const CommonOptions& common, const Options& opts, const std::string& dir,
-                          bool use_keyframes, int64_t first, int64_t last,
+                          bool use_keyframes, bool use_calibration, int64_t first, int64_t last,
                           const std::string& label) {
   LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes,
                            IngestedEpisodes::Open(common.workspace, /*lowdim=*/false));
@@ -378,6 +428,14 @@ Result<Json> ComputeRange(const CommonOptions& common, const Options& opts, cons
                                              "lastcot-keyframes, or set pointcloud.frames: all"));
     for (int64_t i = 0; i < first; ++i) LASTCOT_RETURN_IF_ERROR(keyframes->Next().status());
   }
+  std::optional<JsonLines> calibration;
+  if (use_calibration) {
+    LASTCOT_ASSIGN_OR_RETURN(calibration,
+                             JsonLines::Open(StageDir(common.workspace, "calibrate") +
+                                                 "/calibrate.jsonl",
+                                             "lastcot-calibrate"));
+    for (int64_t i = 0; i < first; ++i) LASTCOT_RETURN_IF_ERROR(calibration->Next().status());
+  }
   std::unique_ptr<ShardedRecordReader> geometry;
   if (opts.source == pointcloud::GeometrySource::kPredicted) {
     LASTCOT_ASSIGN_OR_RETURN(geometry, OpenGeometry(common, opts, first));
@@ -390,7 +448,7 @@ Result<Json> ComputeRange(const CommonOptions& common, const Options& opts, cons
 
   Progress progress(label, "episodes", last - first);
   int64_t ok = 0, failed = 0, frames = 0, valid = 0, padded = 0, ordinal = first, logged = 0;
-  int64_t nonfinite_frames = 0;
+  int64_t nonfinite_frames = 0, cameras_calibrated = 0, cameras_source = 0;
   int64_t warning_count = 0;
   FrameCounts totals;
   std::map<std::string, int64_t> invalid_by_reason;
@@ -408,6 +466,9 @@ Result<Json> ComputeRange(const CommonOptions& common, const Options& opts, cons
         it->ordinal = ordinal++;
         if (keyframes) {
           LASTCOT_ASSIGN_OR_RETURN(it->keyframes, keyframes->Next());
+        }
+        if (calibration) {
+          LASTCOT_ASSIGN_OR_RETURN(it->calibration, calibration->Next());
         }
         if (geometry) {
           LASTCOT_ASSIGN_OR_RETURN(bool has, geometry->Next(&it->geometry));
@@ -441,6 +502,8 @@ Result<Json> ComputeRange(const CommonOptions& common, const Options& opts, cons
         valid += o.valid;
         padded += o.padded;
         nonfinite_frames += o.nonfinite_frames;
+        cameras_calibrated += o.cameras_calibrated;
+        cameras_source += o.cameras_source;
         totals += o.counts;
         for (const auto& [reason, n] : o.invalid_by_reason) invalid_by_reason[reason] += n;
         for (const std::string& w : o.warnings) {
@@ -488,6 +551,8 @@ Result<Json> ComputeRange(const CommonOptions& common, const Options& opts, cons
                         {"frames_invalid", frames - valid},
                         {"frames_padded", padded},
                         {"frames_with_nonfinite_depth", nonfinite_frames},
+                        {"extrinsics", {{"calibrated", cameras_calibrated},
+                                        {"source", cameras_source}}},
                         {"invalid_by_reason", reasons},
                         {"points", CountsToJson(totals)},
                         {"warnings", warning_count},
@@ -513,6 +578,9 @@ Json FormatJson(const Options& opts) {
                        ? "predicted (depth from a model: DIR/geometry, see its manifest for the "
                          "scale and its source)"
                        : "measured (recorded depth)"},
+      {"extrinsics", "per camera in EpisodeClouds.extrinsics: calibrated (the calibrate stage's "
+                     "refined pose, verdict ok; counts.extrinsics), source (the episode's) or "
+                     "predicted"},
       {"pixel_convention", "pixel (u, v) = (column, row), no +0.5: world = R K^-1 [u d, v d, d] + C "
                            "(RLBench / PyRep pointcloud_from_depth_and_camera_params)"},
       {"sampling", "farthest point sampling from index 0 of the cleaned cloud, float64 squared "
@@ -616,6 +684,11 @@ Result<StageOutcome> RunPointcloud(const CommonOptions& common, const Json& reci
       use_keyframes ? std::vector<std::string>{"ingest", "keyframes"}
                     : std::vector<std::string>{"ingest"};
   if (opts.source == pointcloud::GeometrySource::kPredicted) upstream.push_back("geometry");
+  // With a calibrate: section the refined extrinsics are used (depth source only: predicted
+  // geometry has its own cameras), so a new calibration re-runs the clouds.
+  const bool use_calibration = recipe.contains("calibrate") && !recipe["calibrate"].is_null() &&
+                               opts.source == pointcloud::GeometrySource::kDepth;
+  if (use_calibration) upstream.push_back("calibrate");
   if (common.shard.reduce) return Reduce(common, options, opts, upstream);
   if (common.shard.sharded()) {
     const std::string part = ShardPart("pointcloud", common.shard, common.shard.index);
@@ -625,8 +698,8 @@ Result<StageOutcome> RunPointcloud(const CommonOptions& common, const Json& reci
     LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes, IngestedEpisodes::Open(common.workspace, true));
     const auto [first, last] =
         ShardRange(episodes.num_episodes(), common.shard.index, common.shard.count);
-    LASTCOT_ASSIGN_OR_RETURN(Json m, ComputeRange(common, opts, start.dir, use_keyframes, first,
-                                                  last, part));
+    LASTCOT_ASSIGN_OR_RETURN(Json m, ComputeRange(common, opts, start.dir, use_keyframes,
+                                                  use_calibration, first, last, part));
     m["fingerprint"] = start.fingerprint;
     m["options"] = options;
     LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, part, m));
@@ -635,7 +708,8 @@ Result<StageOutcome> RunPointcloud(const CommonOptions& common, const Json& reci
   }
   LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, stage, options, upstream));
   if (start.skipped) return *start.skipped;
-  LASTCOT_ASSIGN_OR_RETURN(Json m, ComputeRange(common, opts, start.dir, use_keyframes, 0, -1, stage));
+  LASTCOT_ASSIGN_OR_RETURN(Json m, ComputeRange(common, opts, start.dir, use_keyframes,
+                                                  use_calibration, 0, -1, stage));
   const int64_t ok = m["counts"]["episodes"].get<int64_t>();
   const int64_t failed = m["counts"]["failed"].get<int64_t>();
   LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, stage,
