@@ -857,7 +857,39 @@ void RenderPredictedGeometry(const Json& report, std::string& out) {
   out += "</section>";
 }
 
+// The calibrate stage's verdicts: per episode and camera (the first 100) the change from the
+// prior, the inlier residual and the verdict with its reasons; previews are in DIR/calibrate/.
+void RenderCalibration(const Json& report, std::string& out) {
+  const Json& g = Field(report, "calibration");
+  if (!g.is_object()) return;
+  out += "<section id=\"calibration\"><h2>Camera calibration</h2><p>episodes " +
+         EscText(Field(g, "episodes")) + ", failed " + EscText(Field(g, "failed")) +
+         ", cameras ok " + EscText(Field(g, "cameras_ok")) + ", degenerate " +
+         EscText(Field(g, "cameras_degenerate")) + ", failed " +
+         EscText(Field(g, "cameras_failed")) +
+         " (only ok cameras get the refined extrinsic; overlays in calibrate/previews/)</p>"
+         "<table><tr><th>episode</th><th>camera</th><th>verdict</th><th>change (mm)</th>"
+         "<th>change (deg)</th><th>inlier rms (mm)</th><th>inlier fraction</th>"
+         "<th>robot points</th><th>1-sigma rot (deg)</th><th>1-sigma trans (mm)</th>"
+         "<th>reasons</th></tr>";
+  for (const Json& p : Items(g, "cameras_preview")) {
+    out += "<tr>";
+    for (const char* k : {"id", "camera", "verdict", "change_mm", "change_deg", "rms_mm",
+                          "inlier_fraction", "robot_points", "rotation_std_deg",
+                          "translation_std_mm", "reasons"}) {
+      out += "<td>" + EscText(Field(p, k)) + "</td>";
+    }
+    out += "</tr>";
+  }
+  out += "</table>";
+  for (const Json& f : Items(g, "failed_preview")) {
+    out += "<p>failed: " + EscText(Field(f, "id")) + ": " + EscText(Field(f, "error")) + "</p>";
+  }
+  out += "</section>";
+}
+
 void RenderDiagnostics(const Json& report, std::string& out) {
+  RenderCalibration(report, out);
   RenderPredictedGeometry(report, out);
   RenderConsistency(report, out);
   RenderOneDiagnostics(Field(report, "diagnostics"), "diagnostics",

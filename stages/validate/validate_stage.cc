@@ -518,6 +518,9 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
   // report; its per-frame low-confidence fractions are checked on the clouds once pointcloud ran.
   Result<Json> geo_manifest = LoadStageManifest(common.workspace, "geometry");
   if (geo_manifest.ok()) upstream.push_back("geometry");
+  // Camera calibration (the calibrate stage runs before validate): its verdicts go into the report.
+  Result<Json> cal_manifest = LoadStageManifest(common.workspace, "calibrate");
+  if (cal_manifest.ok()) upstream.push_back("calibrate");
   Result<Json> pc_manifest = LoadStageManifest(common.workspace, "pointcloud");
   const bool have_clouds = pc_manifest.ok();
   if (have_clouds) upstream.push_back("pointcloud");
@@ -969,6 +972,16 @@ Result<StageOutcome> RunValidate(const CommonOptions& common, const Json& recipe
         {"passes_aligned", gc.value("passes_aligned", 0)},
         {"failed_preview", (*geo_manifest)["failed_preview"]},
         {"scales_preview", (*geo_manifest)["scales_preview"]}};
+  }
+  if (cal_manifest.ok()) {
+    const Json& cc = (*cal_manifest)["counts"];
+    report["calibration"] = {{"episodes", cc.value("episodes", 0)},
+                             {"failed", cc.value("failed", 0)},
+                             {"cameras_ok", cc.value("cameras_ok", 0)},
+                             {"cameras_degenerate", cc.value("cameras_degenerate", 0)},
+                             {"cameras_failed", cc.value("cameras_failed", 0)},
+                             {"failed_preview", (*cal_manifest)["failed_preview"]},
+                             {"cameras_preview", (*cal_manifest)["cameras_preview"]}};
   }
   report["gate"] = gate;
   report["checks"] = checks;

@@ -1,0 +1,267 @@
+// CalibrateEpisode on synthetic episodes of the shared Panda (../shared/data/robots/panda): depth
+// ray cast from franka_description's visual meshes posed by forward kinematics at known joint
+// angles and a known camera pose, the extrinsic prior perturbed by up to 5 cm and 10 degrees.
+// Noise model (docs/calibrate.md#accuracy): Intel's depth RMS error of a D435,
+//   sigma(z) = z^2 * subpixel / (focal_px * baseline_m),  subpixel 0.08, baseline 0.050 m,
+// at the depth focal length of the camera (here 385 px at 640 x 480, the D435's), plus 2 % of
+// the pixels replaced by uniform outliers in [0.3, 3] m.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <filesystem>
+#include <random>
+
+#include "pipeline/geometry.h"
+#include "stages/calibrate/calibrate.h"
+#include "stages/pointcloud/synthetic/scene.h"
+
+namespace lastcot::calibrate {
+namespace {
+
+namespace syn = pointcloud::synthetic;
+namespace fs = std::filesystem;
+
+std::string PandaUrdf() { return std::string(LASTCOT_SHARED_DATA) + "/robots/panda/panda.urdf"; }
+
+#define SKIP_WITHOUT_PANDA()                                                                 \
+  if (!fs::exists(PandaUrdf())) {                                                            \
+    GTEST_SKIP() << PandaUrdf() << " is absent (../shared/data is not on this machine): the " \
+                 << "Panda calibration tests need the shared robot models";                  \
+  }
+
+const std::vector<std::string> kJoints = {"panda_joint1", "panda_joint2", "panda_joint3",
+                                          "panda_joint4", "panda_joint5", "panda_joint6",
+                                          "panda_joint7", "panda_finger_joint1"};
+
+Options PandaOptions() {
+  Options o;
+  o.urdf = PandaUrdf();
+  o.base_link = "panda_link0";
+  return o;
+}
+
+const RobotSurfaceModel& Robot() {
+  static const RobotSurfaceModel* robot = [] {
+    Result<RobotSurfaceModel> r = RobotSurfaceModel::Load(PandaOptions());
+    EXPECT_TRUE(r.ok()) << r.status().message();
+    return r.ok() ? new RobotSurfaceModel(std::move(r).value()) : nullptr;
+  }();
+  return *robot;
+}
+
+// Joint configurations around the ready pose (radians; finger opening metres).
+std::vector<std::vector<double>> Configurations(int n, double spread) {
+  std::vector<std::vector<double>> q;
+  for (int i = 0; i < n; ++i) {
+    const double a = spread * std::sin(1.3 * i + 0.2), b = spread * std::cos(0.7 * i);
+    q.push_back({0.6 * a, -0.785 + 0.5 * b, 0.4 * b, -2.356 + 0.5 * a, 0.6 * b, 1.571 + 0.4 * a,
+                 0.785 + a, 0.02 + 0.015 * std::sin(i)});
+  }
+  return q;
+}
+
+syn::Mesh PosedMesh(const std::vector<double>& q) {
+  const RobotModel& robot = Robot().robot();
+  Result<std::vector<Mat4>> poses = robot.LinkPoses(q);
+  EXPECT_TRUE(poses.ok()) << poses.status().message();
+  syn::Mesh m;
+  for (size_t l = 0; l < robot.links().size(); ++l) {
+    const TriangleMesh& t = robot.links()[l].mesh;
+    syn::Mesh part;
+    for (const auto& v : t.vertices) part.vertices.push_back(TransformPoint((*poses)[l], v));
+    part.triangles = t.triangles;
+    syn::Append(&m, part);
+  }
+  // The table the robot stands on (background that must not pull the fit).
+  syn::Append(&m, syn::MakeBox({0.3, 0, -0.02}, {0.9, 0.9, 0.02}));
+  return m;
+}
+
+struct Rig {
+  int width = 320, height = 240;
+  double f = 192.5;  // the D435 depth focal length at 320 x 240
+  Mat4 world_from_camera{};
+  double noise_subpixel = 0;  // 0: exact depth
+  double outlier_fraction = 0;
+  uint64_t seed = 1;
+};
+
+Episode MakeEpisode(const Rig& rig, const std::vector<std::vector<double>>& q) {
+  Episode ep;
+  ep.id = "synthetic_panda";
+  ep.state = NamedMatrix(kJoints, static_cast<int64_t>(q.size()));
+  for (size_t t = 0; t < q.size(); ++t) std::copy(q[t].begin(), q[t].end(), ep.state.row(t));
+  for (size_t t = 0; t < q.size(); ++t) ep.timestamps_s.push_back(0.1 * t);
+  CameraStream cam;
+  cam.name = "front";
+  cam.depth_width = rig.width;
+  cam.depth_height = rig.height;
+  const syn::PinholeCamera pc{rig.width, rig.height,
+                              syn::MakeK(rig.f, rig.f, (rig.width - 1) / 2.0, (rig.height - 1) / 2.0),
+                              rig.world_from_camera};
+  std::mt19937_64 rng(rig.seed);
+  std::normal_distribution<double> g(0, 1);
+  std::uniform_real_distribution<double> u(0, 1);
+  for (const auto& qt : q) {
+    syn::MeshIndex index(PosedMesh(qt));
+    Result<syn::RenderedDepth> r = syn::RenderDepth(index, pc, {.depth_quantum_m = 0.001});
+    EXPECT_TRUE(r.ok()) << r.status().message();
+    std::vector<float> d = r->depth_m;
+    for (float& z : d) {
+      if (z <= 0) continue;
+      if (rig.noise_subpixel > 0) {
+        const double sigma = double(z) * z * rig.noise_subpixel / (rig.f * 0.050);
+        z = static_cast<float>(z + sigma * g(rng));
+      }
+      if (rig.outlier_fraction > 0 && u(rng) < rig.outlier_fraction) {
+        z = static_cast<float>(0.3 + 2.7 * u(rng));
+      }
+    }
+    cam.depth_m.push_back(std::move(d));
+    cam.intrinsics.push_back(pc.K);
+  }
+  ep.cameras.push_back(std::move(cam));
+  return ep;
+}
+
+Mat4 Perturbed(const Mat4& pose, std::array<double, 3> rot_deg, std::array<double, 3> dt) {
+  for (double& r : rot_deg) r *= M_PI / 180;
+  return Compose(PoseFromRotationTranslation(RotationFromAxisAngle(rot_deg), dt), pose);
+}
+
+Mat4 FrontCamera() { return syn::LookAt({1.5, 0.35, 0.75}, {0.25, 0, 0.45}); }
+
+TEST(CalibratePanda, RecoversPerturbedPriorExactlyWithoutNoise) {
+  SKIP_WITHOUT_PANDA();
+  Rig rig;
+  rig.world_from_camera = FrontCamera();
+  Episode ep = MakeEpisode(rig, Configurations(6, 0.5));
+  // 5.4 cm and 10 degrees off.
+  const Mat4 prior = Perturbed(rig.world_from_camera, {6, -6, 5}, {0.03, -0.03, 0.03});
+  ep.cameras[0].world_from_camera.assign(ep.num_steps(), prior);
+  Result<EpisodeCalibration> c = CalibrateEpisode(ep, Robot(), PandaOptions());
+  ASSERT_TRUE(c.ok()) << c.status().message();
+  ASSERT_EQ(c->cameras.size(), 1u);
+  const CameraCalibration& cc = c->cameras[0];
+  const auto [t0, r0] = PoseDifference(prior, rig.world_from_camera);
+  const auto [dt, dr] = PoseDifference(cc.world_from_camera, rig.world_from_camera);
+  std::printf("no noise: start %.1f mm %.2f deg -> %.3f mm %.4f deg, rms %.3f mm, %lld points\n",
+              t0 * 1e3, r0, dt * 1e3, dr, cc.registration.rms_m * 1e3,
+              static_cast<long long>(cc.registration.robot_points));
+  EXPECT_EQ(VerdictName(cc.verdict), std::string("ok")) << ::testing::PrintToString(cc.reasons);
+  EXPECT_LT(dt, 1e-3);
+  EXPECT_LT(dr, 0.1);
+  EXPECT_GE(cc.configurations, 3);
+  // The line carries what the report shows.
+  const Json& j = c->line["cameras"][0];
+  EXPECT_NEAR(j["change_mm"].get<double>(), t0 * 1e3, 1.5);
+  EXPECT_EQ(j["covariance"].size(), 36u);
+}
+
+TEST(CalibratePanda, D435NoiseAndOutliersWithinStatedBound) {
+  SKIP_WITHOUT_PANDA();
+  Rig rig;
+  rig.world_from_camera = FrontCamera();
+  rig.noise_subpixel = 0.08;
+  rig.outlier_fraction = 0.02;
+  rig.seed = 11;
+  Episode ep = MakeEpisode(rig, Configurations(6, 0.5));
+  const Mat4 prior = Perturbed(rig.world_from_camera, {-5, 7, 5}, {-0.03, 0.03, 0.03});
+  ep.cameras[0].world_from_camera.assign(ep.num_steps(), prior);
+  Result<EpisodeCalibration> c = CalibrateEpisode(ep, Robot(), PandaOptions());
+  ASSERT_TRUE(c.ok()) << c.status().message();
+  const CameraCalibration& cc = c->cameras[0];
+  const auto [dt, dr] = PoseDifference(cc.world_from_camera, rig.world_from_camera);
+  std::printf("D435 noise: %.3f mm %.4f deg, rms %.3f mm, rot std %s deg\n", dt * 1e3, dr,
+              cc.registration.rms_m * 1e3,
+              DumpLine(c->line["cameras"][0]["rotation_std_deg"]).c_str());
+  EXPECT_EQ(VerdictName(cc.verdict), std::string("ok")) << ::testing::PrintToString(cc.reasons);
+  // The bound docs/calibrate.md states for this noise (~1.2 m away, sigma ~ 6 mm per pixel).
+  EXPECT_LT(dt, 3e-3);
+  EXPECT_LT(dr, 0.3);
+}
+
+TEST(CalibratePanda, NoPriorCoarseSearch) {
+  SKIP_WITHOUT_PANDA();
+  Rig rig;
+  rig.world_from_camera = FrontCamera();
+  Episode ep = MakeEpisode(rig, Configurations(6, 0.5));
+  Options o = PandaOptions();
+  o.use_prior = false;
+  Result<EpisodeCalibration> c = CalibrateEpisode(ep, Robot(), o);
+  ASSERT_TRUE(c.ok()) << c.status().message();
+  const CameraCalibration& cc = c->cameras[0];
+  const auto [dt, dr] = PoseDifference(cc.world_from_camera, rig.world_from_camera);
+  std::printf("no prior: %.3f mm %.4f deg\n", dt * 1e3, dr);
+  EXPECT_EQ(VerdictName(cc.verdict), std::string("ok")) << ::testing::PrintToString(cc.reasons);
+  EXPECT_LT(dt, 1e-3);
+  EXPECT_LT(dr, 0.1);
+  EXPECT_TRUE(c->line["cameras"][0]["change_mm"].is_null());  // no prior to compare with
+}
+
+TEST(CalibratePanda, ArmThatBarelyMovesIsDegenerate) {
+  SKIP_WITHOUT_PANDA();
+  Rig rig;
+  rig.world_from_camera = FrontCamera();
+  Episode ep = MakeEpisode(rig, Configurations(6, 0.01));
+  ep.cameras[0].world_from_camera.assign(ep.num_steps(),
+                                         Perturbed(rig.world_from_camera, {2, 0, 0}, {0.01, 0, 0}));
+  Result<EpisodeCalibration> c = CalibrateEpisode(ep, Robot(), PandaOptions());
+  ASSERT_TRUE(c.ok()) << c.status().message();
+  const CameraCalibration& cc = c->cameras[0];
+  EXPECT_EQ(VerdictName(cc.verdict), std::string("degenerate"));
+  ASSERT_FALSE(cc.reasons.empty());
+  EXPECT_NE(cc.reasons[0].find("barely moves"), std::string::npos) << cc.reasons[0];
+  EXPECT_NE(cc.reasons[0].find("camera front"), std::string::npos);
+}
+
+TEST(CalibratePanda, BadInputIsAFindingNotAChange) {
+  SKIP_WITHOUT_PANDA();
+  Rig rig;
+  // Looking away from the robot: nothing of it in view.
+  rig.world_from_camera = syn::LookAt({1.5, 0.35, 0.75}, {3, 2, 0.75});
+  Episode ep = MakeEpisode(rig, Configurations(4, 0.5));
+  const Mat4 prior = rig.world_from_camera;
+  ep.cameras[0].world_from_camera.assign(ep.num_steps(), prior);
+  Result<EpisodeCalibration> c = CalibrateEpisode(ep, Robot(), PandaOptions());
+  ASSERT_TRUE(c.ok()) << c.status().message();
+  EXPECT_EQ(VerdictName(c->cameras[0].verdict), std::string("failed"));
+  EXPECT_NE(c->line["cameras"][0]["reasons"][0].get<std::string>().find("camera front"),
+            std::string::npos);
+
+  // Depth holes everywhere.
+  Episode holes = ep;
+  for (auto& d : holes.cameras[0].depth_m) std::fill(d.begin(), d.end(), 0.0f);
+  c = CalibrateEpisode(holes, Robot(), PandaOptions());
+  ASSERT_TRUE(c.ok());
+  EXPECT_EQ(VerdictName(c->cameras[0].verdict), std::string("failed"));
+  EXPECT_NE(c->cameras[0].reasons[0].find("depth holes"), std::string::npos);
+
+  // State columns that are not the URDF's joints: the episode fails, naming the joint.
+  Episode renamed = ep;
+  renamed.state.names[2] = "j3";
+  Result<EpisodeCalibration> bad = CalibrateEpisode(renamed, Robot(), PandaOptions());
+  ASSERT_FALSE(bad.ok());
+  EXPECT_NE(bad.status().message().find("panda_joint3"), std::string::npos);
+  EXPECT_NE(bad.status().message().find("calibrate.robot.joints"), std::string::npos);
+
+  // A joint mapping naming a joint the URDF does not have.
+  Options o = PandaOptions();
+  o.joints.push_back({"panda_joint9", "x"});
+  Result<RobotSurfaceModel> r = RobotSurfaceModel::Load(o);
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("panda_joint9"), std::string::npos);
+}
+
+TEST(CalibratePanda, ChooseStepsSpreadsConfigurations) {
+  std::vector<std::vector<double>> q = {{0, 0}, {0.01, 0}, {1, 0}, {1, 1}, {0, 1}, {0.5, 0.5}};
+  int distinct = 0;
+  EXPECT_EQ(ChooseSteps(q, {0, 1, 2, 3, 4, 5}, 4, 0.1, &distinct),
+            (std::vector<int64_t>{0, 2, 3, 4}));
+  EXPECT_EQ(distinct, 4);
+  EXPECT_EQ(ChooseSteps({{0, 0}, {0, 0}, {0.05, 0}}, {0, 1, 2}, 3, 0.1, &distinct).size(), 2u);
+  EXPECT_EQ(distinct, 1);
+}
+
+}  // namespace
+}  // namespace lastcot::calibrate
