@@ -118,6 +118,8 @@ struct Pair {
   Vec3 p;  // camera frame
   Vec3 s;  // surface sample, base frame
   Vec3 n;  // its unit normal
+  Vec3 sv = {0, 0, 0};  // the sample's velocity (time offset model)
+  Vec3 nv = {0, 0, 0};  // its normal's rate
 };
 
 // n . (R(q) p + t - s); q in Eigen's (x, y, z, w) storage.
@@ -133,6 +135,26 @@ struct PointToPlane {
     return true;
   }
   Pair c_;
+};
+
+// With a time offset: the sample and normal moved to first order by (offset - posed_offset):
+// (n + d nv) . (R(q) p + t - (s + d sv)), d = offset[0] - posed.
+struct PointToPlaneTimed {
+  PointToPlaneTimed(const Pair& c, double posed) : c_(c), posed_(posed) {}
+  template <typename T>
+  bool operator()(const T* q, const T* t, const T* offset, T* r) const {
+    const Eigen::Quaternion<T> rot(q[3], q[0], q[1], q[2]);
+    const Eigen::Matrix<T, 3, 1> p(T(c_.p[0]), T(c_.p[1]), T(c_.p[2]));
+    const Eigen::Matrix<T, 3, 1> x = rot * p;
+    const T d = offset[0] - T(posed_);
+    r[0] = T(0);
+    for (int i = 0; i < 3; ++i) {
+      r[0] += (T(c_.n[i]) + d * T(c_.nv[i])) * (x[i] + t[i] - (T(c_.s[i]) + d * T(c_.sv[i])));
+    }
+    return true;
+  }
+  Pair c_;
+  double posed_;
 };
 
 struct Pose {
@@ -183,25 +205,54 @@ std::vector<Pair> Correspondences(std::span<const RegistrationFrame> frames, con
       double d2 = 0;
       const int64_t k = index.Nearest(x, &d2);
       if (k < 0 || d2 > g2) continue;
-      pairs.push_back({p, index.surface().points[k], index.surface().normals[k]});
+      Pair c{p, index.surface().points[k], index.surface().normals[k]};
+      if (!frames[f].velocity.empty()) {
+        c.sv = frames[f].velocity[k];
+        c.nv = frames[f].normal_rate[k];
+      }
+      pairs.push_back(c);
       if (per_frame) ++(*per_frame)[f];
     }
   }
   return pairs;
 }
 
-double PlaneResidual(const Pair& c, const Mat4& pose) {
+// The residual at `pose`, the sample moved by d (seconds past the offset it was posed for).
+double PlaneResidual(const Pair& c, const Mat4& pose, double d = 0) {
   const Vec3 x = TransformPoint(pose, c.p);
-  return c.n[0] * (x[0] - c.s[0]) + c.n[1] * (x[1] - c.s[1]) + c.n[2] * (x[2] - c.s[2]);
+  double r = 0;
+  for (int i = 0; i < 3; ++i) r += (c.n[i] + d * c.nv[i]) * (x[i] - (c.s[i] + d * c.sv[i]));
+  return r;
 }
 
 }  // namespace
 
-Result<Registration> RegisterCamera(std::span<const RegistrationFrame> frames,
+Result<Registration> RegisterCamera(std::span<const RegistrationFrame> input_frames,
                                     const Mat4& base_from_camera_init,
-                                    const RegisterOptions& opts) {
+                                    const RegisterOptions& opts, const TimeOffsetModel* time) {
   LASTCOT_RETURN_IF_ERROR(ValidateRegisterOptions(opts));
-  if (frames.empty()) return InvalidArgument("no frames to register");
+  if (input_frames.empty()) return InvalidArgument("no frames to register");
+  if (time && (!(time->bound_s > 0) || !time->repose || !(std::abs(time->initial_s) <= time->bound_s))) {
+    return InvalidArgument("time offset: bound_s must be > 0, |initial_s| <= bound_s, and a "
+                           "repose function is needed");
+  }
+  std::vector<RegistrationFrame> timed;  // the frames re-posed at the current offset
+  std::span<const RegistrationFrame> frames = input_frames;
+  double offset = time ? time->initial_s : 0.0;
+  auto repose = [&]() -> Status {
+    timed.clear();
+    for (size_t i = 0; i < input_frames.size(); ++i) {
+      LASTCOT_ASSIGN_OR_RETURN(RegistrationFrame f, time->repose(i, offset));
+      if (f.velocity.size() != f.surface->surface().points.size() ||
+          f.normal_rate.size() != f.velocity.size()) {
+        return Internal("time offset: repose gave no velocity per surface sample");
+      }
+      timed.push_back(std::move(f));
+    }
+    frames = timed;
+    return Status::Ok();
+  };
+  if (time) LASTCOT_RETURN_IF_ERROR(repose());
   for (const RegistrationFrame& f : frames) {
     if (!f.surface) {
       return InvalidArgument("frame at step " + std::to_string(f.step) + " has no robot surface");
@@ -214,6 +265,8 @@ Result<Registration> RegisterCamera(std::span<const RegistrationFrame> frames,
   std::unique_ptr<ceres::Problem> last_problem;
   for (double gate : opts.gates_m) {
     for (int round = 0; round < opts.rounds_per_gate; ++round) {
+      if (time && out.rounds > 0) LASTCOT_RETURN_IF_ERROR(repose());
+      const double posed_offset = offset;
       const std::vector<Pair> pairs = Correspondences(frames, pose.ToMat(), gate, nullptr);
       if (static_cast<int64_t>(pairs.size()) < opts.min_correspondences) {
         return InvalidData(
@@ -232,11 +285,22 @@ Result<Registration> RegisterCamera(std::span<const RegistrationFrame> frames,
       auto problem = std::make_unique<ceres::Problem>(po);
       auto loss = std::make_shared<ceres::HuberLoss>(scale);
       for (const Pair& c : pairs) {
-        problem->AddResidualBlock(
-            new ceres::AutoDiffCostFunction<PointToPlane, 1, 4, 3>(new PointToPlane(c)),
-            loss.get(), pose.q, pose.t);
+        if (time) {
+          problem->AddResidualBlock(
+              new ceres::AutoDiffCostFunction<PointToPlaneTimed, 1, 4, 3, 1>(
+                  new PointToPlaneTimed(c, posed_offset)),
+              loss.get(), pose.q, pose.t, &offset);
+        } else {
+          problem->AddResidualBlock(
+              new ceres::AutoDiffCostFunction<PointToPlane, 1, 4, 3>(new PointToPlane(c)),
+              loss.get(), pose.q, pose.t);
+        }
       }
       problem->SetManifold(pose.q, new ceres::EigenQuaternionManifold);
+      if (time) {
+        problem->SetParameterLowerBound(&offset, 0, -time->bound_s);
+        problem->SetParameterUpperBound(&offset, 0, time->bound_s);
+      }
       ceres::Solver::Options so;
       so.linear_solver_type = ceres::DENSE_QR;
       so.max_num_iterations = opts.max_iterations;
@@ -255,8 +319,9 @@ Result<Registration> RegisterCamera(std::span<const RegistrationFrame> frames,
         ceres::Covariance cov(co);
         std::vector<std::pair<const double*, const double*>> blocks = {
             {pose.q, pose.q}, {pose.q, pose.t}, {pose.t, pose.t}};
+        if (time) blocks.push_back({&offset, &offset});
         double rss = 0;
-        for (const Pair& c : pairs) rss += std::pow(PlaneResidual(c, pose.ToMat()), 2);
+        for (const Pair& c : pairs) rss += std::pow(PlaneResidual(c, pose.ToMat(), offset - posed_offset), 2);
         const double sigma2 = pairs.size() > 6 ? rss / static_cast<double>(pairs.size() - 6) : 0;
         if (cov.Compute(blocks, problem.get())) {
           std::array<double, 36> c6{};
@@ -266,11 +331,19 @@ Result<Registration> RegisterCamera(std::span<const RegistrationFrame> frames,
             out.covariance_ok = std::all_of(c6.begin(), c6.end(),
                                             [](double v) { return std::isfinite(v); });
           }
+          double v = 0;
+          if (time && cov.GetCovarianceBlock(&offset, &offset, &v)) {
+            out.time_offset_std_s = std::sqrt(std::max(0.0, v * sigma2));
+          }
         }
       }
     }
   }
   out.base_from_camera = pose.ToMat();
+  if (time) {
+    out.time_offset_s = offset;
+    LASTCOT_RETURN_IF_ERROR(repose());  // the report's residuals at the final offset
+  }
   const std::vector<Pair> inliers =
       Correspondences(frames, out.base_from_camera, opts.gates_m.back(), &out.robot_points_per_frame);
   const std::vector<Pair> near = Correspondences(frames, out.base_from_camera, opts.gates_m.front(),

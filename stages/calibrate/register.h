@@ -22,6 +22,8 @@
 
 #include <array>
 #include <cstdint>
+#include <functional>
+#include <optional>
 #include <memory>
 #include <span>
 #include <vector>
@@ -61,6 +63,20 @@ struct RegistrationFrame {
   int64_t step = 0;
   std::vector<Vec3> observed;             // camera-frame points of this step's depth
   std::shared_ptr<const SurfaceIndex> surface;  // the robot at this step (base frame)
+  // With a time offset (TimeOffsetModel): per surface sample, its velocity (m/s, base frame) and
+  // the rate of change of its normal (1/s) at the time the surface was posed for.
+  std::vector<Vec3> velocity, normal_rate;
+};
+
+// The lag between the camera's and the joint states' clocks, solved with the pose: the frame
+// stamped t shows the robot as the joint states have it at t + offset (interpolated). Each round
+// re-poses every frame's surface at the current offset (`repose`), and the solve moves the
+// offset within [-bound_s, bound_s] using the surface velocities to first order.
+struct TimeOffsetModel {
+  double initial_s = 0;  // the starting offset (the cross-correlation's estimate, or 0)
+  double bound_s = 0.2;  // |offset| <= bound_s (> 0)
+  // frames[i] re-posed for offset `offset_s`: surface, velocity and normal_rate filled.
+  std::function<Result<RegistrationFrame>(size_t i, double offset_s)> repose;
 };
 
 struct RegisterOptions {
@@ -99,13 +115,18 @@ struct Registration {
   std::array<double, 36> covariance{};
   bool covariance_ok = false;
   int rounds = 0;
+  // With a TimeOffsetModel: the offset (s) and its 1-sigma (s; from the same covariance).
+  std::optional<double> time_offset_s;
+  double time_offset_std_s = 0;
 };
 
 // Errors: no frames, a frame without a surface, a non-rigid initial pose, invalid options
 // (InvalidArgument); too few correspondences in a round (InvalidData, naming the round's
 // gate and the count: typically no robot in view or an initial pose far off).
+// `time` (optional) also solves the time offset (TimeOffsetModel).
 Result<Registration> RegisterCamera(std::span<const RegistrationFrame> frames,
-                                    const Mat4& base_from_camera_init, const RegisterOptions& opts);
+                                    const Mat4& base_from_camera_init, const RegisterOptions& opts,
+                                    const TimeOffsetModel* time = nullptr);
 
 // Validation of RegisterOptions; the message names the field.
 Status ValidateRegisterOptions(const RegisterOptions& opts);

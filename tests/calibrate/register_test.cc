@@ -159,5 +159,55 @@ TEST(RegisterCamera, DeterministicAndFailsClearly) {
   EXPECT_FALSE(RegisterCamera({}, init, {}).ok());
 }
 
+// The sphere-on-a-bar moves along config(t) = 1.2 sin(2 pi 0.4 t); the camera's frame stamped t
+// shows the object at t + lag. Solved with the pose from a zero start, the lag comes back.
+TEST(RegisterCamera, SolvesTimeOffset) {
+  const syn::PinholeCamera cam = Camera();
+  auto config = [](double t) { return 1.2 * std::sin(2 * M_PI * 0.4 * t); };
+  const std::vector<double> stamps = {0.1, 0.35, 0.6, 0.85, 1.1, 1.35};
+  for (double lag : {0.0, 0.04, 0.12}) {
+    std::vector<double> shown;
+    for (double t : stamps) shown.push_back(config(t + lag));
+    std::vector<RegistrationFrame> frames = Frames(cam, shown, 0, 9);
+    TimeOffsetModel model;
+    model.bound_s = 0.2;
+    model.repose = [&](size_t i, double offset) -> Result<RegistrationFrame> {
+      const double h = 1e-3;
+      RegistrationFrame f;
+      f.step = static_cast<int64_t>(i);
+      f.observed = frames[i].observed;
+      const PosedSurface s0 = Sample(Object(config(stamps[i] + offset)), 0.003);
+      const PosedSurface sm = Sample(Object(config(stamps[i] + offset - h)), 0.003);
+      const PosedSurface sp = Sample(Object(config(stamps[i] + offset + h)), 0.003);
+      for (size_t k = 0; k < s0.points.size(); ++k) {
+        Vec3 v, nv;
+        for (int c = 0; c < 3; ++c) {
+          v[c] = (sp.points[k][c] - sm.points[k][c]) / (2 * h);
+          nv[c] = (sp.normals[k][c] - sm.normals[k][c]) / (2 * h);
+        }
+        f.velocity.push_back(v);
+        f.normal_rate.push_back(nv);
+      }
+      f.surface = std::make_shared<const SurfaceIndex>(s0);
+      return f;
+    };
+    const Mat4 init = Perturb(cam.world_from_camera, {3, -2, 2}, {0.02, 0.01, -0.01});
+    RegisterOptions fast;  // fewer rounds than the default: each re-poses six frames
+    fast.gates_m = {0.1, 0.03, 0.01, 0.005};
+    fast.rounds_per_gate = 2;
+    Result<Registration> r = RegisterCamera(frames, init, fast, &model);
+    ASSERT_TRUE(r.ok()) << r.status().message();
+    ASSERT_TRUE(r->time_offset_s.has_value());
+    std::printf("lag %.3f s: solved %.5f s (1-sigma %.5f s)\n", lag, *r->time_offset_s,
+                r->time_offset_std_s);
+    // Within 5 % of a 30 Hz frame period (1.7 ms) and the pose as without a lag.
+    EXPECT_NEAR(*r->time_offset_s, lag, 0.0017) << "lag " << lag;
+    const auto [dt_m, dr_deg] = PoseDifference(r->base_from_camera, cam.world_from_camera);
+    EXPECT_LT(dt_m, 1e-3) << "lag " << lag;
+    EXPECT_LT(dr_deg, 0.1) << "lag " << lag;
+    EXPECT_GT(r->time_offset_std_s, 0);
+  }
+}
+
 }  // namespace
 }  // namespace lastcot::calibrate
