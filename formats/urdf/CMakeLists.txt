@@ -12,7 +12,8 @@ find_package(console_bridge REQUIRED)
 find_path(KDL_PARSER_INCLUDE_DIR kdl_parser/kdl_parser.hpp REQUIRED)
 find_library(KDL_PARSER_LIBRARY kdl_parser REQUIRED)
 
-add_library(lastcot_kinematics kinematics.cc)
+# urdf_parse.cc: the one urdfdom parse (and console_bridge capture) that robot_model.cc shares.
+add_library(lastcot_kinematics kinematics.cc urdf_parse.cc)
 target_include_directories(lastcot_kinematics PUBLIC ${LASTCOT_SOURCE_DIR})
 target_include_directories(lastcot_kinematics SYSTEM PRIVATE ${KDL_PARSER_INCLUDE_DIR}
                            ${orocos_kdl_INCLUDE_DIRS})
@@ -22,3 +23,18 @@ target_link_libraries(lastcot_kinematics
           tinyxml2::tinyxml2 console_bridge::console_bridge Eigen3::Eigen)
 
 lastcot_test(kinematics_test SOURCES kinematics_test.cc LIBS lastcot_kinematics Eigen3::Eigen)
+
+# lastcot_robot_model: a URDF's visual meshes (assimp: Collada, STL, OBJ, ...; Debian 12
+# libassimp-dev) in their link frames, the forward kinematics of every link (the KDL tree), and
+# area-weighted surface samples: the robot that camera calibration registers depth against.
+find_package(assimp REQUIRED)
+add_library(lastcot_robot_model robot_model.cc)
+target_include_directories(lastcot_robot_model SYSTEM PRIVATE ${KDL_PARSER_INCLUDE_DIR}
+                           ${orocos_kdl_INCLUDE_DIRS})
+target_link_libraries(lastcot_robot_model
+  PUBLIC lastcot_pipeline
+  PRIVATE lastcot_kinematics ${KDL_PARSER_LIBRARY} ${orocos_kdl_LIBRARIES} urdfdom::urdfdom_model
+          console_bridge::console_bridge Eigen3::Eigen assimp::assimp)
+
+lastcot_test(robot_model_test SOURCES robot_model_test.cc
+             LIBS lastcot_robot_model lastcot_kinematics Eigen3::Eigen)
