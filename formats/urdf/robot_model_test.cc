@@ -421,6 +421,41 @@ TEST(RobotModelPanda, ConcurrentPosesEqualSerialOnes) {
   for (int t = 0; t < 8; ++t) EXPECT_EQ(mismatches[t], 0) << "thread " << t;
 }
 
+// Loads run concurrently (with KinematicChain parses, which share urdfdom's console_bridge capture)
+// and give the same model.
+TEST(RobotModelWx250s, ConcurrentLoadsAgree) {
+  SKIP_WITHOUT_ROBOTS();
+  const RobotModel reference = LoadOrDie(kWx250sUrdf, "wx250s/base_link");
+  std::vector<int> failures(6, 0);
+  std::vector<std::thread> threads;
+  for (int t = 0; t < 6; ++t) {
+    threads.emplace_back([&, t] {
+      for (int rep = 0; rep < 5; ++rep) {
+        if (t % 2) {
+          if (!KinematicChain::FromUrdfFile(kWx250sUrdf, "wx250s/base_link", "wx250s/ee_arm_link")
+                   .ok()) {
+            ++failures[t];
+          }
+          continue;
+        }
+        Result<RobotModel> m = RobotModel::FromUrdfFile(kWx250sUrdf, "wx250s/base_link");
+        if (!m.ok() || m->links().size() != reference.links().size()) {
+          ++failures[t];
+          continue;
+        }
+        for (size_t i = 0; i < m->links().size(); ++i) {
+          if (m->links()[i].mesh.vertices != reference.links()[i].mesh.vertices ||
+              m->links()[i].mesh.triangles != reference.links()[i].mesh.triangles) {
+            ++failures[t];
+          }
+        }
+      }
+    });
+  }
+  for (auto& th : threads) th.join();
+  for (int t = 0; t < 6; ++t) EXPECT_EQ(failures[t], 0) << "thread " << t;
+}
+
 TEST(RobotModelPanda, LoadingIsDeterministic) {
   SKIP_WITHOUT_ROBOTS();
   const RobotModel a = LoadOrDie(kPandaUrdf, "panda_link0");
