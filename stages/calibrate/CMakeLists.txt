@@ -27,10 +27,11 @@ target_link_libraries(lastcot_calibrate_register
 # The per-episode calibration (robot model, frame choice, verdicts, overlays) and the stage.
 if(TARGET lastcot_robot_model)
   find_package(OpenCV REQUIRED COMPONENTS core imgcodecs imgproc)
+  find_package(Eigen3 REQUIRED NO_MODULE)
   add_library(lastcot_calibrate options.cc calibrate.cc)
   target_link_libraries(lastcot_calibrate
     PUBLIC lastcot_calibrate_register lastcot_robot_model lastcot_pipeline
-    PRIVATE lastcot_image opencv_core opencv_imgcodecs opencv_imgproc)
+    PRIVATE lastcot_image opencv_core opencv_imgcodecs opencv_imgproc Eigen3::Eigen)
   add_library(lastcot_calibrate_stage calibrate_stage.cc)
   target_link_libraries(lastcot_calibrate_stage PUBLIC lastcot_pipeline PRIVATE lastcot_calibrate)
 else()

@@ -1,6 +1,8 @@
 #include "stages/calibrate/calibrate.h"
 
 #include <Eigen/Eigenvalues>
+#include <Eigen/Geometry>
+#include <Eigen/SVD>
 #include <algorithm>
 #include <cmath>
 #include <opencv2/core.hpp>
@@ -69,83 +71,153 @@ bool SamePose(const Mat4& a, const Mat4& b) {
   return dt < 1e-3 && dr < 0.1;
 }
 
-// A camera at `eye` looking at `target`, OpenCV axes (x right, y down, z forward), rolled by
-// `roll` about its axis; `up` is the world direction that appears up in the image.
-Mat4 LookAt(const Vec3& eye, const Vec3& target, double roll) {
-  Eigen::Vector3d z(target[0] - eye[0], target[1] - eye[1], target[2] - eye[2]);
-  z.normalize();
-  Eigen::Vector3d up(0, 0, 1);
-  if (std::abs(z.dot(up)) > 0.99) up = Eigen::Vector3d(1, 0, 0);
-  Eigen::Vector3d x = z.cross(up).normalized();  // right = forward x up... y = down
-  Eigen::Vector3d y = z.cross(x);
-  const Eigen::Matrix3d r0 = (Eigen::Matrix3d() << x, y, z).finished();
-  const Eigen::Matrix3d r = r0 * Eigen::AngleAxisd(roll, Eigen::Vector3d::UnitZ()).toRotationMatrix();
-  Mat4 m{};
-  for (int i = 0; i < 3; ++i) {
-    for (int j = 0; j < 3; ++j) m[4 * i + j] = r(i, j);
-  }
-  m[3] = eye[0];
-  m[7] = eye[1];
-  m[11] = eye[2];
-  m[15] = 1;
-  return m;
-}
-
-// No prior: poses facing the robot from a sphere around it (radius: the median depth), scored
-// by a short coarse registration each; the best starts the full one. 12 azimuths x 4 elevations
-// x 4 rolls. Deterministic (fixed order, first best kept).
-Result<Mat4> CoarseSearch(const std::vector<RegistrationFrame>& frames, const Options& o) {
-  const PosedSurface& s = frames[0].surface->surface();
-  Vec3 c = {0, 0, 0};
-  for (const Vec3& p : s.points) {
-    for (int i = 0; i < 3; ++i) c[i] += p[i];
-  }
-  for (double& x : c) x /= static_cast<double>(s.points.size());
-  std::vector<double> depths;
-  for (const RegistrationFrame& f : frames) {
-    for (const Vec3& p : f.observed) depths.push_back(std::hypot(p[0], p[1], p[2]));
-  }
-  std::nth_element(depths.begin(), depths.begin() + depths.size() / 2, depths.end());
-  const double radius = depths[depths.size() / 2];
-  // Thinned frames for scoring.
-  std::vector<RegistrationFrame> thin = frames;
-  for (RegistrationFrame& f : thin) {
-    const size_t step = std::max<size_t>(1, f.observed.size() / 1500);
-    std::vector<Vec3> kept;
-    for (size_t i = 0; i < f.observed.size(); i += step) kept.push_back(f.observed[i]);
-    f.observed = std::move(kept);
-  }
-  RegisterOptions coarse;
-  coarse.gates_m = {0.4, 0.2, 0.1, 0.05};
-  coarse.rounds_per_gate = 2;
-  coarse.max_iterations = 10;
-  coarse.min_correspondences = 30;
-  RegisterOptions score;
-  score.gates_m = {0.02};
-  int64_t best_points = -1;
-  Mat4 best{};
-  for (int el = 0; el < 4; ++el) {
-    const double elev = (10.0 + 25.0 * el) / kDeg;
-    for (int az = 0; az < 12; ++az) {
-      const double a = az * 30.0 / kDeg;
-      const Vec3 eye = {c[0] + radius * std::cos(elev) * std::cos(a),
-                        c[1] + radius * std::cos(elev) * std::sin(a),
-                        c[2] + radius * std::sin(elev)};
-      for (int roll = 0; roll < 4; ++roll) {
-        const Mat4 start = LookAt(eye, c, roll * M_PI / 2);
-        Result<Registration> r = RegisterCamera(thin, start, coarse);
-        if (!r.ok()) continue;
-        if (r->robot_points > best_points) {
-          best_points = r->robot_points;
-          best = r->base_from_camera;
-        }
+// The arm's pixels at each chosen step: valid depth at least `margin` in front of the farthest
+// depth any chosen step has at that pixel (the background, where the arm moved away). Returned as
+// camera-frame points on the same stride as DepthPoints.
+std::vector<std::vector<Vec3>> MovingPoints(const CameraStream& cam,
+                                            const std::vector<int64_t>& steps, const Options& o) {
+  const int w = cam.depth_width, h = cam.depth_height;
+  std::vector<float> far(static_cast<size_t>(w) * h, 0.0f);
+  for (int64_t t : steps) {
+    const std::vector<float>& d = cam.depth_m[t];
+    for (size_t i = 0; i < far.size(); ++i) {
+      if (std::isfinite(d[i]) && d[i] >= o.min_depth_m && d[i] <= o.max_depth_m) {
+        far[i] = std::max(far[i], d[i]);
       }
     }
   }
-  (void)o;
+  const double cells = static_cast<double>(w) * h / o.max_points_per_frame;
+  const int stride = std::max(1, static_cast<int>(std::ceil(std::sqrt(cells))));
+  constexpr double kMargin = 0.03;  // metres: well above depth noise at arm distances
+  std::vector<std::vector<Vec3>> out;
+  for (int64_t t : steps) {
+    bool ok = false;
+    const Mat3 kinv = Invert3(cam.intrinsics[std::min<size_t>(t, cam.intrinsics.size() - 1)], &ok);
+    const std::vector<float>& d = cam.depth_m[t];
+    std::vector<Vec3> pts;
+    for (int v = 0; v < h; v += stride) {
+      for (int u = 0; u < w; u += stride) {
+        const size_t i = static_cast<size_t>(v) * w + u;
+        const double z = d[i];
+        if (!std::isfinite(z) || z < o.min_depth_m || z > o.max_depth_m || z > far[i] - kMargin) {
+          continue;
+        }
+        pts.push_back({z * (kinv[0] * u + kinv[1] * v + kinv[2]),
+                       z * (kinv[3] * u + kinv[4] * v + kinv[5]),
+                       z * (kinv[6] * u + kinv[7] * v + kinv[8])});
+      }
+    }
+    out.push_back(std::move(pts));
+  }
+  return out;
+}
+
+Vec3 Centroid(const std::vector<Vec3>& pts) {
+  Vec3 c = {0, 0, 0};
+  for (const Vec3& p : pts) {
+    for (int i = 0; i < 3; ++i) c[i] += p[i];
+  }
+  for (double& x : c) x /= std::max<double>(1, static_cast<double>(pts.size()));
+  return c;
+}
+
+// No prior. The arm is what moves: per chosen step, the centroid of the arm's pixels (camera
+// frame) and the centroid of the robot surface samples that move between the steps (base frame)
+// are one rough correspondence; a rigid fit of those (Kabsch, >= 3 steps not on a line) is the
+// start, refined on the moving points with wide gates from it and from 12 rotations of it by 20
+// degrees, the one with the most points within 2 cm kept. The centroid of what the camera sees of
+// the arm is biased toward the camera (a few cm), which the wide gates absorb.
+Result<Mat4> CoarseSearch(const CameraStream& cam, const std::vector<RegistrationFrame>& frames,
+                          const Options& o) {
+  std::vector<int64_t> steps;
+  for (const RegistrationFrame& f : frames) steps.push_back(f.step);
+  std::vector<std::vector<Vec3>> moving = MovingPoints(cam, steps, o);
+  // Samples that move (> 3 cm from their mean position over the steps).
+  const size_t n = frames[0].surface->surface().points.size();
+  std::vector<char> moves(n, 0);
+  for (size_t k = 0; k < n; ++k) {
+    Vec3 mean = {0, 0, 0};
+    for (const RegistrationFrame& f : frames) {
+      for (int i = 0; i < 3; ++i) mean[i] += f.surface->surface().points[k][i] / frames.size();
+    }
+    for (const RegistrationFrame& f : frames) {
+      const Vec3& p = f.surface->surface().points[k];
+      if (std::hypot(p[0] - mean[0], p[1] - mean[1], p[2] - mean[2]) > 0.03) moves[k] = 1;
+    }
+  }
+  std::vector<RegistrationFrame> arm;
+  Eigen::Matrix3Xd src(3, 0), dst(3, 0);
+  for (size_t f = 0; f < frames.size(); ++f) {
+    if (moving[f].size() < 50) continue;
+    std::vector<Vec3> model;
+    for (size_t k = 0; k < n; ++k) {
+      if (moves[k]) model.push_back(frames[f].surface->surface().points[k]);
+    }
+    if (model.empty()) continue;
+    const Vec3 a = Centroid(moving[f]), b = Centroid(model);
+    src.conservativeResize(3, src.cols() + 1);
+    dst.conservativeResize(3, dst.cols() + 1);
+    src.col(src.cols() - 1) = Eigen::Vector3d(a[0], a[1], a[2]);
+    dst.col(dst.cols() - 1) = Eigen::Vector3d(b[0], b[1], b[2]);
+    RegistrationFrame r = frames[f];
+    r.observed = std::move(moving[f]);
+    arm.push_back(std::move(r));
+  }
+  if (src.cols() < 3) {
+    return InvalidData("no prior, and the arm's motion is visible in only " +
+                       std::to_string(src.cols()) + " of the chosen frames (3 are needed to find "
+                       "a starting pose): the robot is not in view or barely moves");
+  }
+  // Non-collinear: the second singular value of the centred centroids.
+  Eigen::Matrix3Xd c = dst.colwise() - dst.rowwise().mean();
+  Eigen::JacobiSVD<Eigen::Matrix3Xd> svd(c);
+  if (svd.singularValues()[1] < 0.02) {
+    return InvalidData("no prior, and the arm's positions in the chosen frames lie nearly on a "
+                       "line: the rotation about it is not determined");
+  }
+  const Eigen::Matrix4d kabsch = Eigen::umeyama(src, dst, /*with_scaling=*/false);
+  Mat4 start{};
+  for (int i = 0; i < 4; ++i) {
+    for (int j = 0; j < 4; ++j) start[4 * i + j] = kabsch(i, j);
+  }
+  RegisterOptions wide;
+  wide.gates_m = {0.3, 0.2, 0.1, 0.05};
+  wide.rounds_per_gate = 2;
+  wide.max_iterations = 15;
+  wide.min_correspondences = 30;
+  wide.noise_gate_factor = 0;
+  RegisterOptions score;
+  score.gates_m = {0.02};
+  score.rounds_per_gate = 1;
+  score.max_iterations = 1;
+  score.min_correspondences = 6;
+  score.noise_gate_factor = 0;
+  std::vector<Mat4> candidates = {start};
+  for (int axis = 0; axis < 3; ++axis) {
+    for (double deg : {-20.0, 20.0}) {
+      for (bool camera_side : {false, true}) {
+        std::array<double, 3> w = {0, 0, 0};
+        w[axis] = deg * M_PI / 180;
+        const Mat4 r = PoseFromRotationTranslation(RotationFromAxisAngle(w), {0, 0, 0});
+        candidates.push_back(camera_side ? Compose(start, r) : Compose(r, start));
+      }
+    }
+  }
+  int64_t best_points = -1;
+  Mat4 best = start;
+  for (const Mat4& c0 : candidates) {
+    Result<Registration> r = RegisterCamera(arm, c0, wide);
+    if (!r.ok()) continue;
+    Result<Registration> s = RegisterCamera(arm, r->base_from_camera, score);
+    const int64_t pts = s.ok() ? s->robot_points : 0;
+    if (pts > best_points) {
+      best_points = pts;
+      best = r->base_from_camera;
+    }
+  }
   if (best_points < 0) {
-    return InvalidData("the coarse search found no pose that puts the robot's surface near the "
-                       "depth points: the robot is not in view");
+    return InvalidData("no prior, and no starting pose near the motion-based estimate puts the "
+                       "robot's surface near the arm's depth points");
   }
   return best;
 }
@@ -399,7 +471,7 @@ Result<EpisodeCalibration> CalibrateEpisode(const Episode& ep, const RobotSurfac
     if (cc.prior && opts.use_prior) {
       init = Compose(base_from_world, *cc.prior);
     } else {
-      Result<Mat4> s = CoarseSearch(frames, opts);
+      Result<Mat4> s = CoarseSearch(*cam, frames, opts);
       if (!s.ok()) {
         finish(Verdict::kFailed, s.status().message());
         continue;

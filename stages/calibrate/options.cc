@@ -92,7 +92,8 @@ Json Options::ToJson() const {
             {"max_iterations", r.max_iterations},
             {"huber_k", r.huber_k},
             {"min_loss_scale_m", r.min_loss_scale_m},
-            {"min_correspondences", r.min_correspondences}}},
+            {"min_correspondences", r.min_correspondences},
+            {"noise_gate_factor", r.noise_gate_factor}}},
           {"verdict",
            {{"max_rms_mm", max_rms_mm},
             {"min_robot_points", min_robot_points},
@@ -173,7 +174,8 @@ Result<Options> Options::FromJson(const Json& j) {
     const std::string where = kW + ".registration";
     LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(r,
                                            {"gates_m", "rounds_per_gate", "max_iterations",
-                                            "huber_k", "min_loss_scale_m", "min_correspondences"},
+                                            "huber_k", "min_loss_scale_m", "min_correspondences",
+                                            "noise_gate_factor"},
                                            where));
     RegisterOptions& ro = o.registration;
     LASTCOT_RETURN_IF_ERROR(GetOptional(r, "gates_m", &ro.gates_m, where));
@@ -182,6 +184,7 @@ Result<Options> Options::FromJson(const Json& j) {
     LASTCOT_RETURN_IF_ERROR(GetOptional(r, "huber_k", &ro.huber_k, where));
     LASTCOT_RETURN_IF_ERROR(GetOptional(r, "min_loss_scale_m", &ro.min_loss_scale_m, where));
     LASTCOT_RETURN_IF_ERROR(GetOptional(r, "min_correspondences", &ro.min_correspondences, where));
+    LASTCOT_RETURN_IF_ERROR(GetOptional(r, "noise_gate_factor", &ro.noise_gate_factor, where));
   }
   if (j.contains("verdict") && !j.at("verdict").is_null()) {
     const Json& v = j.at("verdict");

@@ -14,8 +14,18 @@
 
 namespace lastcot::calibrate {
 
+namespace {
+constexpr double kCell = 0.05;  // occupancy grid cell, metres
+int64_t CellKey(int64_t x, int64_t y, int64_t z) {
+  // 21 bits per axis (+-52 km at 5 cm): ample for a robot's workspace.
+  return ((x & 0x1FFFFF) << 42) | ((y & 0x1FFFFF) << 21) | (z & 0x1FFFFF);
+}
+int64_t CellOf(double v) { return static_cast<int64_t>(std::floor(v / kCell)); }
+}  // namespace
+
 struct SurfaceIndex::Tree {
   pcl::KdTreeFLANN<pcl::PointXYZ> kd;
+  std::vector<int64_t> cells;  // sorted keys of occupied cells
   bool empty = true;
 };
 
@@ -33,14 +43,36 @@ SurfaceIndex::SurfaceIndex(PosedSurface surface)
     tree_->kd.setSortedResults(false);
     tree_->kd.setInputCloud(cloud);
     tree_->empty = false;
+    for (const Vec3& p : surface_.points) {
+      tree_->cells.push_back(CellKey(CellOf(p[0]), CellOf(p[1]), CellOf(p[2])));
+    }
+    std::sort(tree_->cells.begin(), tree_->cells.end());
+    tree_->cells.erase(std::unique(tree_->cells.begin(), tree_->cells.end()), tree_->cells.end());
   }
+}
+
+bool SurfaceIndex::Occupied(const Vec3& p, double max_distance) const {
+  const int64_t r = static_cast<int64_t>(std::ceil(max_distance / kCell));
+  const int64_t cx = CellOf(p[0]), cy = CellOf(p[1]), cz = CellOf(p[2]);
+  for (int64_t dx = -r; dx <= r; ++dx) {
+    for (int64_t dy = -r; dy <= r; ++dy) {
+      for (int64_t dz = -r; dz <= r; ++dz) {
+        if (std::binary_search(tree_->cells.begin(), tree_->cells.end(),
+                               CellKey(cx + dx, cy + dy, cz + dz))) {
+          return true;
+        }
+      }
+    }
+  }
+  return false;
 }
 SurfaceIndex::~SurfaceIndex() = default;
 SurfaceIndex::SurfaceIndex(SurfaceIndex&&) noexcept = default;
 SurfaceIndex& SurfaceIndex::operator=(SurfaceIndex&&) noexcept = default;
 
-int64_t SurfaceIndex::Nearest(const Vec3& p, double* squared_distance) const {
-  if (tree_->empty) return -1;
+int64_t SurfaceIndex::Nearest(const Vec3& p, double max_distance,
+                              double* squared_distance) const {
+  if (tree_->empty || !Occupied(p, max_distance)) return -1;
   pcl::Indices idx(1);
   std::vector<float> d2(1);
   const pcl::PointXYZ q(static_cast<float>(p[0]), static_cast<float>(p[1]),
@@ -50,6 +82,7 @@ int64_t SurfaceIndex::Nearest(const Vec3& p, double* squared_distance) const {
   const Vec3& s = surface_.points[idx[0]];
   *squared_distance = (p[0] - s[0]) * (p[0] - s[0]) + (p[1] - s[1]) * (p[1] - s[1]) +
                       (p[2] - s[2]) * (p[2] - s[2]);
+  if (*squared_distance > max_distance * max_distance) return -1;
   return idx[0];
 }
 
@@ -109,6 +142,9 @@ Status ValidateRegisterOptions(const RegisterOptions& o) {
     return InvalidArgument("min_loss_scale_m must be a positive number of metres");
   }
   if (o.min_correspondences < 6) return InvalidArgument("min_correspondences must be >= 6");
+  if (!(o.noise_gate_factor >= 0 && o.noise_gate_factor <= 10)) {
+    return InvalidArgument("noise_gate_factor must be in [0, 10]");
+  }
   return Status::Ok();
 }
 
@@ -203,7 +239,7 @@ std::vector<Pair> Correspondences(std::span<const RegistrationFrame> frames, con
     for (const Vec3& p : frames[f].observed) {
       const Vec3 x = TransformPoint(pose, p);
       double d2 = 0;
-      const int64_t k = index.Nearest(x, &d2);
+      const int64_t k = index.Nearest(x, gate, &d2);
       if (k < 0 || d2 > g2) continue;
       Pair c{p, index.surface().points[k], index.surface().normals[k]};
       if (!frames[f].velocity.empty()) {
@@ -263,8 +299,10 @@ Result<Registration> RegisterCamera(std::span<const RegistrationFrame> input_fra
   Pose pose = Pose::FromMat(base_from_camera_init);
   Registration out;
   std::unique_ptr<ceres::Problem> last_problem;
-  for (double gate : opts.gates_m) {
+  double noise_sigma = 0;  // robust sigma of the last round's residuals
+  for (double given_gate : opts.gates_m) {
     for (int round = 0; round < opts.rounds_per_gate; ++round) {
+      const double gate = std::max(given_gate, opts.noise_gate_factor * noise_sigma);
       if (time && out.rounds > 0) LASTCOT_RETURN_IF_ERROR(repose());
       const double posed_offset = offset;
       const std::vector<Pair> pairs = Correspondences(frames, pose.ToMat(), gate, nullptr);
@@ -277,8 +315,8 @@ Result<Registration> RegisterCamera(std::span<const RegistrationFrame> input_fra
       }
       std::vector<double> abs_r(pairs.size());
       for (size_t i = 0; i < pairs.size(); ++i) abs_r[i] = std::abs(PlaneResidual(pairs[i], pose.ToMat()));
-      const double scale =
-          std::max(opts.min_loss_scale_m, opts.huber_k * 1.4826 * Median(abs_r));
+      const double sigma = 1.4826 * Median(abs_r);
+      const double scale = std::max(opts.min_loss_scale_m, opts.huber_k * sigma);
 
       ceres::Problem::Options po;
       po.loss_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
@@ -309,7 +347,9 @@ Result<Registration> RegisterCamera(std::span<const RegistrationFrame> input_fra
       ceres::Solver::Summary summary;
       ceres::Solve(so, problem.get(), &summary);
       ++out.rounds;
-      const bool last = gate == opts.gates_m.back() && round + 1 == opts.rounds_per_gate;
+      noise_sigma = sigma;
+      const bool last = given_gate == opts.gates_m.back() && round + 1 == opts.rounds_per_gate;
+      if (last) out.final_gate_m = gate;
       if (last) {
         // The covariance of the final solve; the problem keeps pointers to `loss` and pose.
         ceres::Covariance::Options co;
@@ -345,7 +385,7 @@ Result<Registration> RegisterCamera(std::span<const RegistrationFrame> input_fra
     LASTCOT_RETURN_IF_ERROR(repose());  // the report's residuals at the final offset
   }
   const std::vector<Pair> inliers =
-      Correspondences(frames, out.base_from_camera, opts.gates_m.back(), &out.robot_points_per_frame);
+      Correspondences(frames, out.base_from_camera, out.final_gate_m, &out.robot_points_per_frame);
   const std::vector<Pair> near = Correspondences(frames, out.base_from_camera, opts.gates_m.front(),
                                                  nullptr);
   double rss = 0;

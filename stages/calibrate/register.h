@@ -49,12 +49,16 @@ class SurfaceIndex {
   ~SurfaceIndex();
   SurfaceIndex(SurfaceIndex&&) noexcept;
   SurfaceIndex& operator=(SurfaceIndex&&) noexcept;
-  // Index of the sample nearest to p and its squared distance; -1 when the surface is empty.
-  int64_t Nearest(const Vec3& p, double* squared_distance) const;
+  // Index of the sample nearest to p and its squared distance; -1 when no sample lies within
+  // `max_distance` (metres) of p. Points far from the surface (the background, most of a depth
+  // image) are rejected by a coarse occupancy grid before the k-d tree, whose exact search is
+  // slowest for them.
+  int64_t Nearest(const Vec3& p, double max_distance, double* squared_distance) const;
   const PosedSurface& surface() const { return surface_; }
 
  private:
   struct Tree;
+  bool Occupied(const Vec3& p, double max_distance) const;
   PosedSurface surface_;
   std::unique_ptr<Tree> tree_;
 };
@@ -94,6 +98,10 @@ struct RegisterOptions {
   double huber_k = 1.345;
   // Floor of the loss scale, metres (> 0): noise-free data would otherwise shrink it to zero.
   double min_loss_scale_m = 0.0005;
+  // A gate never shrinks below this many robust standard deviations (1.4826 * MAD) of the last
+  // round's residuals ([0, 10], default 3; 0 = the gates as given): a gate narrower than the depth
+  // noise keeps only one side of the noise near edges and thin parts, which biases the pose.
+  double noise_gate_factor = 3.0;
   // Fewest correspondences a round may have (>= 6); below it the registration fails (the robot is
   // not where the pose says, or not in view).
   int64_t min_correspondences = 100;
@@ -101,8 +109,10 @@ struct RegisterOptions {
 
 struct Registration {
   Mat4 base_from_camera{};
-  // At the final pose, points within the last gate ("robot points"), the RMS of their point-to-
-  // plane residuals (metres), and their fraction of the points within the first gate.
+  // At the final pose, points within the final gate ("robot points"), the RMS of their point-to-
+  // plane residuals (metres), and their fraction of the points within the first gate. The final
+  // gate is the last of gates_m, or noise_gate_factor robust sigmas if that is wider.
+  double final_gate_m = 0;
   int64_t robot_points = 0;
   double rms_m = 0;
   double inlier_fraction = 0;

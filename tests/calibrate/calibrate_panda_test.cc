@@ -124,9 +124,15 @@ Episode MakeEpisode(const Rig& rig, const std::vector<std::vector<double>>& q) {
   return ep;
 }
 
+// The camera turned by `rot_deg` (axis-angle, degrees) about its own centre and moved by `dt`
+// (metres): an extrinsic off by |dt| and |rot_deg|, as the "up to 5 cm and 10 degrees".
 Mat4 Perturbed(const Mat4& pose, std::array<double, 3> rot_deg, std::array<double, 3> dt) {
   for (double& r : rot_deg) r *= M_PI / 180;
-  return Compose(PoseFromRotationTranslation(RotationFromAxisAngle(rot_deg), dt), pose);
+  const Mat4 turned = Compose(pose, PoseFromRotationTranslation(RotationFromAxisAngle(rot_deg),
+                                                                {0, 0, 0}));
+  Mat4 moved = turned;
+  for (int i = 0; i < 3; ++i) moved[4 * i + 3] += dt[i];
+  return moved;
 }
 
 Mat4 FrontCamera() { return syn::LookAt({1.5, 0.35, 0.75}, {0.25, 0, 0.45}); }
@@ -136,8 +142,9 @@ TEST(CalibratePanda, RecoversPerturbedPriorExactlyWithoutNoise) {
   Rig rig;
   rig.world_from_camera = FrontCamera();
   Episode ep = MakeEpisode(rig, Configurations(6, 0.5));
-  // 5.4 cm and 10 degrees off.
+  // 5.2 cm and 10 degrees off.
   const Mat4 prior = Perturbed(rig.world_from_camera, {6, -6, 5}, {0.03, -0.03, 0.03});
+  ASSERT_NEAR(PoseDifference(prior, rig.world_from_camera).second, 9.85, 0.01);
   ep.cameras[0].world_from_camera.assign(ep.num_steps(), prior);
   Result<EpisodeCalibration> c = CalibrateEpisode(ep, Robot(), PandaOptions());
   ASSERT_TRUE(c.ok()) << c.status().message();
@@ -160,7 +167,10 @@ TEST(CalibratePanda, RecoversPerturbedPriorExactlyWithoutNoise) {
 
 TEST(CalibratePanda, D435NoiseAndOutliersWithinStatedBound) {
   SKIP_WITHOUT_PANDA();
-  Rig rig;
+  Rig rig;  // a D435 at 640 x 480 (depth focal length 385 px)
+  rig.width = 640;
+  rig.height = 480;
+  rig.f = 385;
   rig.world_from_camera = FrontCamera();
   rig.noise_subpixel = 0.08;
   rig.outlier_fraction = 0.02;
@@ -176,7 +186,8 @@ TEST(CalibratePanda, D435NoiseAndOutliersWithinStatedBound) {
               cc.registration.rms_m * 1e3,
               DumpLine(c->line["cameras"][0]["rotation_std_deg"]).c_str());
   EXPECT_EQ(VerdictName(cc.verdict), std::string("ok")) << ::testing::PrintToString(cc.reasons);
-  // The bound docs/calibrate.md states for this noise (~1.2 m away, sigma ~ 6 mm per pixel).
+  // The bound docs/calibrate.md states for this noise (the arm 1.0-1.5 m away: sigma 4-9 mm per
+  // pixel).
   EXPECT_LT(dt, 3e-3);
   EXPECT_LT(dr, 0.3);
 }
