@@ -394,6 +394,10 @@ class RlbenchReader : public EpisodeReader {
     std::vector<std::array<double, 7>> pose(n);
     std::vector<std::vector<double>> joints_pos(n), joints_vel(n);
     ep->gripper_open.resize(n);
+    const std::vector<std::string>& extra = options_.extra_state;
+    const bool needs_joint_positions =
+        options_.state == "joint_positions" ||
+        std::find(extra.begin(), extra.end(), "joint_positions") != extra.end();
     for (int64_t i = 0; i < n; ++i) {
       Status st = [&]() -> Status {
         LASTCOT_ASSIGN_OR_RETURN(std::vector<double> p,
@@ -407,7 +411,7 @@ class RlbenchReader : public EpisodeReader {
         const size_t joints = i == 0 ? 0 : joints_vel[0].size();
         LASTCOT_ASSIGN_OR_RETURN(
             joints_vel[i], Numbers(obs[i]->Find("joint_velocities"), "joint_velocities", joints));
-        if (options_.state == "joint_positions") {
+        if (needs_joint_positions) {
           LASTCOT_ASSIGN_OR_RETURN(joints_pos[i], Numbers(obs[i]->Find("joint_positions"),
                                                           "joint_positions", joints_vel[0].size()));
         }
@@ -449,6 +453,30 @@ class RlbenchReader : public EpisodeReader {
         std::copy(joints_pos[i].begin(), joints_pos[i].end(), ep->state.row(i));
         ep->state.at(i, ep->state.cols() - 1) = ep->gripper_open[i];
       }
+    }
+
+    // extra_state: more columns after the state's own (gripper_open included), in list order.
+    if (!extra.empty()) {
+      std::vector<std::string> names = ep->state.names;
+      for (const std::string& e : extra) {
+        if (e == "gripper_pose") {
+          for (const char* c : {"x", "y", "z", "qx", "qy", "qz", "qw"}) names.push_back(c);
+        } else {  // joint_positions
+          for (const std::string& j : joint_names(joints_pos[0].size())) names.push_back(j);
+        }
+      }
+      NamedMatrix state(names, n);
+      for (int64_t i = 0; i < n; ++i) {
+        double* r = std::copy(ep->state.row(i), ep->state.row(i) + ep->state.cols(), state.row(i));
+        for (const std::string& e : extra) {
+          if (e == "gripper_pose") {
+            r = std::copy(pose[i].begin(), pose[i].end(), r);
+          } else {
+            r = std::copy(joints_pos[i].begin(), joints_pos[i].end(), r);
+          }
+        }
+      }
+      ep->state = std::move(state);
     }
 
     // LaST0's step action: translation delta to the next step, the next absolute orientation and
@@ -617,7 +645,8 @@ Result<RlbenchOptions> RlbenchOptions::FromJson(const nlohmann::json& j) {
   const std::string where = "rlbench options";
   LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(j,
                                          {"dataset", "cameras", "depth", "state", "control_rate_hz",
-                                          "instruction", "missing_frames", "format", "path"},
+                                          "extra_state", "instruction", "missing_frames",
+                                          "format", "path"},
                                          where));
   RlbenchOptions o;
   auto optional_string = [&](const char* key, std::optional<std::string>* out) -> Status {
@@ -649,6 +678,25 @@ Result<RlbenchOptions> RlbenchOptions::FromJson(const nlohmann::json& j) {
     return InvalidArgument(where + ": state: '" + o.state +
                            "' is not one of last0, gripper_pose, joint_positions");
   }
+  if (j.is_object() && j.contains("extra_state") && !j.at("extra_state").is_null()) {
+    LASTCOT_RETURN_IF_ERROR(GetOptional(j, "extra_state", &o.extra_state, where));
+  }
+  for (size_t i = 0; i < o.extra_state.size(); ++i) {
+    const std::string& e = o.extra_state[i];
+    if (e != "gripper_pose" && e != "joint_positions") {
+      return InvalidArgument(where + ": extra_state: '" + e +
+                             "' is not one of gripper_pose, joint_positions");
+    }
+    if (std::find(o.extra_state.begin(), o.extra_state.begin() + i, e) !=
+        o.extra_state.begin() + i) {
+      return InvalidArgument(where + ": extra_state: '" + e + "' is listed twice");
+    }
+    // The same quantity twice, or x, y, z twice (last0 has them too): column names would repeat.
+    if (e == o.state || (e == "gripper_pose" && o.state == "last0")) {
+      return InvalidArgument(where + ": extra_state: '" + e + "' repeats columns of state: " +
+                             o.state + " (x, y, z / the joints would appear twice)");
+    }
+  }
   if (!std::isfinite(o.control_rate_hz) || o.control_rate_hz < 0) {
     return InvalidArgument(where + ": control_rate_hz: must be >= 0 (0 = unknown)");
   }
@@ -675,6 +723,7 @@ nlohmann::json RlbenchOptions::ToJson() const {
   j["cameras"] = cameras ? nlohmann::json(*cameras) : nlohmann::json(nullptr);
   j["depth"] = depth;
   j["state"] = state;
+  j["extra_state"] = extra_state;
   j["control_rate_hz"] = control_rate_hz;
   j["instruction"] = instruction ? nlohmann::json(*instruction) : nlohmann::json(nullptr);
   j["missing_frames"] = missing_frames;

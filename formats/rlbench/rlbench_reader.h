@@ -21,6 +21,15 @@
 //                        angle wrapped to [0, 2 pi).
 //                    "gripper_pose": x, y, z, qx, qy, qz, qw, gripper_open.
 //                    "joint_positions": joint_0..joint_<n-1> (7 on Panda), gripper_open.
+//   extra_state:     [] (default). Columns appended after those of `state` (after gripper_open),
+//                    in list order: "gripper_pose" -> x, y, z, qx, qy, qz, qw (world pose of the
+//                    gripper, quaternion as stored: PyRep order x, y, z, w, not normalised);
+//                    "joint_positions" -> joint_0..joint_<n-1>. So one episode carries both joint
+//                    positions and the world gripper pose (hand-eye calibration, stages/calibrate):
+//                    state: joint_positions, extra_state: [gripper_pose] gives joint_0..joint_6,
+//                    gripper_open, x, y, z, qx, qy, qz, qw. An entry that repeats the state's
+//                    columns (gripper_pose with state last0 or gripper_pose; joint_positions with
+//                    state joint_positions) or is listed twice is an error.
 //   control_rate_hz: 0 (default, unknown): timestamps_s = step index. Otherwise step / rate.
 //                    RLBench stores no times, so timestamps are always marked synthetic.
 //   instruction:     used when variation_descriptions.pkl (episode folder first, then variation
@@ -76,6 +85,12 @@ struct RlbenchOptions {
   std::optional<std::vector<std::string>> cameras;  // nullopt = every standard camera present
   bool depth = true;
   std::string state = "last0";             // "last0" | "gripper_pose" | "joint_positions"
+  // Columns appended after the state's own (after gripper_open), in list order: "gripper_pose"
+  // (x, y, z, qx, qy, qz, qw, the world pose) and/or "joint_positions" (joint_0..). Empty
+  // (default) = none. Set it when one episode must carry both, e.g. state: joint_positions +
+  // [gripper_pose] for the hand-eye calibration. An entry repeating the state's columns is an
+  // error.
+  std::vector<std::string> extra_state;
   double control_rate_hz = 0.0;            // >= 0; 0 = unknown
   std::optional<std::string> instruction;  // nullopt = task name with '_' -> ' '
   std::string missing_frames = "error";    // "error" | "drop"

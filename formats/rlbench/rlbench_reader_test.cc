@@ -232,6 +232,46 @@ TEST_F(RealEpisodeTest, OtherStateLayoutsAndOptions) {
   EXPECT_TRUE(ep->cameras.empty());
 }
 
+// extra_state: one episode with both the joint positions and the world gripper pose (the
+// hand-eye calibration's input), each column equal to the Python reference's.
+TEST_F(RealEpisodeTest, ExtraStateAppendsColumns) {
+  const json& joints = ref_["state_joint_positions"];  // joint_0..joint_6, gripper_open
+  const json& pose = ref_["state_gripper_pose"];       // x .. qw, gripper_open
+  const json& last0 = ref_["state_last0"];
+  auto reader = MakeReader({{"state", "joint_positions"},
+                            {"extra_state", {"gripper_pose"}},
+                            {"cameras", json::array()}});
+  Result<Episode> ep = DecodeOnly(*reader, kEpisode.string());
+  ASSERT_TRUE(ep.ok()) << ep.status().ToString();
+  EXPECT_EQ(ep->state.names,
+            (std::vector<std::string>{"joint_0", "joint_1", "joint_2", "joint_3", "joint_4",
+                                      "joint_5", "joint_6", "gripper_open", "x", "y", "z", "qx",
+                                      "qy", "qz", "qw"}));
+  json want = json::array();
+  for (size_t i = 0; i < joints.size(); ++i) {
+    json row = joints[i];
+    for (int c = 0; c < 7; ++c) row.push_back(pose[i][c]);
+    want.push_back(row);
+  }
+  ExpectMatrix(ep->state, want);
+
+  // Both extras after LaST0's state, in list order; the action does not change.
+  reader = MakeReader({{"extra_state", {"joint_positions"}}, {"cameras", json::array()}});
+  Result<Episode> with_joints = DecodeOnly(*reader, kEpisode.string());
+  ASSERT_TRUE(with_joints.ok()) << with_joints.status().ToString();
+  EXPECT_EQ(with_joints->state.names.size(), 14u);
+  EXPECT_EQ(with_joints->state.names[6], "gripper_open");
+  EXPECT_EQ(with_joints->state.names[7], "joint_0");
+  want = json::array();
+  for (size_t i = 0; i < joints.size(); ++i) {
+    json row = last0[i];
+    for (int c = 0; c < 7; ++c) row.push_back(joints[i][c]);
+    want.push_back(row);
+  }
+  ExpectMatrix(with_joints->state, want, {3, 4, 5});
+  ExpectMatrix(with_joints->action, ref_["action"], {3, 4, 5});
+}
+
 TEST(RlbenchEuler, HandComputedRotations) {
   auto expect = [](std::array<double, 4> q, std::array<double, 3> want) {
     std::array<double, 3> got = EulerXyzFromQuaternion(q[0], q[1], q[2], q[3]);
@@ -255,7 +295,7 @@ TEST(RlbenchOptions, DefaultsAndValidation) {
   Result<RlbenchOptions> d = RlbenchOptions::FromJson(json::object());
   ASSERT_TRUE(d.ok());
   EXPECT_EQ(d->ToJson(), json::parse(R"({"dataset": null, "cameras": null, "depth": true,
-      "state": "last0", "control_rate_hz": 0.0, "instruction": null,
+      "state": "last0", "extra_state": [], "control_rate_hz": 0.0, "instruction": null,
       "missing_frames": "error"})"));
   EXPECT_TRUE(RlbenchOptions::FromJson(nullptr).ok());
   Result<RlbenchOptions> back =
@@ -272,6 +312,25 @@ TEST(RlbenchOptions, DefaultsAndValidation) {
   EXPECT_NE(error({{"cameras", {"side"}}}).find("'side' is not an RLBench camera"),
             std::string::npos);
   EXPECT_NE(error({{"cameras", {"front", "front"}}}).find("listed twice"), std::string::npos);
+  EXPECT_EQ(error({{"extra_state", {"gripper_matrix"}}}),
+            "rlbench options: extra_state: 'gripper_matrix' is not one of gripper_pose, "
+            "joint_positions");
+  EXPECT_EQ(error({{"state", "joint_positions"}, {"extra_state", {"gripper_pose", "gripper_pose"}}}),
+            "rlbench options: extra_state: 'gripper_pose' is listed twice");
+  EXPECT_EQ(error({{"extra_state", {"gripper_pose"}}}),
+            "rlbench options: extra_state: 'gripper_pose' repeats columns of state: last0 (x, y, "
+            "z / the joints would appear twice)");
+  EXPECT_NE(error({{"state", "joint_positions"}, {"extra_state", {"joint_positions"}}})
+                .find("repeats columns of state: joint_positions"),
+            std::string::npos);
+  EXPECT_NE(error({{"extra_state", "gripper_pose"}}).find("extra_state"), std::string::npos);
+  {
+    Result<RlbenchOptions> both = RlbenchOptions::FromJson(
+        {{"state", "joint_positions"}, {"extra_state", {"gripper_pose"}}});
+    ASSERT_TRUE(both.ok()) << both.status().ToString();
+    EXPECT_EQ(both->ToJson()["extra_state"], json({"gripper_pose"}));
+    EXPECT_EQ(RlbenchOptions::FromJson(both->ToJson())->ToJson(), both->ToJson());
+  }
   EXPECT_NE(error({{"control_rate_hz", -1}}).find("control_rate_hz"), std::string::npos);
   EXPECT_NE(error({{"depth", "yes"}}).find("depth"), std::string::npos);
   EXPECT_NE(
