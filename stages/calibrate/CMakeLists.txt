@@ -39,7 +39,7 @@ find_package(OpenCV REQUIRED COMPONENTS core calib3d)
 if(TARGET lastcot_kinematics AND TARGET lastcot_rlbench)
   lastcot_test(hand_eye_test SOURCES hand_eye_test.cc
                LIBS lastcot_calibrate_math lastcot_kinematics lastcot_rlbench opencv_calib3d
-                    Eigen3::Eigen)
+                    Ceres::ceres Eigen3::Eigen)
 else()
   message(WARNING "calibrate: formats/urdf or formats/rlbench not configured; hand_eye_test not built")
 endif()

@@ -24,6 +24,12 @@
 // residual gets a zero covariance. Read its diagonal as variances (rad^2, m^2); a large value flags
 // poses that leave the base pose weakly determined.
 //
+// Observability: the flange must rotate about at least two different axes over the poses
+// (HandEyeOptions::min_rotation_spread_deg). Demonstrations often do not: a top-down gripper that
+// keeps its yaw only pitches (RLBench reach_target's 70 steps: 13.6 deg about one axis, 0.3 deg
+// about any other), which leaves the translation along that axis and the split of the rotation
+// about it between the two transforms undetermined; such input is rejected rather than solved.
+//
 // Usage:
 //   std::vector<Mat4> flange = ...;  // KinematicChain::Forward(q[i]) for panda_link0 -> panda_link8
 //   std::vector<Mat4> tool = ...;    // world poses of the gripper at the same steps

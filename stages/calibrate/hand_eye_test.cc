@@ -2,6 +2,9 @@
 
 #include <gtest/gtest.h>
 
+#include <ceres/ceres.h>
+#include <ceres/rotation.h>
+
 #include <Eigen/Dense>
 #include <Eigen/Geometry>
 #include <cmath>
@@ -391,91 +394,233 @@ const fs::path kShared = LASTCOT_SHARED_DATA;
 const fs::path kEpisode = kShared / "rlbench/reach_target/variation0/episodes/episode0";
 const fs::path kUrdf = kShared / "robots/panda/panda.urdf";
 
-TEST(HandEyeRlbench, BaseAndGripperFrameOfReachTarget) {
+// Per step: RLBench's joint positions and world_from_tool from its gripper_pose, read in one
+// episode (extra_state), and base_from_flange from forward kinematics of the shared URDF
+// (panda_link0 -> panda_link8).
+struct RlbenchPoses {
+  std::vector<std::vector<double>> q;
+  std::vector<Mat4> flange, tool;
+};
+Result<RlbenchPoses> ReadRlbenchPoses(const KinematicChain& panda) {
+  LASTCOT_ASSIGN_OR_RETURN(std::unique_ptr<EpisodeReader> reader,
+                           RlbenchReaderRegistration().create(
+                               nlohmann::json{{"state", "joint_positions"},
+                                              {"extra_state", {"gripper_pose"}},
+                                              {"cameras", nlohmann::json::array()},
+                                              {"depth", false}}));
+  LASTCOT_ASSIGN_OR_RETURN(std::unique_ptr<ItemCursor> cursor, reader->Open(kEpisode.string()));
+  LASTCOT_ASSIGN_OR_RETURN(std::optional<RawItem> item, cursor->Next());
+  if (!item) return NotFound("no episode");
+  LASTCOT_ASSIGN_OR_RETURN(Episode ep, reader->Decode(*item));
+  const NamedMatrix& st = ep.state;
+  const std::vector<std::string> want = {"joint_0", "joint_1", "joint_2", "joint_3", "joint_4",
+                                         "joint_5", "joint_6", "gripper_open", "x", "y", "z",
+                                         "qx", "qy", "qz", "qw"};
+  if (st.names != want) return InvalidData("unexpected state columns");
+  RlbenchPoses p;
+  for (int64_t t = 0; t < st.rows; ++t) {
+    const double* row = st.row(t);
+    p.q.emplace_back(row, row + 7);
+    LASTCOT_ASSIGN_OR_RETURN(Mat4 f, panda.Forward(p.q.back()));
+    p.flange.push_back(f);
+    Isometry3d T = Isometry3d::Identity();
+    T.linear() = Quaterniond(row[14], row[11], row[12], row[13]).normalized().toRotationMatrix();
+    T.translation() = Vector3d(row[8], row[9], row[10]);
+    p.tool.push_back(ToMat4(T));
+  }
+  return p;
+}
+
+// A diagnosis beyond the library: flange_from_tool with the structure of franka_description's TCP
+// (a yaw psi about the flange z and an offset z along it, nothing else), world_from_base free,
+// and optionally constant offsets added to RLBench's joints 2-6 (joints 1 and 7 trade with the
+// base's and the tool's yaw). Residuals as in hand_eye.cc (translation; rotation vector * 0.1 m);
+// forward kinematics by KDL, so numeric derivatives.
+struct StructuredResidual {
+  const KinematicChain* panda;
+  std::vector<double> q;
+  Isometry3d tool;
+  bool operator()(const double* offset, const double* psi, const double* z, const double* qx,
+                  const double* tx, double* r) const {
+    std::vector<double> qq = q;
+    for (int k = 0; k < 7; ++k) qq[k] += offset[k];
+    Result<Mat4> f = panda->Forward(qq);
+    if (!f.ok()) return false;
+    Isometry3d Y = Isometry3d::Identity();
+    Y.linear() = Eigen::AngleAxisd(psi[0], Vector3d::UnitZ()).toRotationMatrix();
+    Y.translation() = Vector3d(0, 0, z[0]);
+    Isometry3d X = Isometry3d::Identity();
+    X.linear() = Quaterniond(qx[3], qx[0], qx[1], qx[2]).normalized().toRotationMatrix();
+    X.translation() = Vector3d(tx[0], tx[1], tx[2]);
+    const Isometry3d pred = X * FromMat4(*f) * Y;
+    const Vector3d dt = pred.translation() - tool.translation();
+    const Vector3d dr = Log(tool.linear().transpose() * pred.linear());
+    for (int k = 0; k < 3; ++k) {
+      r[k] = dt[k];
+      r[3 + k] = 0.1 * dr[k];
+    }
+    return true;
+  }
+};
+
+struct StructuredFit {
+  std::array<double, 7> offset{};  // radians, joints 1..7 (1 and 7 stay 0)
+  double psi = 0, z = 0;
+  Isometry3d world_from_base = Isometry3d::Identity();
+  double rms_translation_m = 0, rms_rotation_deg = 0;
+};
+StructuredFit FitStructured(const KinematicChain& panda, const RlbenchPoses& p,
+                            bool joint_offsets) {
+  StructuredFit best;
+  double best_cost = INFINITY;
+  for (int start = -180; start < 180; start += 45) {  // psi is periodic: several starts
+    std::array<double, 7> offset{};
+    double psi = start * M_PI / 180, z = 0.1;
+    Isometry3d Y = Isometry3d::Identity();
+    Y.linear() = Eigen::AngleAxisd(psi, Vector3d::UnitZ()).toRotationMatrix();
+    Y.translation() = Vector3d(0, 0, z);
+    const Isometry3d X0 = FromMat4(p.tool[0]) * (FromMat4(p.flange[0]) * Y).inverse();
+    const Quaterniond q0(X0.linear());
+    double qx[4] = {q0.x(), q0.y(), q0.z(), q0.w()};
+    double tx[3] = {X0.translation()[0], X0.translation()[1], X0.translation()[2]};
+    ceres::Problem problem;
+    for (size_t i = 0; i < p.q.size(); ++i) {
+      problem.AddResidualBlock(
+          new ceres::NumericDiffCostFunction<StructuredResidual, ceres::CENTRAL, 6, 7, 1, 1, 4, 3>(
+              new StructuredResidual{&panda, p.q[i], FromMat4(p.tool[i])}),
+          nullptr, offset.data(), &psi, &z, qx, tx);
+    }
+    problem.SetManifold(qx, new ceres::EigenQuaternionManifold);
+    if (joint_offsets) {
+      problem.SetManifold(offset.data(), new ceres::SubsetManifold(7, {0, 6}));
+    } else {
+      problem.SetParameterBlockConstant(offset.data());
+    }
+    ceres::Solver::Options so;
+    so.linear_solver_type = ceres::DENSE_QR;
+    so.num_threads = 1;
+    so.max_num_iterations = 200;
+    ceres::Solver::Summary summary;
+    ceres::Solve(so, &problem, &summary);
+    if (summary.final_cost >= best_cost) continue;
+    best_cost = summary.final_cost;
+    best.offset = offset;
+    best.psi = std::remainder(psi, 2 * M_PI);
+    best.z = z;
+    best.world_from_base.linear() =
+        Quaterniond(qx[3], qx[0], qx[1], qx[2]).normalized().toRotationMatrix();
+    best.world_from_base.translation() = Vector3d(tx[0], tx[1], tx[2]);
+  }
+  Isometry3d Y = Isometry3d::Identity();
+  Y.linear() = Eigen::AngleAxisd(best.psi, Vector3d::UnitZ()).toRotationMatrix();
+  Y.translation() = Vector3d(0, 0, best.z);
+  double st = 0, sr = 0;
+  for (size_t i = 0; i < p.q.size(); ++i) {
+    std::vector<double> qq = p.q[i];
+    for (int k = 0; k < 7; ++k) qq[k] += best.offset[k];
+    const Isometry3d pred = best.world_from_base * FromMat4(*panda.Forward(qq)) * Y;
+    st += (pred.translation() - FromMat4(p.tool[i]).translation()).squaredNorm();
+    const double a = RotationErrorDeg(pred, FromMat4(p.tool[i]));
+    sr += a * a;
+  }
+  best.rms_translation_m = std::sqrt(st / p.q.size());
+  best.rms_rotation_deg = std::sqrt(sr / p.q.size());
+  return best;
+}
+
+void PrintPose(const char* name, const Isometry3d& T) {
+  const Vector3d w = Log(T.linear());
+  std::printf("  %s: t = (%.4f, %.4f, %.4f) m, rotation %.3f deg about (%.4f, %.4f, %.4f)\n", name,
+              T.translation()[0], T.translation()[1], T.translation()[2],
+              w.norm() * 180 / M_PI, w.norm() > 0 ? w.normalized()[0] : 0.0,
+              w.norm() > 0 ? w.normalized()[1] : 0.0, w.norm() > 0 ? w.normalized()[2] : 0.0);
+}
+
+TEST(HandEyeRlbench, ReachTargetBaseAndGripperFrame) {
   if (!fs::exists(kEpisode / "low_dim_obs.pkl") || !fs::exists(kUrdf)) {
     GTEST_SKIP() << "shared data not present (" << kEpisode << ", " << kUrdf
                  << "): the RLBench hand-eye check needs the shared RLBench sample and Panda URDF";
   }
-  Result<std::unique_ptr<EpisodeReader>> reader = RlbenchReaderRegistration().create(
-      nlohmann::json{{"state", "joint_positions"},
-                     {"extra_state", {"gripper_pose"}},
-                     {"cameras", nlohmann::json::array()},
-                     {"depth", false}});
-  ASSERT_TRUE(reader.ok()) << reader.status().ToString();
-  Result<std::unique_ptr<ItemCursor>> cursor = (*reader)->Open(kEpisode.string());
-  ASSERT_TRUE(cursor.ok()) << cursor.status().ToString();
-  Result<std::optional<RawItem>> item = (*cursor)->Next();
-  ASSERT_TRUE(item.ok() && item->has_value());
-  Result<Episode> ep = (*reader)->Decode(**item);
-  ASSERT_TRUE(ep.ok()) << ep.status().ToString();
-  const NamedMatrix& st = ep->state;
-  ASSERT_EQ(st.cols(), 15);  // joint_0..6, gripper_open, x, y, z, qx, qy, qz, qw
-  ASSERT_EQ(st.names[8], "x");
-
-  Result<KinematicChain> panda = KinematicChain::FromUrdfFile(kUrdf.string(), "panda_link0",
-                                                              "panda_link8");
+  Result<KinematicChain> panda =
+      KinematicChain::FromUrdfFile(kUrdf.string(), "panda_link0", "panda_link8");
   ASSERT_TRUE(panda.ok()) << panda.status().ToString();
-  ASSERT_EQ(panda->num_joints(), 7);
-  std::vector<Mat4> flange, tool;
-  for (int64_t t = 0; t < st.rows; ++t) {
-    const double* row = st.row(t);
-    Result<Mat4> f = panda->Forward(std::span<const double>(row, 7));
-    ASSERT_TRUE(f.ok()) << f.status().ToString();
-    flange.push_back(*f);
-    Isometry3d T = Isometry3d::Identity();
-    T.linear() = Quaterniond(row[14], row[11], row[12], row[13]).normalized().toRotationMatrix();
-    T.translation() = Vector3d(row[8], row[9], row[10]);
-    tool.push_back(ToMat4(T));
+  Result<RlbenchPoses> p = ReadRlbenchPoses(*panda);
+  ASSERT_TRUE(p.ok()) << p.status().ToString();
+  ASSERT_EQ(p->flange.size(), 70u);
+  std::printf("RLBench reach_target episode0, 70 steps, FK panda_link0 -> panda_link8:\n");
+
+  // 1. The full problem: reach_target keeps the gripper pointing down at one yaw, so the flange
+  // only pitches (about one axis): the default options reject the episode as degenerate...
+  Result<HandEyeResult> r = SolveRobotWorldHandEye(p->flange, p->tool, {});
+  ASSERT_FALSE(r.ok());
+  EXPECT_EQ(r.status().code(), StatusCode::kInvalidData);
+  EXPECT_NE(r.status().message().find("too similar"), std::string::npos);
+  std::printf("  default options: %s\n", r.status().message().c_str());
+  // ... and forced through, its covariance says the base position is undetermined (centimetres).
+  Result<HandEyeResult> forced =
+      SolveRobotWorldHandEye(p->flange, p->tool, {.min_rotation_spread_deg = 0.1});
+  ASSERT_TRUE(forced.ok()) << forced.status().ToString();
+  std::printf("  threshold lowered to 0.1 deg: residual rms %.3f mm, %.3f deg\n",
+              forced->rms_translation_m * 1000, forced->rms_rotation_deg);
+  PrintPose("world_from_base", FromMat4(forced->world_from_base));
+  PrintPose("flange_from_tool", FromMat4(forced->flange_from_tool));
+  const double sd_t = std::sqrt(
+      std::max({forced->covariance[21], forced->covariance[28], forced->covariance[35]}));
+  std::printf("  its sd: rotation (%.3g, %.3g, %.3g) deg, translation (%.3g, %.3g, %.3g) mm\n",
+              std::sqrt(forced->covariance[0]) * 180 / M_PI,
+              std::sqrt(forced->covariance[7]) * 180 / M_PI,
+              std::sqrt(forced->covariance[14]) * 180 / M_PI,
+              std::sqrt(forced->covariance[21]) * 1000, std::sqrt(forced->covariance[28]) * 1000,
+              std::sqrt(forced->covariance[35]) * 1000);
+  EXPECT_GT(sd_t, 0.01);
+
+  // 2. Calibration-free kinematics check: the rotation angle of a relative motion is the same for
+  // the flange (FK) and the gripper (RLBench) whatever the two unknown transforms. Measured:
+  // CoppeliaSim's gripper turns 0.27 deg more over the episode than franka_description's flange.
+  double worst_angle = 0;
+  for (size_t i = 1; i < p->flange.size(); ++i) {
+    const double af = RotationErrorDeg(FromMat4(p->flange[0]), FromMat4(p->flange[i]));
+    const double at = RotationErrorDeg(FromMat4(p->tool[0]), FromMat4(p->tool[i]));
+    worst_angle = std::max(worst_angle, std::abs(af - at));
   }
-  Result<HandEyeResult> r = SolveRobotWorldHandEye(flange, tool, {.min_rotation_spread_deg = 0.1});
-  ASSERT_TRUE(r.ok()) << r.status().ToString();
-  const Isometry3d X = FromMat4(r->world_from_base), Y = FromMat4(r->flange_from_tool);
-  const Vector3d x_rpy = X.linear().eulerAngles(2, 1, 0).reverse();  // for the report only
-  const Vector3d y_axis_angle = Log(Y.linear());
-  std::printf("RLBench reach_target episode0, %d steps, panda_link0 -> panda_link8:\n",
-              r->poses_used);
-  std::printf("  residual rms: %.4f mm, %.4f deg\n", r->rms_translation_m * 1000,
-              r->rms_rotation_deg);
-  std::printf("  world_from_base: t = (%.5f, %.5f, %.5f) m, R = [%.5f %.5f %.5f; %.5f %.5f %.5f; "
-              "%.5f %.5f %.5f]\n",
-              X.translation()[0], X.translation()[1], X.translation()[2], X.linear()(0, 0),
-              X.linear()(0, 1), X.linear()(0, 2), X.linear()(1, 0), X.linear()(1, 1),
-              X.linear()(1, 2), X.linear()(2, 0), X.linear()(2, 1), X.linear()(2, 2));
-  std::printf("  flange_from_tool: t = (%.5f, %.5f, %.5f) m, rotation vector = (%.5f, %.5f, "
-              "%.5f) rad = %.3f deg about (%.4f, %.4f, %.4f)\n",
-              Y.translation()[0], Y.translation()[1], Y.translation()[2], y_axis_angle[0],
-              y_axis_angle[1], y_axis_angle[2], y_axis_angle.norm() * 180 / M_PI,
-              y_axis_angle.normalized()[0], y_axis_angle.normalized()[1],
-              y_axis_angle.normalized()[2]);
-  std::printf("  sd world_from_base: rot (%.2e, %.2e, %.2e) rad, t (%.2e, %.2e, %.2e) m\n",
-              std::sqrt(r->covariance[0]), std::sqrt(r->covariance[7]),
-              std::sqrt(r->covariance[14]), std::sqrt(r->covariance[21]),
-              std::sqrt(r->covariance[28]), std::sqrt(r->covariance[35]));
-  (void)x_rpy;
-  for (int shift = -3; shift <= 3; ++shift) {
-    std::vector<Mat4> f2, t2;
-    for (int i = 0; i < static_cast<int>(flange.size()); ++i) {
-      const int j = i + shift;
-      if (j < 0 || j >= static_cast<int>(flange.size())) continue;
-      f2.push_back(flange[i]);
-      t2.push_back(tool[j]);
-    }
-    Result<HandEyeResult> rs = SolveRobotWorldHandEye(f2, t2, {.min_rotation_spread_deg = 0.1});
-    if (rs.ok()) std::printf("  shift %d: %.4f mm %.4f deg\n", shift, rs->rms_translation_m * 1000, rs->rms_rotation_deg);
-  }
-  // Calibration-free check of the kinematics: the rotation angle and the screw translation of a
-  // relative motion are invariant under AX = YB.
-  for (size_t i = 0; i < flange.size(); i += 5) {
-    const Isometry3d b = FromMat4(flange[0]).inverse() * FromMat4(flange[i]);
-    const Isometry3d t = FromMat4(tool[0]).inverse() * FromMat4(tool[i]);
-    const Vector3d wb = Log(b.linear()), wt = Log(t.linear());
-    const double db = wb.norm() > 0 ? wb.normalized().dot(b.translation()) : 0;
-    const double dt = wt.norm() > 0 ? wt.normalized().dot(t.translation()) : 0;
-    std::printf("  step %zu: angle flange %.4f tool %.4f deg; screw d flange %.5f tool %.5f m; |dt| flange %.5f tool %.5f\n", i,
-                wb.norm() * 180 / M_PI, wt.norm() * 180 / M_PI, db, dt, b.translation().norm(), t.translation().norm());
-  }
-  RecordProperty("rms_translation_mm", std::to_string(r->rms_translation_m * 1000));
-  RecordProperty("rms_rotation_deg", std::to_string(r->rms_rotation_deg));
+  std::printf("  relative rotation angle step 0 -> 69: FK %.4f deg, RLBench %.4f deg; worst "
+              "difference over the steps %.4f deg\n",
+              RotationErrorDeg(FromMat4(p->flange[0]), FromMat4(p->flange[69])),
+              RotationErrorDeg(FromMat4(p->tool[0]), FromMat4(p->tool[69])), worst_angle);
+  EXPECT_GT(worst_angle, 0.1);
+  EXPECT_LT(worst_angle, 0.5);
+
+  // 3. flange_from_tool restricted to the structure of franka's TCP (a yaw and a z offset; the
+  // flange's single rotation axis is horizontal, so both are determined): millimetres of residual
+  // and a base tilted by degrees, i.e. franka_description's kinematics do not reproduce RLBench's
+  // from the same joint values.
+  const StructuredFit s = FitStructured(*panda, *p, /*joint_offsets=*/false);
+  std::printf("  TCP structure: flange_from_tool = Rz(%.3f deg) + z %.5f m; residual rms %.3f mm, "
+              "%.3f deg\n",
+              s.psi * 180 / M_PI, s.z, s.rms_translation_m * 1000, s.rms_rotation_deg);
+  PrintPose("world_from_base", s.world_from_base);
+  EXPECT_GT(s.rms_translation_m, 0.002);
+
+  // 4. ... plus constant offsets on RLBench's joints 2-6: sub-millimetre, the base upright, and
+  // the offsets say why: joint 4 reads ~4 deg off franka's convention (PyRep issue 187 reports
+  // the same: at franka's home pose CoppeliaSim's tip is tilted 4.1 deg). The tool frame is then
+  // franka's hand frame turned by 180 deg about z (yaw 135 instead of -45 deg) with the tip a few
+  // mm nearer the flange than franka's TCP (0.1034 m).
+  const StructuredFit o = FitStructured(*panda, *p, /*joint_offsets=*/true);
+  std::printf("  TCP structure + joint offsets (deg) %.3f %.3f %.3f %.3f %.3f: flange_from_tool = "
+              "Rz(%.3f deg) + z %.5f m; residual rms %.4f mm, %.4f deg\n",
+              o.offset[1] * 180 / M_PI, o.offset[2] * 180 / M_PI, o.offset[3] * 180 / M_PI,
+              o.offset[4] * 180 / M_PI, o.offset[5] * 180 / M_PI, o.psi * 180 / M_PI, o.z,
+              o.rms_translation_m * 1000, o.rms_rotation_deg);
+  PrintPose("world_from_base", o.world_from_base);
+  EXPECT_LT(o.rms_translation_m, 0.0005);
+  EXPECT_LT(o.rms_rotation_deg, 0.05);
+  EXPECT_NEAR(o.offset[3] * 180 / M_PI, 4.0, 0.5);
+  EXPECT_NEAR(o.psi * 180 / M_PI, 135.0, 1.0);
+  EXPECT_NEAR(o.z, 0.1, 0.01);
+  EXPECT_LT(Eigen::AngleAxisd(o.world_from_base.linear()).angle() * 180 / M_PI, 0.5);
+  RecordProperty("rms_translation_mm_franka_kinematics", std::to_string(s.rms_translation_m * 1000));
+  RecordProperty("rms_translation_mm_with_joint_offsets", std::to_string(o.rms_translation_m * 1000));
 }
 
 }  // namespace
