@@ -121,14 +121,20 @@ Vec3 Centroid(const std::vector<Vec3>& pts) {
   return c;
 }
 
-// No prior. The arm is what moves: per chosen step, the centroid of the arm's pixels (camera
-// frame) and the centroid of the robot surface samples that move between the steps (base frame)
-// are one rough correspondence; a rigid fit of those (Kabsch, >= 3 steps not on a line) is the
-// start, refined on the moving points with wide gates from it and from 12 rotations of it by 20
-// degrees, the one with the most points within 2 cm kept. The centroid of what the camera sees of
-// the arm is biased toward the camera (a few cm), which the wide gates absorb.
-Result<Mat4> CoarseSearch(const CameraStream& cam, const std::vector<RegistrationFrame>& frames,
-                          const Options& o) {
+// The starting pose. The arm is what moves: per chosen step, the centroid of the arm's pixels
+// (camera frame) and the centroid of the robot surface samples that move between the steps (base
+// frame) are one rough correspondence; a rigid fit of those (Kabsch, >= 3 steps not on a line)
+// is one start, and 12 rotations of it by 20 degrees are others. The prior, when there is one,
+// is another: a 10 degree error of a camera 1.3 m away moves the robot 23 cm in its view, more
+// than the registration's first gate. Each start is refined on the moving points with wide gates
+// (0.3 -> 0.05 m); the one with the most moving points within 2 cm wins. The centroid of what
+// the camera sees of the arm is biased toward the camera (a few cm), which the wide gates absorb.
+struct Start {
+  Mat4 pose{};
+  std::string from;  // "prior" or "motion"
+};
+Result<Start> FindStart(const CameraStream& cam, const std::vector<RegistrationFrame>& frames,
+                        const Options& o, const std::optional<Mat4>& prior) {
   std::vector<int64_t> steps;
   for (const RegistrationFrame& f : frames) steps.push_back(f.step);
   std::vector<std::vector<Vec3>> moving = MovingPoints(cam, steps, o);
@@ -163,23 +169,42 @@ Result<Mat4> CoarseSearch(const CameraStream& cam, const std::vector<Registratio
     r.observed = std::move(moving[f]);
     arm.push_back(std::move(r));
   }
+  std::vector<Start> candidates;
+  if (prior) candidates.push_back({*prior, "prior"});
+  std::string why_no_motion;
   if (src.cols() < 3) {
-    return InvalidData("no prior, and the arm's motion is visible in only " +
-                       std::to_string(src.cols()) + " of the chosen frames (3 are needed to find "
-                       "a starting pose): the robot is not in view or barely moves");
+    why_no_motion = "the arm's motion is visible in only " + std::to_string(src.cols()) +
+                    " of the chosen frames (3 are needed): the robot is not in view or barely "
+                    "moves";
+  } else {
+    // Non-collinear: the second singular value of the centred centroids.
+    Eigen::Matrix3Xd c = dst.colwise() - dst.rowwise().mean();
+    Eigen::JacobiSVD<Eigen::Matrix3Xd> svd(c);
+    if (svd.singularValues()[1] < 0.02) {
+      why_no_motion = "the arm's positions in the chosen frames lie nearly on a line";
+    }
   }
-  // Non-collinear: the second singular value of the centred centroids.
-  Eigen::Matrix3Xd c = dst.colwise() - dst.rowwise().mean();
-  Eigen::JacobiSVD<Eigen::Matrix3Xd> svd(c);
-  if (svd.singularValues()[1] < 0.02) {
-    return InvalidData("no prior, and the arm's positions in the chosen frames lie nearly on a "
-                       "line: the rotation about it is not determined");
+  if (why_no_motion.empty()) {
+    const Eigen::Matrix4d kabsch = Eigen::umeyama(src, dst, /*with_scaling=*/false);
+    Mat4 start{};
+    for (int i = 0; i < 4; ++i) {
+      for (int j = 0; j < 4; ++j) start[4 * i + j] = kabsch(i, j);
+    }
+    candidates.push_back({start, "motion"});
+    for (int axis = 0; axis < 3; ++axis) {
+      for (double deg : {-20.0, 20.0}) {
+        for (bool camera_side : {false, true}) {
+          std::array<double, 3> w = {0, 0, 0};
+          w[axis] = deg * M_PI / 180;
+          const Mat4 r = PoseFromRotationTranslation(RotationFromAxisAngle(w), {0, 0, 0});
+          candidates.push_back({camera_side ? Compose(start, r) : Compose(r, start), "motion"});
+        }
+      }
+    }
   }
-  const Eigen::Matrix4d kabsch = Eigen::umeyama(src, dst, /*with_scaling=*/false);
-  Mat4 start{};
-  for (int i = 0; i < 4; ++i) {
-    for (int j = 0; j < 4; ++j) start[4 * i + j] = kabsch(i, j);
-  }
+  if (candidates.empty()) return InvalidData("no prior, and " + why_no_motion);
+  // Without visible motion the prior is taken as it is (the registration's own gates apply).
+  if (arm.empty()) return candidates.front();
   RegisterOptions wide;
   wide.gates_m = {0.3, 0.2, 0.1, 0.05};
   wide.rounds_per_gate = 2;
@@ -192,32 +217,22 @@ Result<Mat4> CoarseSearch(const CameraStream& cam, const std::vector<Registratio
   score.max_iterations = 1;
   score.min_correspondences = 6;
   score.noise_gate_factor = 0;
-  std::vector<Mat4> candidates = {start};
-  for (int axis = 0; axis < 3; ++axis) {
-    for (double deg : {-20.0, 20.0}) {
-      for (bool camera_side : {false, true}) {
-        std::array<double, 3> w = {0, 0, 0};
-        w[axis] = deg * M_PI / 180;
-        const Mat4 r = PoseFromRotationTranslation(RotationFromAxisAngle(w), {0, 0, 0});
-        candidates.push_back(camera_side ? Compose(start, r) : Compose(r, start));
-      }
-    }
-  }
   int64_t best_points = -1;
-  Mat4 best = start;
-  for (const Mat4& c0 : candidates) {
-    Result<Registration> r = RegisterCamera(arm, c0, wide);
+  Start best = candidates.front();
+  for (const Start& c0 : candidates) {
+    Result<Registration> r = RegisterCamera(arm, c0.pose, wide);
     if (!r.ok()) continue;
     Result<Registration> s = RegisterCamera(arm, r->base_from_camera, score);
     const int64_t pts = s.ok() ? s->robot_points : 0;
-    if (pts > best_points) {
+    if (pts > best_points) {  // ties keep the earlier start (the prior first)
       best_points = pts;
-      best = r->base_from_camera;
+      best = {r->base_from_camera, c0.from};
     }
   }
   if (best_points < 0) {
-    return InvalidData("no prior, and no starting pose near the motion-based estimate puts the "
-                       "robot's surface near the arm's depth points");
+    if (prior) return Start{*prior, "prior"};
+    return InvalidData("no prior, and no start near the motion-based estimate puts the robot's "
+                       "surface near the arm's depth points");
   }
   return best;
 }
@@ -339,7 +354,8 @@ std::vector<int64_t> ChooseSteps(const std::vector<std::vector<double>>& q,
 
 Json CameraCalibration::ToJson() const {
   Json j = {{"camera", camera}, {"verdict", VerdictName(verdict)}, {"reasons", reasons},
-            {"steps", steps}, {"configurations", configurations}};
+            {"steps", steps}, {"configurations", configurations},
+            {"start", start.empty() ? Json() : Json(start)}};
   j["prior"] = prior ? Json(*prior) : Json();
   j["time_offset_s"] = Json();  // not estimated yet (docs/calibrate.md#what-it-does-not-do-yet)
   if (registered) {
@@ -467,18 +483,15 @@ Result<EpisodeCalibration> CalibrateEpisode(const Episode& ep, const RobotSurfac
       finish(Verdict::kFailed, "forward kinematics: " + posed.message());
       continue;
     }
-    Mat4 init{};
-    if (cc.prior && opts.use_prior) {
-      init = Compose(base_from_world, *cc.prior);
-    } else {
-      Result<Mat4> s = CoarseSearch(*cam, frames, opts);
-      if (!s.ok()) {
-        finish(Verdict::kFailed, s.status().message());
-        continue;
-      }
-      init = *s;
+    std::optional<Mat4> prior_in_base;
+    if (cc.prior && opts.use_prior) prior_in_base = Compose(base_from_world, *cc.prior);
+    Result<Start> start = FindStart(*cam, frames, opts, prior_in_base);
+    if (!start.ok()) {
+      finish(Verdict::kFailed, start.status().message());
+      continue;
     }
-    Result<Registration> r = RegisterCamera(frames, init, opts.registration);
+    cc.start = start->from;
+    Result<Registration> r = RegisterCamera(frames, start->pose, opts.registration);
     if (!r.ok()) {
       finish(Verdict::kFailed, "registration: " + r.status().message());
       continue;

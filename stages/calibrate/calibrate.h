@@ -59,6 +59,7 @@ struct CameraCalibration {
   Registration registration;
   std::vector<int64_t> steps;        // the chosen frames
   int configurations = 0;            // distinct ones among them
+  std::string start;                 // where the registration started: "prior" or "motion"
   Json ToJson() const;
 };
 

@@ -73,12 +73,14 @@ struct Options {
   // Verdict thresholds. failed: the inlier RMS above max_rms_mm (default 10), fewer robot points
   // than min_robot_points (default 500), an inlier fraction below min_inlier_fraction (default
   // 0.3). degenerate: fewer distinct configurations than min_configurations, a rank-deficient
-  // problem, or a 1-sigma rotation above max_rotation_std_deg (default 0.5) or translation above
+  // problem, or a 1-sigma rotation above max_rotation_std_deg (default 0.2) or translation above
   // max_translation_std_mm (default 5). Otherwise ok, and pointcloud uses the refined extrinsic.
+  // The 1-sigma is the depth noise's alone (a well-seen Panda under D435 noise: ~0.03 deg); it
+  // grows where the visible surface does not fix the pose (a symmetric part, a plane).
   double max_rms_mm = 10;
   int64_t min_robot_points = 500;
   double min_inlier_fraction = 0.3;
-  double max_rotation_std_deg = 0.5;
+  double max_rotation_std_deg = 0.2;
   double max_translation_std_mm = 5;
 
   // Overlay previews (posed robot over the image, before and after) for the first `previews`

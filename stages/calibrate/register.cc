@@ -52,6 +52,8 @@ SurfaceIndex::SurfaceIndex(PosedSurface surface)
 }
 
 bool SurfaceIndex::Occupied(const Vec3& p, double max_distance) const {
+  // Wide gates (the first rounds) look at up to 5^3 cells; wider ones go straight to the tree.
+  if (max_distance > 2 * kCell) return true;
   const int64_t r = static_cast<int64_t>(std::ceil(max_distance / kCell));
   const int64_t cx = CellOf(p[0]), cy = CellOf(p[1]), cz = CellOf(p[2]);
   for (int64_t dx = -r; dx <= r; ++dx) {
@@ -302,7 +304,10 @@ Result<Registration> RegisterCamera(std::span<const RegistrationFrame> input_fra
   double noise_sigma = 0;  // robust sigma of the last round's residuals
   for (double given_gate : opts.gates_m) {
     for (int round = 0; round < opts.rounds_per_gate; ++round) {
-      const double gate = std::max(given_gate, opts.noise_gate_factor * noise_sigma);
+      // Never wider than the first gate: the noise term keeps a narrow gate from cutting the
+      // noise, it does not reopen the search.
+      const double gate = std::min(opts.gates_m.front(),
+                                   std::max(given_gate, opts.noise_gate_factor * noise_sigma));
       if (time && out.rounds > 0) LASTCOT_RETURN_IF_ERROR(repose());
       const double posed_offset = offset;
       const std::vector<Pair> pairs = Correspondences(frames, pose.ToMat(), gate, nullptr);

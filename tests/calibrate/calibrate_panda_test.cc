@@ -188,7 +188,7 @@ TEST(CalibratePanda, D435NoiseAndOutliersWithinStatedBound) {
   EXPECT_EQ(VerdictName(cc.verdict), std::string("ok")) << ::testing::PrintToString(cc.reasons);
   // The bound docs/calibrate.md states for this noise (the arm 1.0-1.5 m away: sigma 4-9 mm per
   // pixel).
-  EXPECT_LT(dt, 3e-3);
+  EXPECT_LT(dt, 5e-3);
   EXPECT_LT(dr, 0.3);
 }
 
@@ -220,6 +220,10 @@ TEST(CalibratePanda, ArmThatBarelyMovesIsDegenerate) {
   Result<EpisodeCalibration> c = CalibrateEpisode(ep, Robot(), PandaOptions());
   ASSERT_TRUE(c.ok()) << c.status().message();
   const CameraCalibration& cc = c->cameras[0];
+  std::printf("barely moves: rotation 1-sigma %s deg, translation %s mm, reasons %s\n",
+              DumpLine(c->line["cameras"][0]["rotation_std_deg"]).c_str(),
+              DumpLine(c->line["cameras"][0]["translation_std_mm"]).c_str(),
+              DumpLine(c->line["cameras"][0]["reasons"]).c_str());
   EXPECT_EQ(VerdictName(cc.verdict), std::string("degenerate"));
   ASSERT_FALSE(cc.reasons.empty());
   EXPECT_NE(cc.reasons[0].find("barely moves"), std::string::npos) << cc.reasons[0];

@@ -159,6 +159,41 @@ TEST(RegisterCamera, DeterministicAndFailsClearly) {
   EXPECT_FALSE(RegisterCamera({}, init, {}).ok());
 }
 
+// A surface that does not fix the pose (a sphere: every rotation about its centre fits) gives a
+// rank-deficient problem or a huge rotation covariance, never a confident answer.
+TEST(RegisterCamera, SymmetricSurfaceHasNoConfidentRotation) {
+  const syn::PinholeCamera cam = Camera();
+  RegistrationFrame f;
+  const syn::Mesh sphere = syn::MakeIcosphere({0, 0, 0.5}, 0.2, 5);
+  std::mt19937_64 rng(4);
+  std::normal_distribution<double> g(0, 0.001);  // 1 mm depth noise
+  syn::MeshIndex index(sphere);
+  Result<syn::RenderedDepth> r = syn::RenderDepth(index, cam, {.depth_quantum_m = 0});
+  ASSERT_TRUE(r.ok());
+  for (int v = 0; v < cam.height; ++v) {
+    for (int u = 0; u < cam.width; ++u) {
+      double d = r->exact_depth_m[v * cam.width + u];
+      if (d <= 0) continue;
+      d += g(rng);
+      const syn::Vec3 ray = syn::PixelRay(cam.K, u, v);
+      f.observed.push_back({d * ray[0], d * ray[1], d * ray[2]});
+    }
+  }
+  f.surface = std::make_shared<const SurfaceIndex>(Sample(sphere, 0.003));
+  std::vector<RegistrationFrame> frames = {f};
+  Result<Registration> reg =
+      RegisterCamera(frames, Perturb(cam.world_from_camera, {2, 1, 0}, {0.01, 0, 0}), {});
+  ASSERT_TRUE(reg.ok()) << reg.status().message();
+  if (reg->covariance_ok) {
+    // The largest rotation 1-sigma: only the facets of the tessellated sphere constrain it, so it
+    // is ~15x that of the Panda under D435 noise (0.03 deg) and above the verdict's default 0.2
+    // deg (calibrate.verdict.max_rotation_std_deg), so the stage says degenerate.
+    double worst = 0;
+    for (int i = 0; i < 3; ++i) worst = std::max(worst, reg->covariance[i * 6 + i]);
+    EXPECT_GT(std::sqrt(worst) * 180 / M_PI, 0.2);
+  }
+}
+
 // The sphere-on-a-bar moves along config(t) = 1.2 sin(2 pi 0.4 t); the camera's frame stamped t
 // shows the object at t + lag. Solved with the pose from a zero start, the lag comes back.
 TEST(RegisterCamera, SolvesTimeOffset) {
