@@ -124,7 +124,7 @@ Vec3 Centroid(const std::vector<Vec3>& pts) {
 // The starting pose. The arm is what moves: per chosen step, the centroid of the arm's pixels
 // (camera frame) and the centroid of the robot surface samples that move between the steps (base
 // frame) are one rough correspondence; a rigid fit of those (Kabsch, >= 3 steps not on a line)
-// is one start, and 12 rotations of it by 20 degrees are others. The prior, when there is one,
+// is one start, and 30 rotations of it (20 degrees, quarter and half turns) are others. The prior, when there is one,
 // is another: a 10 degree error of a camera 1.3 m away moves the robot 23 cm in its view, more
 // than the registration's first gate. Each start is refined on the moving points with wide gates
 // (0.3 -> 0.05 m); the one with the most moving points within 2 cm wins. The centroid of what
@@ -191,8 +191,11 @@ Result<Start> FindStart(const CameraStream& cam, const std::vector<RegistrationF
       for (int j = 0; j < 4; ++j) start[4 * i + j] = kabsch(i, j);
     }
     candidates.push_back({start, "motion"});
+    // The centroids fix the rotation poorly about the direction they spread least in (a flip
+    // about it fits them nearly as well): rotations of 20 degrees, and half and quarter turns,
+    // about each axis on both sides.
     for (int axis = 0; axis < 3; ++axis) {
-      for (double deg : {-20.0, 20.0}) {
+      for (double deg : {-20.0, 20.0, 90.0, 180.0, 270.0}) {
         for (bool camera_side : {false, true}) {
           std::array<double, 3> w = {0, 0, 0};
           w[axis] = deg * M_PI / 180;
@@ -254,7 +257,21 @@ Result<RobotSurfaceModel> RobotSurfaceModel::Load(const Options& opts) {
   m.robot_ = std::make_shared<const RobotModel>(std::move(robot));
   LASTCOT_ASSIGN_OR_RETURN(m.sha256_, Sha256OfFile(opts.urdf));
   const std::vector<RobotLinkGeometry>& links = m.robot_->links();
+  for (const std::string& l : opts.links) {
+    if (std::none_of(links.begin(), links.end(),
+                     [&](const RobotLinkGeometry& g) { return g.link == l; })) {
+      std::string known;
+      for (const RobotLinkGeometry& g : links) known += (known.empty() ? "" : ", ") + g.link;
+      return InvalidArgument("calibrate.robot.links: '" + l + "' is not a link with visual "
+                             "geometry below " + opts.base_link + " in " + opts.urdf +
+                             " (those: " + known + ")");
+    }
+  }
   for (size_t i = 0; i < links.size(); ++i) {
+    // Links left out of robot.links take part in the rough start only (FindStart).
+    m.selected_.push_back(opts.links.empty() ||
+                          std::find(opts.links.begin(), opts.links.end(), links[i].link) !=
+                              opts.links.end());
     m.link_samples_.push_back(SampleSurfaceWithNormals(links[i].mesh, opts.surface_spacing_m,
                                                        /*seed=*/i + 1));
     m.samples_ += static_cast<int64_t>(m.link_samples_.back().points.size());
@@ -306,12 +323,13 @@ Result<std::vector<std::vector<double>>> RobotSurfaceModel::JointValues(const Ep
   return q;
 }
 
-Result<PosedSurface> RobotSurfaceModel::Posed(std::span<const double> q) const {
+Result<PosedSurface> RobotSurfaceModel::Posed(std::span<const double> q, bool all_links) const {
   LASTCOT_ASSIGN_OR_RETURN(std::vector<Mat4> poses, robot_->LinkPoses(q));
   PosedSurface s;
   s.points.reserve(samples_);
   s.normals.reserve(samples_);
   for (size_t i = 0; i < poses.size(); ++i) {
+    if (!all_links && !selected_[i]) continue;
     const Mat4& T = poses[i];
     const SurfaceSamples& ls = link_samples_[i];
     for (size_t k = 0; k < ls.points.size(); ++k) {
@@ -355,7 +373,7 @@ std::vector<int64_t> ChooseSteps(const std::vector<std::vector<double>>& q,
 Json CameraCalibration::ToJson() const {
   Json j = {{"camera", camera}, {"verdict", VerdictName(verdict)}, {"reasons", reasons},
             {"steps", steps}, {"configurations", configurations},
-            {"start", start.empty() ? Json() : Json(start)}};
+            {"start", start.empty() ? Json() : Json(start)}, {"anchor", anchor}};
   j["prior"] = prior ? Json(*prior) : Json();
   j["time_offset_s"] = Json();  // not estimated yet (docs/calibrate.md#what-it-does-not-do-yet)
   if (registered) {
@@ -383,6 +401,141 @@ Json CameraCalibration::ToJson() const {
   return j;
 }
 
+// One camera registered to the robot; world_from_base places the result in the episode's world
+// (identity while an anchor camera is registered in the base frame itself).
+CameraCalibration CalibrateCamera(const Episode& ep, const CameraStream* cam,
+                                  const std::vector<std::vector<double>>& q,
+                                  const RobotSurfaceModel& robot, const Options& opts,
+                                  const Mat4& world_from_base, bool use_prior) {
+  CameraCalibration cc;
+  cc.camera = cam->name;
+  auto finish = [&](Verdict v, std::string reason) {
+    cc.verdict = v;
+    if (!reason.empty()) cc.reasons.push_back("camera " + cam->name + ": " + reason);
+    return cc;
+  };
+  if (cam->depth_m.empty()) {
+    return finish(Verdict::kFailed, "no depth (calibration registers depth to the robot)");
+  }
+  if (cam->intrinsics.empty()) {
+    return finish(Verdict::kFailed, "no intrinsics");
+  }
+  if (!cam->world_from_camera.empty()) {
+    cc.prior = cam->world_from_camera[0];
+    bool moves = false;
+    for (const Mat4& m : cam->world_from_camera) moves = moves || !SamePose(m, *cc.prior);
+    if (moves) {
+      return finish(Verdict::kFailed,
+                    "the camera's extrinsic changes during the episode (a wrist camera?): "
+                    "camera-to-flange calibration is not implemented yet; the source's "
+                    "extrinsics are kept");
+    }
+  }
+  // Candidate steps: enough valid depth.
+  std::vector<int64_t> candidates;
+  std::vector<std::vector<Vec3>> points(ep.num_steps());
+  const int w = cam->depth_width, h = cam->depth_height;
+  bool bad_k = false;
+  for (int64_t t = 0; t < ep.num_steps(); ++t) {
+    if (cam->depth_m[t].size() != static_cast<size_t>(w) * h) continue;
+    bool ok = false;
+    const Mat3 kinv = Invert3(cam->intrinsics[std::min<size_t>(t, cam->intrinsics.size() - 1)], &ok);
+    if (!ok) {
+      bad_k = true;
+      break;
+    }
+    points[t] = DepthPoints(cam->depth_m[t], w, h, kinv, opts);
+    if (static_cast<int64_t>(points[t].size()) >= opts.registration.min_correspondences) {
+      candidates.push_back(t);
+    }
+  }
+  if (bad_k) {
+    return finish(Verdict::kFailed, "its intrinsic matrix is not invertible");
+  }
+  if (candidates.empty()) {
+    return finish(Verdict::kFailed, "no step has enough valid depth in [" +
+                                 DumpLine(opts.min_depth_m) + ", " + DumpLine(opts.max_depth_m) +
+                                 "] m (depth holes?)");
+  }
+  cc.steps = ChooseSteps(q, candidates, opts.frames, opts.configuration_distance_rad,
+                         &cc.configurations);
+  // The registration's frames (robot.links) and, when those leave links out, the whole robot's
+  // for the rough start (the motion of every link is what locates the arm in view).
+  std::vector<RegistrationFrame> frames, whole;
+  Status posed = Status::Ok();
+  for (int64_t t : cc.steps) {
+    RegistrationFrame f;
+    f.step = t;
+    f.observed = std::move(points[t]);
+    for (bool all : {false, true}) {
+      if (all && opts.links.empty()) break;
+      Result<PosedSurface> s = robot.Posed(q[t], all);
+      if (!s.ok()) {
+        posed = s.status();
+        break;
+      }
+      RegistrationFrame g = f;
+      g.surface = std::make_shared<const SurfaceIndex>(std::move(s).value());
+      (all ? whole : frames).push_back(std::move(g));
+    }
+  }
+  if (!posed.ok()) {
+    return finish(Verdict::kFailed, "forward kinematics: " + posed.message());
+  }
+  std::optional<Mat4> prior_in_base;
+  if (cc.prior && use_prior) prior_in_base = Compose(InverseRigid(world_from_base), *cc.prior);
+  Result<Start> start = FindStart(*cam, whole.empty() ? frames : whole, opts, prior_in_base);
+  if (!start.ok()) {
+    return finish(Verdict::kFailed, start.status().message());
+  }
+  cc.start = start->from;
+  Result<Registration> r = RegisterCamera(frames, start->pose, opts.registration);
+  if (!r.ok()) {
+    return finish(Verdict::kFailed, "registration: " + r.status().message());
+  }
+  cc.registered = true;
+  cc.registration = *r;
+  cc.world_from_camera = Compose(world_from_base, r->base_from_camera);
+  std::vector<std::string> failed, degenerate;
+  if (r->rms_m * kMm > opts.max_rms_mm) {
+    failed.push_back("inlier RMS " + DumpLine(r->rms_m * kMm) + " mm > verdict.max_rms_mm " +
+                     DumpLine(opts.max_rms_mm));
+  }
+  if (r->robot_points < opts.min_robot_points) {
+    failed.push_back(std::to_string(r->robot_points) + " robot points < verdict.min_robot_points " +
+                     std::to_string(opts.min_robot_points) + " (is the robot in view?)");
+  }
+  if (r->inlier_fraction < opts.min_inlier_fraction) {
+    failed.push_back("inlier fraction " + DumpLine(r->inlier_fraction) +
+                     " < verdict.min_inlier_fraction " + DumpLine(opts.min_inlier_fraction));
+  }
+  if (cc.configurations < opts.min_configurations) {
+    degenerate.push_back(std::to_string(cc.configurations) +
+                         " distinct arm configurations < min_configurations " +
+                         std::to_string(opts.min_configurations) + " (the arm barely moves)");
+  }
+  if (!r->covariance_ok) {
+    degenerate.push_back("the problem is rank deficient (no covariance)");
+  } else {
+    const double rs = BlockStd(r->covariance, 0) * kDeg, ts = BlockStd(r->covariance, 3) * kMm;
+    if (rs > opts.max_rotation_std_deg) {
+      degenerate.push_back("rotation 1-sigma " + DumpLine(rs) + " deg > " +
+                           DumpLine(opts.max_rotation_std_deg));
+    }
+    if (ts > opts.max_translation_std_mm) {
+      degenerate.push_back("translation 1-sigma " + DumpLine(ts) + " mm > " +
+                           DumpLine(opts.max_translation_std_mm));
+    }
+  }
+  cc.verdict = !failed.empty() ? Verdict::kFailed
+               : !degenerate.empty() ? Verdict::kDegenerate
+                                     : Verdict::kOk;
+  for (const auto* list : {&failed, &degenerate}) {
+    for (const std::string& s : *list) cc.reasons.push_back("camera " + cam->name + ": " + s);
+  }
+  return cc;
+}
+
 Result<EpisodeCalibration> CalibrateEpisode(const Episode& ep, const RobotSurfaceModel& robot,
                                             const Options& opts) {
   LASTCOT_ASSIGN_OR_RETURN(std::vector<std::vector<double>> q, robot.JointValues(ep));
@@ -407,138 +560,54 @@ Result<EpisodeCalibration> CalibrateEpisode(const Episode& ep, const RobotSurfac
       cams.push_back(found);
     }
   }
-  const Mat4 base_from_world = InverseRigid(opts.world_from_base);
-  for (const CameraStream* cam : cams) {
-    CameraCalibration cc;
-    cc.camera = cam->name;
-    auto finish = [&](Verdict v, std::string reason) {
-      cc.verdict = v;
-      if (!reason.empty()) cc.reasons.push_back("camera " + cam->name + ": " + reason);
-      out.cameras.push_back(cc);
-    };
-    if (cam->depth_m.empty()) {
-      finish(Verdict::kFailed, "no depth (calibration registers depth to the robot)");
-      continue;
+  Mat4 world_from_base = opts.world_from_base;
+  std::optional<CameraCalibration> anchor;
+  if (!opts.anchor_camera.empty()) {
+    // The base's pose in the world from a camera whose extrinsic is trusted: register it in the
+    // base frame without its prior, then world_from_base = world_from_camera * camera_from_base.
+    const CameraStream* a = nullptr;
+    for (const CameraStream& c : ep.cameras) {
+      if (c.name == opts.anchor_camera) a = &c;
     }
-    if (cam->intrinsics.empty()) {
-      finish(Verdict::kFailed, "no intrinsics");
-      continue;
+    if (!a) {
+      return InvalidData("calibrate.robot.world_from_base.anchor names camera '" +
+                         opts.anchor_camera + "', which the episode does not have");
     }
-    if (!cam->world_from_camera.empty()) {
-      cc.prior = cam->world_from_camera[0];
-      bool moves = false;
-      for (const Mat4& m : cam->world_from_camera) moves = moves || !SamePose(m, *cc.prior);
-      if (moves) {
-        finish(Verdict::kFailed,
-               "the camera's extrinsic changes during the episode (a wrist camera?): camera-to-"
-               "flange calibration is not implemented yet; the source's extrinsics are kept");
-        continue;
-      }
+    if (a->world_from_camera.empty()) {
+      return InvalidData("the anchor camera " + opts.anchor_camera + " has no extrinsic to trust");
     }
-    // Candidate steps: enough valid depth.
-    std::vector<int64_t> candidates;
-    std::vector<std::vector<Vec3>> points(ep.num_steps());
-    const int w = cam->depth_width, h = cam->depth_height;
-    bool bad_k = false;
-    for (int64_t t = 0; t < ep.num_steps(); ++t) {
-      if (cam->depth_m[t].size() != static_cast<size_t>(w) * h) continue;
-      bool ok = false;
-      const Mat3 kinv = Invert3(cam->intrinsics[std::min<size_t>(t, cam->intrinsics.size() - 1)], &ok);
-      if (!ok) {
-        bad_k = true;
-        break;
-      }
-      points[t] = DepthPoints(cam->depth_m[t], w, h, kinv, opts);
-      if (static_cast<int64_t>(points[t].size()) >= opts.registration.min_correspondences) {
-        candidates.push_back(t);
-      }
+    const Mat4 identity = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1};
+    anchor = CalibrateCamera(ep, a, q, robot, opts, identity, /*use_prior=*/false);
+    if (anchor->verdict == Verdict::kOk) {
+      world_from_base = Compose(a->world_from_camera[0],
+                                InverseRigid(anchor->registration.base_from_camera));
     }
-    if (bad_k) {
-      finish(Verdict::kFailed, "its intrinsic matrix is not invertible");
-      continue;
-    }
-    if (candidates.empty()) {
-      finish(Verdict::kFailed, "no step has enough valid depth in [" +
-                                   DumpLine(opts.min_depth_m) + ", " + DumpLine(opts.max_depth_m) +
-                                   "] m (depth holes?)");
-      continue;
-    }
-    cc.steps = ChooseSteps(q, candidates, opts.frames, opts.configuration_distance_rad,
-                           &cc.configurations);
-    std::vector<RegistrationFrame> frames;
-    Status posed = Status::Ok();
-    for (int64_t t : cc.steps) {
-      RegistrationFrame f;
-      f.step = t;
-      f.observed = std::move(points[t]);
-      Result<PosedSurface> s = robot.Posed(q[t]);
-      if (!s.ok()) {
-        posed = s.status();
-        break;
-      }
-      f.surface = std::make_shared<const SurfaceIndex>(std::move(s).value());
-      frames.push_back(std::move(f));
-    }
-    if (!posed.ok()) {
-      finish(Verdict::kFailed, "forward kinematics: " + posed.message());
-      continue;
-    }
-    std::optional<Mat4> prior_in_base;
-    if (cc.prior && opts.use_prior) prior_in_base = Compose(base_from_world, *cc.prior);
-    Result<Start> start = FindStart(*cam, frames, opts, prior_in_base);
-    if (!start.ok()) {
-      finish(Verdict::kFailed, start.status().message());
-      continue;
-    }
-    cc.start = start->from;
-    Result<Registration> r = RegisterCamera(frames, start->pose, opts.registration);
-    if (!r.ok()) {
-      finish(Verdict::kFailed, "registration: " + r.status().message());
-      continue;
-    }
-    cc.registered = true;
-    cc.registration = *r;
-    cc.world_from_camera = Compose(opts.world_from_base, r->base_from_camera);
-    std::vector<std::string> failed, degenerate;
-    if (r->rms_m * kMm > opts.max_rms_mm) {
-      failed.push_back("inlier RMS " + DumpLine(r->rms_m * kMm) + " mm > verdict.max_rms_mm " +
-                       DumpLine(opts.max_rms_mm));
-    }
-    if (r->robot_points < opts.min_robot_points) {
-      failed.push_back(std::to_string(r->robot_points) + " robot points < verdict.min_robot_points " +
-                       std::to_string(opts.min_robot_points) + " (is the robot in view?)");
-    }
-    if (r->inlier_fraction < opts.min_inlier_fraction) {
-      failed.push_back("inlier fraction " + DumpLine(r->inlier_fraction) +
-                       " < verdict.min_inlier_fraction " + DumpLine(opts.min_inlier_fraction));
-    }
-    if (cc.configurations < opts.min_configurations) {
-      degenerate.push_back(std::to_string(cc.configurations) +
-                           " distinct arm configurations < min_configurations " +
-                           std::to_string(opts.min_configurations) + " (the arm barely moves)");
-    }
-    if (!r->covariance_ok) {
-      degenerate.push_back("the problem is rank deficient (no covariance)");
-    } else {
-      const double rs = BlockStd(r->covariance, 0) * kDeg, ts = BlockStd(r->covariance, 3) * kMm;
-      if (rs > opts.max_rotation_std_deg) {
-        degenerate.push_back("rotation 1-sigma " + DumpLine(rs) + " deg > " +
-                             DumpLine(opts.max_rotation_std_deg));
-      }
-      if (ts > opts.max_translation_std_mm) {
-        degenerate.push_back("translation 1-sigma " + DumpLine(ts) + " mm > " +
-                             DumpLine(opts.max_translation_std_mm));
-      }
-    }
-    cc.verdict = !failed.empty() ? Verdict::kFailed
-                 : !degenerate.empty() ? Verdict::kDegenerate
-                                       : Verdict::kOk;
-    for (const auto* list : {&failed, &degenerate}) {
-      for (const std::string& s : *list) cc.reasons.push_back("camera " + cam->name + ": " + s);
-    }
-    out.cameras.push_back(cc);
   }
-  out.line = {{"id", ep.id}, {"cameras", Json::array()}};
+  for (const CameraStream* cam : cams) {
+    if (anchor && cam->name == opts.anchor_camera) {
+      // The anchor keeps its extrinsic (it defines the world): reported, never replaced.
+      CameraCalibration cc = *anchor;
+      cc.anchor = true;
+      if (cc.verdict == Verdict::kOk) cc.world_from_camera = cam->world_from_camera[0];
+      out.cameras.push_back(cc);
+      continue;
+    }
+    if (anchor && anchor->verdict != Verdict::kOk) {
+      CameraCalibration cc;
+      cc.camera = cam->name;
+      cc.verdict = Verdict::kFailed;
+      if (!cam->world_from_camera.empty()) cc.prior = cam->world_from_camera[0];
+      cc.reasons.push_back("camera " + cam->name + ": the anchor camera " + opts.anchor_camera +
+                           " did not register (" + VerdictName(anchor->verdict) +
+                           "), so the robot base's place in the world is unknown");
+      out.cameras.push_back(cc);
+      continue;
+    }
+    out.cameras.push_back(
+        CalibrateCamera(ep, cam, q, robot, opts, world_from_base, opts.use_prior));
+  }
+  out.world_from_base = world_from_base;
+  out.line = {{"id", ep.id}, {"cameras", Json::array()}, {"world_from_base", out.world_from_base}};
   for (const CameraCalibration& c : out.cameras) out.line["cameras"].push_back(c.ToJson());
   return out;
 }

@@ -33,14 +33,15 @@ class RobotSurfaceModel {
   // Joint values per step (robot().joint_names() order) from the episode's state columns.
   // Errors name the joint and the columns the state has.
   Result<std::vector<std::vector<double>>> JointValues(const Episode& ep) const;
-  // The surface at joint values q, in the base frame.
-  Result<PosedSurface> Posed(std::span<const double> q) const;
+  // The surface at joint values q, in the base frame: of robot.links, or of every link.
+  Result<PosedSurface> Posed(std::span<const double> q, bool all_links = false) const;
   int64_t samples() const { return samples_; }
   const std::string& sha256() const { return sha256_; }  // of the URDF file
 
  private:
   std::shared_ptr<const RobotModel> robot_;
   std::vector<SurfaceSamples> link_samples_;  // per robot().links() entry
+  std::vector<bool> selected_;                // per entry: in robot.links (or robot.links empty)
   Options opts_;
   int64_t samples_ = 0;
   std::string sha256_;
@@ -60,11 +61,13 @@ struct CameraCalibration {
   std::vector<int64_t> steps;        // the chosen frames
   int configurations = 0;            // distinct ones among them
   std::string start;                 // where the registration started: "prior" or "motion"
+  bool anchor = false;               // the anchor camera (robot.world_from_base.anchor)
   Json ToJson() const;
 };
 
 struct EpisodeCalibration {
   std::vector<CameraCalibration> cameras;
+  Mat4 world_from_base{};  // as used (the recipe's, or from the anchor camera)
   Json line;  // {"id", "cameras": [...]} (calibrate.jsonl)
 };
 

@@ -75,8 +75,10 @@ Json Options::ToJson() const {
   return {{"robot",
            {{"urdf", urdf},
             {"base_link", base_link},
+            {"links", links},
             {"joints", joints_json},
-            {"world_from_base", world_from_base}}},
+            {"world_from_base", anchor_camera.empty() ? Json(world_from_base)
+                                                      : Json({{"anchor", anchor_camera}})}}},
           {"cameras", cameras},
           {"prior", use_prior ? "auto" : "none"},
           {"frames", frames},
@@ -118,7 +120,9 @@ Result<Options> Options::FromJson(const Json& j) {
   const Json robot = j.value("robot", Json::object());
   if (!robot.is_object()) return InvalidArgument("calibrate.robot: expected a mapping");
   LASTCOT_RETURN_IF_ERROR(
-      CheckKnownKeys(robot, {"urdf", "base_link", "joints", "world_from_base"}, kW + ".robot"));
+      CheckKnownKeys(robot, {"urdf", "base_link", "links", "joints", "world_from_base"},
+                     kW + ".robot"));
+  LASTCOT_RETURN_IF_ERROR(GetOptional(robot, "links", &o.links, kW + ".robot"));
   LASTCOT_RETURN_IF_ERROR(GetOptional(robot, "urdf", &o.urdf, kW + ".robot"));
   LASTCOT_RETURN_IF_ERROR(GetOptional(robot, "base_link", &o.base_link, kW + ".robot"));
   if (robot.contains("joints") && !robot.at("joints").is_null()) {
@@ -147,12 +151,15 @@ Result<Options> Options::FromJson(const Json& j) {
     const Json& w = robot.at("world_from_base");
     if (w.is_string() && w.get<std::string>() == "identity") {
       // the default
+    } else if (w.is_object() && w.size() == 1 && w.contains("anchor") && w["anchor"].is_string() &&
+               !w["anchor"].get<std::string>().empty()) {
+      o.anchor_camera = w["anchor"].get<std::string>();
     } else if (w.is_array() && w.size() == 16 &&
                std::all_of(w.begin(), w.end(), [](const Json& x) { return x.is_number(); })) {
       for (int i = 0; i < 16; ++i) o.world_from_base[i] = w[i].get<double>();
     } else {
-      return InvalidArgument("calibrate.robot.world_from_base: expected identity or 16 numbers "
-                             "(row-major 4x4), got " + DumpLine(w));
+      return InvalidArgument("calibrate.robot.world_from_base: expected identity, 16 numbers "
+                             "(row-major 4x4) or {anchor: CAMERA}, got " + DumpLine(w));
     }
   }
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "cameras", &o.cameras, kW));

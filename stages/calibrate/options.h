@@ -37,12 +37,22 @@ struct Options {
   // the robot base; the registration finds base_from_camera.
   std::string urdf;
   std::string base_link;
+  // The links whose surfaces are registered (names of links with visual geometry); empty = all.
+  // Leave out what the model gets wrong: a gripper other than the URDF's (DROID's Robotiq on a
+  // Panda), cables, or links beyond a joint whose reading is offset (RLBench's Panda: use
+  // panda_link0..panda_link3, docs/calibrate.md#rlbench).
+  std::vector<std::string> links;
   // Every independent movable joint of the URDF below base_link needs a source: listed here, or a
   // state column with the joint's own name. Unknown joints are an error.
   std::vector<JointSource> joints;
   // The base's pose in the episode's world frame (what world_from_camera refers to): identity
   // when the dataset's world is the robot base (most real rigs), else the 16 numbers.
   Mat4 world_from_base = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1};
+  // world_from_base: {anchor: CAMERA} instead: the base's pose from a camera whose extrinsic is
+  // trusted (it defines the world, as RLBench's do): that camera is registered to the robot in
+  // the base frame (without its prior), world_from_base = its world_from_camera * camera_from_base,
+  // and every other camera is then registered as usual. The anchor keeps its own extrinsic.
+  std::string anchor_camera;
 
   // Cameras to calibrate; empty = every camera of the episode with depth.
   std::vector<std::string> cameras;

@@ -38,6 +38,10 @@ EXCLUDE=(
   # Asserts bounds on peak RSS from 10,000 to 100,000 episodes: under ASan the RSS is the
   # allocator's quarantine and shadow memory, not lastcot's, and the 2-minute run takes ~3x.
   '^python_scale$'
+  # Budgeted, not dropped: the RLBench registration (~45 s each in Release: the anchor camera and
+  # the no-prior front camera search 31 starts each) takes ~8 min per test under ASan; the same
+  # code runs under ASan in calibrate_panda_test and calibrate_register_test.
+  '^calibrate_rlbench_test[.]'
 )
 exclude_re=$(IFS='|'; echo "${EXCLUDE[*]:-}")
 
