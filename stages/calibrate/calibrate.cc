@@ -127,7 +127,8 @@ Vec3 Centroid(const std::vector<Vec3>& pts) {
 // is one start, and 30 rotations of it (20 degrees, quarter and half turns) are others. The prior, when there is one,
 // is another: a 10 degree error of a camera 1.3 m away moves the robot 23 cm in its view, more
 // than the registration's first gate. Each start is refined on the moving points with wide gates
-// (0.3 -> 0.05 m); the one with the most moving points within 2 cm wins. The centroid of what
+// (0.3 -> 0.05 m); the one with the most moving points within 2 cm wins (a prior that puts half
+// of them there is taken without trying the others). The centroid of what
 // the camera sees of the arm is biased toward the camera (a few cm), which the wide gates absorb.
 struct Start {
   Mat4 pose{};
@@ -220,7 +221,8 @@ Result<Start> FindStart(const CameraStream& cam, const std::vector<RegistrationF
   score.max_iterations = 1;
   score.min_correspondences = 6;
   score.noise_gate_factor = 0;
-  int64_t best_points = -1;
+  int64_t best_points = -1, arm_points = 0;
+  for (const RegistrationFrame& f : arm) arm_points += static_cast<int64_t>(f.observed.size());
   Start best = candidates.front();
   for (const Start& c0 : candidates) {
     Result<Registration> r = RegisterCamera(arm, c0.pose, wide);
@@ -231,6 +233,8 @@ Result<Start> FindStart(const CameraStream& cam, const std::vector<RegistrationF
       best_points = pts;
       best = {r->base_from_camera, c0.from};
     }
+    // A prior that puts most of the moving points within 2 cm needs no search.
+    if (c0.from == "prior" && 2 * pts >= arm_points) break;
   }
   if (best_points < 0) {
     if (prior) return Start{*prior, "prior"};

@@ -67,7 +67,7 @@ Out ProcessEpisode(Item&& it, const Options& opts, const calibrate::RobotSurface
     if (!cam || !q.ok()) continue;
     Result<calibrate::PosedSurface> surface = robot.Posed((*q)[step]);
     if (!surface.ok()) continue;
-    const Mat4 base_from_world = calibrate::InverseRigid(opts.world_from_base);
+    const Mat4 base_from_world = calibrate::InverseRigid(c->world_from_base);
     const Mat4 before = cc.prior ? calibrate::Compose(base_from_world, *cc.prior)
                                  : cc.registration.base_from_camera;
     Result<std::string> png = calibrate::RenderOverlay(*ep, *cam, step, *surface, before,

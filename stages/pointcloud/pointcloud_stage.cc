@@ -214,12 +214,17 @@ Status UseCalibration(const Json& line, const Options& opts, Episode* ep,
                       std::vector<std::string>* used) {
   used->assign(opts.cameras.size(), "source");
   if (line.contains("error")) return Status::Ok();  // calibration failed: the source's poses
+  const Json cameras = line.value("cameras", Json::array());
+  if (!cameras.is_array()) {
+    return Internal("calibrate.jsonl: episode " + ep->id + " has no cameras list (re-run "
+                    "lastcot-calibrate)");
+  }
   for (size_t k = 0; k < opts.cameras.size(); ++k) {
     const Json* entry = nullptr;
-    for (const Json& c : line.value("cameras", Json::array())) {
+    for (const Json& c : cameras) {
       if (c.value("camera", std::string()) == opts.cameras[k]) entry = &c;
     }
-    if (!entry || entry->value("verdict", std::string()) != "ok") continue;
+    if (!entry || !entry->is_object() || entry->value("verdict", std::string()) != "ok") continue;
     const Json& w = (*entry)["world_from_camera"];
     if (!w.is_array() || w.size() != 16) {
       return Internal("calibrate.jsonl: camera " + opts.cameras[k] + " of episode " + ep->id +
