@@ -12,6 +12,7 @@
 #include "pipeline/files.h"
 #include "pipeline/geometry.h"
 #include "pipeline/image.h"
+#include "stages/calibrate/time_offset.h"
 
 namespace lastcot::calibrate {
 namespace {
@@ -376,10 +377,15 @@ std::vector<int64_t> ChooseSteps(const std::vector<std::vector<double>>& q,
 
 Json CameraCalibration::ToJson() const {
   Json j = {{"camera", camera}, {"verdict", VerdictName(verdict)}, {"reasons", reasons},
+            {"notes", notes},
             {"steps", steps}, {"configurations", configurations},
             {"start", start.empty() ? Json() : Json(start)}, {"anchor", anchor}};
   j["prior"] = prior ? Json(*prior) : Json();
-  j["time_offset_s"] = Json();  // not estimated yet (docs/calibrate.md#what-it-does-not-do-yet)
+  // The camera-to-state time offset (time_offset.estimate): the frame stamped t shows the robot
+  // as the joint states have it at t + offset.
+  j["time_offset_s"] = registration.time_offset_s ? Json(*registration.time_offset_s) : Json();
+  j["time_offset_std_s"] = registration.time_offset_s ? Json(registration.time_offset_std_s) : Json();
+  j["time_offset_xcorr_s"] = time_offset_xcorr_s ? Json(*time_offset_xcorr_s) : Json();
   if (registered) {
     const Registration& r = registration;
     j["world_from_camera"] = world_from_camera;
@@ -493,7 +499,72 @@ CameraCalibration CalibrateCamera(const Episode& ep, const CameraStream* cam,
     return finish(Verdict::kFailed, start.status().message());
   }
   cc.start = start->from;
-  Result<Registration> r = RegisterCamera(frames, start->pose, opts.registration);
+  // The time offset (time_offset.estimate): a start from cross-correlating the joint speed with
+  // the depth's motion energy over the whole episode, then solved with the pose, the robot posed
+  // at its joint values linearly interpolated at the frame's time + offset.
+  std::optional<TimeOffsetModel> time_model;
+  if (opts.estimate_time_offset) {
+    const std::vector<double>& ts = ep.timestamps_s;
+    if (ts.size() != q.size() || ts.size() < 4) {
+      return finish(Verdict::kFailed, "time_offset.estimate needs a timestamp per step");
+    }
+    std::vector<std::span<const float>> depth;
+    for (const std::vector<float>& d : cam->depth_m) depth.emplace_back(d);
+    const std::vector<double> speed = JointSpeed(ts, q);
+    const std::vector<double> energy = DepthMotionEnergy(depth);
+    double median_dt = 0;
+    {
+      std::vector<double> dts;
+      for (size_t i = 1; i < ts.size(); ++i) dts.push_back(ts[i] - ts[i - 1]);
+      std::nth_element(dts.begin(), dts.begin() + dts.size() / 2, dts.end());
+      median_dt = dts[dts.size() / 2];
+    }
+    Result<LagEstimate> lag = EstimateLag(ts, speed, energy, opts.max_time_offset_s,
+                                          median_dt > 0 ? 4.0 / median_dt : 100.0);
+    // delayed(t) ~ reference(t - lag): the image at t shows the motion of t - lag, so the offset
+    // (image at t shows the state of t + offset) is -lag.
+    TimeOffsetModel m;
+    m.bound_s = opts.max_time_offset_s;
+    if (lag.ok()) {
+      cc.time_offset_xcorr_s = std::clamp(-lag->lag_s, -m.bound_s, m.bound_s);
+      m.initial_s = *cc.time_offset_xcorr_s;
+    } else {
+      cc.notes.push_back("camera " + cam->name + ": time offset: no cross-correlation start (" +
+                         lag.status().message() + "); the solve starts at 0");
+    }
+    m.repose = [&, base = frames](size_t i, double offset) -> Result<RegistrationFrame> {
+      const double t = ts[base[i].step] + offset;
+      auto at = [&](double time) {
+        const size_t hi = std::min<size_t>(
+            std::max<size_t>(1, std::upper_bound(ts.begin(), ts.end(), time) - ts.begin()),
+            ts.size() - 1);
+        const double a = std::clamp((time - ts[hi - 1]) / (ts[hi] - ts[hi - 1]), 0.0, 1.0);
+        std::vector<double> v(q[hi].size());
+        for (size_t k = 0; k < v.size(); ++k) v[k] = (1 - a) * q[hi - 1][k] + a * q[hi][k];
+        return v;
+      };
+      constexpr double h = 1e-3;  // seconds: the velocity of the interpolated motion
+      LASTCOT_ASSIGN_OR_RETURN(PosedSurface s0, robot.Posed(at(t)));
+      LASTCOT_ASSIGN_OR_RETURN(PosedSurface sm, robot.Posed(at(t - h)));
+      LASTCOT_ASSIGN_OR_RETURN(PosedSurface sp, robot.Posed(at(t + h)));
+      RegistrationFrame f;
+      f.step = base[i].step;
+      f.observed = base[i].observed;
+      f.velocity.resize(s0.points.size());
+      f.normal_rate.resize(s0.points.size());
+      for (size_t k = 0; k < s0.points.size(); ++k) {
+        for (int c = 0; c < 3; ++c) {
+          f.velocity[k][c] = (sp.points[k][c] - sm.points[k][c]) / (2 * h);
+          f.normal_rate[k][c] = (sp.normals[k][c] - sm.normals[k][c]) / (2 * h);
+        }
+      }
+      f.surface = std::make_shared<const SurfaceIndex>(std::move(s0));
+      return f;
+    };
+    time_model = std::move(m);
+  }
+  Result<Registration> r = RegisterCamera(frames, start->pose, opts.registration,
+                                          time_model ? &*time_model : nullptr);
   if (!r.ok()) {
     return finish(Verdict::kFailed, "registration: " + r.status().message());
   }

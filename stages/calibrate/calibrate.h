@@ -54,6 +54,7 @@ struct CameraCalibration {
   std::string camera;
   Verdict verdict = Verdict::kFailed;
   std::vector<std::string> reasons;  // why degenerate / failed (empty for ok)
+  std::vector<std::string> notes;    // informational (e.g. no cross-correlation start)
   std::optional<Mat4> prior;         // the episode's world_from_camera (first step), if any
   Mat4 world_from_camera{};          // refined (valid unless the registration itself failed)
   bool registered = false;
@@ -62,6 +63,7 @@ struct CameraCalibration {
   int configurations = 0;            // distinct ones among them
   std::string start;                 // where the registration started: "prior" or "motion"
   bool anchor = false;               // the anchor camera (robot.world_from_base.anchor)
+  std::optional<double> time_offset_xcorr_s;  // the cross-correlation's start (time_offset)
   Json ToJson() const;
 };
 

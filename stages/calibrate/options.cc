@@ -63,6 +63,7 @@ Status Options::Validate() const {
   LASTCOT_RETURN_IF_ERROR(Range("verdict.max_rotation_std_deg", max_rotation_std_deg, 0, 180, true));
   LASTCOT_RETURN_IF_ERROR(Range("verdict.max_translation_std_mm", max_translation_std_mm, 0, 1e4, true));
   LASTCOT_RETURN_IF_ERROR(Range("previews", previews, 0, 1000));
+  LASTCOT_RETURN_IF_ERROR(Range("time_offset.max_s", max_time_offset_s, 0, 1, true));
   return Status::Ok();
 }
 
@@ -96,6 +97,7 @@ Json Options::ToJson() const {
             {"min_loss_scale_m", r.min_loss_scale_m},
             {"min_correspondences", r.min_correspondences},
             {"noise_gate_factor", r.noise_gate_factor}}},
+          {"time_offset", {{"estimate", estimate_time_offset}, {"max_s", max_time_offset_s}}},
           {"verdict",
            {{"max_rms_mm", max_rms_mm},
             {"min_robot_points", min_robot_points},
@@ -115,6 +117,7 @@ Result<Options> Options::FromJson(const Json& j) {
       j,
       {"robot", "cameras", "prior", "frames", "configuration_distance_rad", "min_configurations",
        "max_points_per_frame", "min_depth_m", "max_depth_m", "surface_spacing_m", "registration",
+       "time_offset",
        "verdict", "previews"},
       kW));
   const Json robot = j.value("robot", Json::object());
@@ -192,6 +195,12 @@ Result<Options> Options::FromJson(const Json& j) {
     LASTCOT_RETURN_IF_ERROR(GetOptional(r, "min_loss_scale_m", &ro.min_loss_scale_m, where));
     LASTCOT_RETURN_IF_ERROR(GetOptional(r, "min_correspondences", &ro.min_correspondences, where));
     LASTCOT_RETURN_IF_ERROR(GetOptional(r, "noise_gate_factor", &ro.noise_gate_factor, where));
+  }
+  if (j.contains("time_offset") && !j.at("time_offset").is_null()) {
+    const Json& t = j.at("time_offset");
+    LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(t, {"estimate", "max_s"}, kW + ".time_offset"));
+    LASTCOT_RETURN_IF_ERROR(GetOptional(t, "estimate", &o.estimate_time_offset, kW + ".time_offset"));
+    LASTCOT_RETURN_IF_ERROR(GetOptional(t, "max_s", &o.max_time_offset_s, kW + ".time_offset"));
   }
   if (j.contains("verdict") && !j.at("verdict").is_null()) {
     const Json& v = j.at("verdict");

@@ -80,6 +80,14 @@ struct Options {
 
   RegisterOptions registration;
 
+  // The camera-to-state time offset (time_offset: {estimate, max_s}): when estimate (default
+  // false), each camera's offset (the frame stamped t shows the robot of t + offset) is started
+  // by cross-correlating joint speed with depth motion energy and solved with the pose, bounded by
+  // max_s (seconds, (0, 1], default 0.2). Needs timestamps and an arm that moves in the chosen
+  // frames; each round re-poses the robot, so the solve takes ~3x longer.
+  bool estimate_time_offset = false;
+  double max_time_offset_s = 0.2;
+
   // Verdict thresholds. failed: the inlier RMS above max_rms_mm (default 10), fewer robot points
   // than min_robot_points (default 500), an inlier fraction below min_inlier_fraction (default
   // 0.3). degenerate: fewer distinct configurations than min_configurations, a rank-deficient

@@ -268,6 +268,54 @@ TEST(CalibratePanda, BadInputIsAFindingNotAChange) {
   EXPECT_NE(r.status().message().find("panda_joint9"), std::string::npos);
 }
 
+// Camera and joint-state clocks that disagree: the frame stamped t shows the arm of t + lag. The
+// states are sampled at 15 Hz from a smooth trajectory; each depth frame is rendered from the
+// trajectory itself at t + lag. time_offset.estimate recovers the lag.
+TEST(CalibratePanda, RecoversTimeOffset) {
+  SKIP_WITHOUT_PANDA();
+  auto trajectory = [](double t) {
+    std::vector<double> q = {0, -0.785, 0, -2.356, 0, 1.571, 0.785, 0.03};
+    for (int j = 0; j < 7; ++j) q[j] += 0.45 * std::sin(2 * M_PI * 0.35 * t + 0.9 * j);
+    return q;
+  };
+  const double rate = 15;
+  const int steps = 24;
+  for (double lag : {0.0, 0.05, 0.12}) {
+    Rig rig;
+    rig.world_from_camera = FrontCamera();
+    std::vector<std::vector<double>> shown, states;
+    for (int i = 0; i < steps; ++i) {
+      shown.push_back(trajectory(i / rate + lag));
+      states.push_back(trajectory(i / rate));
+    }
+    Episode ep = MakeEpisode(rig, shown);  // depth of the arm at t + lag
+    for (int i = 0; i < steps; ++i) {
+      std::copy(states[i].begin(), states[i].end(), ep.state.row(i));
+      ep.timestamps_s[i] = i / rate;
+    }
+    ep.cameras[0].world_from_camera.assign(ep.num_steps(),
+                                           Perturbed(rig.world_from_camera, {3, -2, 2}, {0.02, 0, 0}));
+    Options o = PandaOptions();
+    o.estimate_time_offset = true;
+    o.max_time_offset_s = 0.2;
+    Result<EpisodeCalibration> c = CalibrateEpisode(ep, Robot(), o);
+    ASSERT_TRUE(c.ok()) << c.status().message();
+    const CameraCalibration& cc = c->cameras[0];
+    ASSERT_TRUE(cc.registration.time_offset_s.has_value());
+    const auto [dt, dr] = PoseDifference(cc.world_from_camera, rig.world_from_camera);
+    std::printf("lag %.3f s: cross-correlation %s s, solved %.4f s (1-sigma %.4f s); pose %.3f mm "
+                "%.4f deg\n",
+                lag, DumpLine(c->line["cameras"][0]["time_offset_xcorr_s"]).c_str(),
+                *cc.registration.time_offset_s, cc.registration.time_offset_std_s, dt * 1e3, dr);
+    std::printf("  notes: %s\n", DumpLine(c->line["cameras"][0]["notes"]).c_str());
+    // Within 5 % of the 15 Hz frame period (3.3 ms).
+    EXPECT_NEAR(*cc.registration.time_offset_s, lag, 0.05 / rate) << "lag " << lag;
+    EXPECT_LT(dt, 1e-3);
+    EXPECT_LT(dr, 0.1);
+    EXPECT_EQ(VerdictName(cc.verdict), std::string("ok")) << ::testing::PrintToString(cc.reasons);
+  }
+}
+
 TEST(CalibratePanda, ChooseStepsSpreadsConfigurations) {
   std::vector<std::vector<double>> q = {{0, 0}, {0.01, 0}, {1, 0}, {1, 1}, {0, 1}, {0.5, 0.5}};
   int distinct = 0;
