@@ -12,6 +12,7 @@
 #include "pipeline/files.h"
 #include "pipeline/geometry.h"
 #include "pipeline/image.h"
+#include "stages/calibrate/hand_eye.h"
 #include "stages/calibrate/time_offset.h"
 
 namespace lastcot::calibrate {
@@ -411,6 +412,47 @@ Json CameraCalibration::ToJson() const {
   return j;
 }
 
+// world_from_base from the episode's proprioception (Options::hand_eye_*): per step the flange
+// by forward kinematics and the tool's world pose from the state; `report` gets the residuals
+// and the flange_from_tool found.
+Result<Mat4> HandEyeWorldFromBase(const Episode& ep, const std::vector<std::vector<double>>& q,
+                                  const RobotSurfaceModel& robot, const Options& opts,
+                                  Json* report) {
+  std::array<int64_t, 7> col{};
+  for (int i = 0; i < 7; ++i) {
+    const auto it = std::find(ep.state.names.begin(), ep.state.names.end(),
+                              opts.hand_eye_tool_columns[i]);
+    if (it == ep.state.names.end()) {
+      return InvalidData("the state has no column '" + opts.hand_eye_tool_columns[i] +
+                         "' (calibrate.robot.world_from_base.hand_eye.tool_columns; RLBench: "
+                         "input.extra_state: [gripper_pose])");
+    }
+    col[i] = it - ep.state.names.begin();
+  }
+  std::vector<Mat4> flange, tool;
+  for (int64_t t = 0; t < ep.num_steps(); ++t) {
+    LASTCOT_ASSIGN_OR_RETURN(Mat4 f, robot.robot().LinkPose(q[t], opts.hand_eye_flange_link));
+    flange.push_back(f);
+    const double* r = ep.state.row(t);
+    Eigen::Quaterniond qt(r[col[6]], r[col[3]], r[col[4]], r[col[5]]);
+    if (!(qt.norm() > 0)) return InvalidData("step " + std::to_string(t) + ": zero tool quaternion");
+    const Eigen::Matrix3d R = qt.normalized().toRotationMatrix();
+    Mat4 m{};
+    for (int i = 0; i < 3; ++i) {
+      for (int j = 0; j < 3; ++j) m[4 * i + j] = R(i, j);
+      m[4 * i + 3] = r[col[i]];
+    }
+    m[15] = 1;
+    tool.push_back(m);
+  }
+  LASTCOT_ASSIGN_OR_RETURN(HandEyeResult h, SolveRobotWorldHandEye(flange, tool, HandEyeOptions{}));
+  *report = {{"world_from_base", h.world_from_base}, {"flange_from_tool", h.flange_from_tool},
+             {"rms_translation_mm", h.rms_translation_m * kMm},
+             {"rms_rotation_deg", h.rms_rotation_deg}, {"poses", h.poses_used},
+             {"covariance", h.covariance}};
+  return h.world_from_base;
+}
+
 // One camera registered to the robot; world_from_base places the result in the episode's world
 // (identity while an anchor camera is registered in the base frame itself).
 CameraCalibration CalibrateCamera(const Episode& ep, const CameraStream* cam,
@@ -636,6 +678,15 @@ Result<EpisodeCalibration> CalibrateEpisode(const Episode& ep, const RobotSurfac
     }
   }
   Mat4 world_from_base = opts.world_from_base;
+  std::optional<std::string> base_unknown;  // why world_from_base could not be found
+  if (!opts.hand_eye_flange_link.empty()) {
+    Result<Mat4> w = HandEyeWorldFromBase(ep, q, robot, opts, &out.line_extra);
+    if (w.ok()) {
+      world_from_base = *w;
+    } else {
+      base_unknown = "world_from_base by hand-eye: " + w.status().message();
+    }
+  }
   std::optional<CameraCalibration> anchor;
   if (!opts.anchor_camera.empty()) {
     // The base's pose in the world from a camera whose extrinsic is trusted: register it in the
@@ -659,6 +710,15 @@ Result<EpisodeCalibration> CalibrateEpisode(const Episode& ep, const RobotSurfac
     }
   }
   for (const CameraStream* cam : cams) {
+    if (base_unknown) {
+      CameraCalibration cc;
+      cc.camera = cam->name;
+      cc.verdict = Verdict::kFailed;
+      if (!cam->world_from_camera.empty()) cc.prior = cam->world_from_camera[0];
+      cc.reasons.push_back("camera " + cam->name + ": " + *base_unknown);
+      out.cameras.push_back(cc);
+      continue;
+    }
     if (anchor && cam->name == opts.anchor_camera) {
       // The anchor keeps its extrinsic (it defines the world): reported, never replaced.
       CameraCalibration cc = *anchor;
@@ -683,6 +743,7 @@ Result<EpisodeCalibration> CalibrateEpisode(const Episode& ep, const RobotSurfac
   }
   out.world_from_base = world_from_base;
   out.line = {{"id", ep.id}, {"cameras", Json::array()}, {"world_from_base", out.world_from_base}};
+  if (!out.line_extra.is_null()) out.line["hand_eye"] = out.line_extra;
   for (const CameraCalibration& c : out.cameras) out.line["cameras"].push_back(c.ToJson());
   return out;
 }

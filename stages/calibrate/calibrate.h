@@ -69,7 +69,8 @@ struct CameraCalibration {
 
 struct EpisodeCalibration {
   std::vector<CameraCalibration> cameras;
-  Mat4 world_from_base{};  // as used (the recipe's, or from the anchor camera)
+  Mat4 world_from_base{};  // as used (the recipe's, or from the anchor camera or the hand-eye)
+  Json line_extra;         // the hand-eye's report (world_from_base: hand_eye)
   Json line;  // {"id", "cameras": [...]} (calibrate.jsonl)
 };
 

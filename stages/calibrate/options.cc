@@ -78,8 +78,12 @@ Json Options::ToJson() const {
             {"base_link", base_link},
             {"links", links},
             {"joints", joints_json},
-            {"world_from_base", anchor_camera.empty() ? Json(world_from_base)
-                                                      : Json({{"anchor", anchor_camera}})}}},
+            {"world_from_base",
+             !anchor_camera.empty() ? Json({{"anchor", anchor_camera}})
+             : !hand_eye_flange_link.empty()
+                 ? Json({{"hand_eye", {{"flange_link", hand_eye_flange_link},
+                                       {"tool_columns", hand_eye_tool_columns}}}})
+                 : Json(world_from_base)}}},
           {"cameras", cameras},
           {"prior", use_prior ? "auto" : "none"},
           {"frames", frames},
@@ -157,12 +161,24 @@ Result<Options> Options::FromJson(const Json& j) {
     } else if (w.is_object() && w.size() == 1 && w.contains("anchor") && w["anchor"].is_string() &&
                !w["anchor"].get<std::string>().empty()) {
       o.anchor_camera = w["anchor"].get<std::string>();
+    } else if (w.is_object() && w.size() == 1 && w.contains("hand_eye") &&
+               w["hand_eye"].is_object()) {
+      const Json& h = w["hand_eye"];
+      const std::string where = kW + ".robot.world_from_base.hand_eye";
+      LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(h, {"flange_link", "tool_columns"}, where));
+      LASTCOT_RETURN_IF_ERROR(GetOptional(h, "flange_link", &o.hand_eye_flange_link, where));
+      LASTCOT_RETURN_IF_ERROR(GetOptional(h, "tool_columns", &o.hand_eye_tool_columns, where));
+      if (o.hand_eye_flange_link.empty() || o.hand_eye_tool_columns.size() != 7) {
+        return InvalidArgument(where + ": needs flange_link and 7 tool_columns (x, y, z, qx, qy, "
+                               "qz, qw of the tool's world pose)");
+      }
     } else if (w.is_array() && w.size() == 16 &&
                std::all_of(w.begin(), w.end(), [](const Json& x) { return x.is_number(); })) {
       for (int i = 0; i < 16; ++i) o.world_from_base[i] = w[i].get<double>();
     } else {
       return InvalidArgument("calibrate.robot.world_from_base: expected identity, 16 numbers "
-                             "(row-major 4x4) or {anchor: CAMERA}, got " + DumpLine(w));
+                             "(row-major 4x4), {anchor: CAMERA} or {hand_eye: {flange_link, "
+                             "tool_columns}}, got " + DumpLine(w));
     }
   }
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "cameras", &o.cameras, kW));

@@ -53,6 +53,14 @@ struct Options {
   // the base frame (without its prior), world_from_base = its world_from_camera * camera_from_base,
   // and every other camera is then registered as usual. The anchor keeps its own extrinsic.
   std::string anchor_camera;
+  // world_from_base: {hand_eye: {flange_link: L, tool_columns: [x, y, z, qx, qy, qz, qw]}}: from
+  // the episode's own proprioception, when the state carries both the joints and the tool's world
+  // pose (RLBench with reader option extra_state: [gripper_pose]): the robot-world-hand-eye
+  // problem world_from_tool = world_from_base * base_from_flange(q) * flange_from_tool solved
+  // over the episode's steps (hand_eye.h), before the cameras. Needs the flange to rotate about
+  // two axes; otherwise every camera of the episode fails with the hand-eye's reason.
+  std::string hand_eye_flange_link;
+  std::vector<std::string> hand_eye_tool_columns;
 
   // Cameras to calibrate; empty = every camera of the episode with depth.
   std::vector<std::string> cameras;

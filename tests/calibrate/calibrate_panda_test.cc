@@ -7,6 +7,7 @@
 // the pixels replaced by uniform outliers in [0.3, 3] m.
 #include <gtest/gtest.h>
 
+#include <Eigen/Geometry>
 #include <cmath>
 #include <filesystem>
 #include <random>
@@ -314,6 +315,64 @@ TEST(CalibratePanda, RecoversTimeOffset) {
     EXPECT_LT(dr, 0.1);
     EXPECT_EQ(VerdictName(cc.verdict), std::string("ok")) << ::testing::PrintToString(cc.reasons);
   }
+}
+
+// A robot standing on a table: world != base. The state carries the joints and the TCP's world
+// pose (as RLBench's gripper_pose); world_from_base: hand_eye finds the base from those before the
+// camera, whose result must land at world_from_base * base_from_camera.
+TEST(CalibratePanda, BaseInWorldByHandEye) {
+  SKIP_WITHOUT_PANDA();
+  Rig rig;
+  rig.world_from_camera = FrontCamera();  // base_from_camera (rendering is in the base frame)
+  const std::vector<std::vector<double>> q = Configurations(8, 0.5);
+  Episode ep = MakeEpisode(rig, q);
+  const Mat4 world_from_base =
+      PoseFromRotationTranslation(RotationFromAxisAngle({0, 0, 0.3}), {-0.3, 0.1, 0.75});
+  // The tool: franka's TCP (0.1034 m along the flange z, yawed -45 degrees).
+  const Mat4 flange_from_tool =
+      PoseFromRotationTranslation(RotationFromAxisAngle({0, 0, -M_PI / 4}), {0, 0, 0.1034});
+  NamedMatrix st(kJoints, ep.state.rows);
+  st.names.insert(st.names.end(), {"x", "y", "z", "qx", "qy", "qz", "qw"});
+  st.values.assign(st.rows * st.names.size(), 0);
+  for (int64_t t = 0; t < st.rows; ++t) {
+    std::copy(q[t].begin(), q[t].end(), st.row(t));
+    Result<Mat4> flange = Robot().robot().LinkPose(q[t], "panda_link8");
+    ASSERT_TRUE(flange.ok());
+    const Mat4 tool = Compose(Compose(world_from_base, *flange), flange_from_tool);
+    Eigen::Matrix3d R;
+    for (int i = 0; i < 9; ++i) R(i / 3, i % 3) = tool[4 * (i / 3) + i % 3];
+    const Eigen::Quaterniond qt(R);
+    const double v[7] = {tool[3], tool[7], tool[11], qt.x(), qt.y(), qt.z(), qt.w()};
+    std::copy(v, v + 7, st.row(t) + kJoints.size());
+  }
+  ep.state = st;
+  const Mat4 truth = Compose(world_from_base, rig.world_from_camera);
+  ep.cameras[0].world_from_camera.assign(ep.num_steps(),
+                                         Perturbed(truth, {4, 4, -4}, {0.03, 0.02, 0.0}));
+  Options o = PandaOptions();
+  o.hand_eye_flange_link = "panda_link8";
+  o.hand_eye_tool_columns = {"x", "y", "z", "qx", "qy", "qz", "qw"};
+  Result<EpisodeCalibration> c = CalibrateEpisode(ep, Robot(), o);
+  ASSERT_TRUE(c.ok()) << c.status().message();
+  const auto [bt, br] = PoseDifference(c->world_from_base, world_from_base);
+  EXPECT_LT(bt, 1e-6);
+  EXPECT_LT(br, 1e-4);
+  const auto [dt, dr] = PoseDifference(c->cameras[0].world_from_camera, truth);
+  EXPECT_EQ(VerdictName(c->cameras[0].verdict), std::string("ok"));
+  EXPECT_LT(dt, 1e-3);
+  EXPECT_LT(dr, 0.1);
+  ASSERT_TRUE(c->line.contains("hand_eye"));
+
+  // A flange that rotates about one axis only (the arm barely moves): the hand-eye cannot place
+  // the base, and every camera fails with its reason instead of a guess.
+  Episode still = ep;
+  for (int64_t t = 1; t < still.state.rows; ++t) {
+    std::copy(still.state.row(0), still.state.row(0) + still.state.cols(), still.state.row(t));
+  }
+  c = CalibrateEpisode(still, Robot(), o);
+  ASSERT_TRUE(c.ok());
+  EXPECT_EQ(VerdictName(c->cameras[0].verdict), std::string("failed"));
+  EXPECT_NE(c->cameras[0].reasons[0].find("hand-eye"), std::string::npos) << c->cameras[0].reasons[0];
 }
 
 TEST(CalibratePanda, ChooseStepsSpreadsConfigurations) {
