@@ -79,7 +79,11 @@ int64_t SurfaceIndex::Nearest(const Vec3& p, double max_distance,
   std::vector<float> d2(1);
   const pcl::PointXYZ q(static_cast<float>(p[0]), static_cast<float>(p[1]),
                         static_cast<float>(p[2]));
-  if (tree_->kd.nearestKSearch(q, 1, idx, d2) < 1) return -1;
+  // FLANN's radius search with at most one neighbour keeps the nearest within the radius (its
+  // KNNRadiusResultSet), and prunes with the radius from the start: far points cost little.
+  if (tree_->kd.radiusSearch(q, static_cast<float>(max_distance) * (1 + 1e-6f), idx, d2, 1) < 1) {
+    return -1;
+  }
   // The k-d tree works in float; the distance that gates is recomputed in double.
   const Vec3& s = surface_.points[idx[0]];
   *squared_distance = (p[0] - s[0]) * (p[0] - s[0]) + (p[1] - s[1]) * (p[1] - s[1]) +
