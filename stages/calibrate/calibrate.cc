@@ -743,6 +743,38 @@ Result<EpisodeCalibration> CalibrateEpisode(const Episode& ep, const RobotSurfac
   }
   out.world_from_base = world_from_base;
   out.line = {{"id", ep.id}, {"cameras", Json::array()}, {"world_from_base", out.world_from_base}};
+  // Commanded vs measured, kept apart from the cameras' offsets: the lag between the action's and
+  // the state's motion magnitudes (cross-correlation; the state follows the command by lag > 0).
+  out.line["action_to_state_lag_s"] = Json();
+  if (!ep.action.empty() && ep.action.rows == ep.state.rows &&
+      ep.timestamps_s.size() == static_cast<size_t>(ep.state.rows) && ep.state.rows >= 4) {
+    std::vector<std::vector<double>> a(ep.action.rows), st(ep.state.rows);
+    for (int64_t t = 0; t < ep.action.rows; ++t) {
+      a[t].assign(ep.action.row(t), ep.action.row(t) + ep.action.cols());
+      st[t].assign(ep.state.row(t), ep.state.row(t) + ep.state.cols());
+    }
+    std::vector<double> action_speed = JointSpeed(ep.timestamps_s, a);
+    // Delta actions are themselves a speed: their magnitude, not its rate of change.
+    bool delta = !ep.action.names.empty() && ep.action.names[0].starts_with("d");
+    if (delta) {
+      for (int64_t t = 0; t < ep.action.rows; ++t) {
+        double n = 0;
+        for (double v : a[t]) n += v * v;
+        action_speed[t] = std::sqrt(n);
+      }
+    }
+    const double span = ep.timestamps_s.back() - ep.timestamps_s.front();
+    const double rate = span > 0 ? 4.0 * (ep.state.rows - 1) / span : 100.0;
+    Result<LagEstimate> lag = EstimateLag(ep.timestamps_s, action_speed,
+                                          JointSpeed(ep.timestamps_s, st),
+                                          std::min(1.0, span / 4), rate);
+    if (lag.ok()) {
+      out.line["action_to_state_lag_s"] = lag->lag_s;
+      out.line["action_to_state_correlation"] = lag->peak_correlation;
+    } else {
+      out.line["action_to_state_note"] = lag.status().message();
+    }
+  }
   if (!out.line_extra.is_null()) out.line["hand_eye"] = out.line_extra;
   for (const CameraCalibration& c : out.cameras) out.line["cameras"].push_back(c.ToJson());
   return out;

@@ -375,6 +375,35 @@ TEST(CalibratePanda, BaseInWorldByHandEye) {
   EXPECT_NE(c->cameras[0].reasons[0].find("hand-eye"), std::string::npos) << c->cameras[0].reasons[0];
 }
 
+// Commanded vs measured: actions are joint targets the state reaches 200 ms later. Reported per
+// episode (action_to_state_lag_s), apart from the cameras.
+TEST(CalibratePanda, ActionToStateLag) {
+  SKIP_WITHOUT_PANDA();
+  auto joint = [](double t) {  // stop-and-go: bursts of motion a cross-correlation can lock on
+    return 0.4 * std::sin(2 * M_PI * 0.3 * t) * std::sin(2 * M_PI * 0.3 * t) *
+           (std::fmod(t, 2.0) < 1.2 ? 1.0 : 0.2);
+  };
+  const double rate = 15, lag = 0.2;
+  Episode ep;
+  ep.id = "lag";
+  const int n = 90;
+  ep.state = NamedMatrix(kJoints, n);
+  ep.action = NamedMatrix(kJoints, n);
+  for (int i = 0; i < n; ++i) {
+    const double t = i / rate;
+    ep.timestamps_s.push_back(t);
+    for (int j = 0; j < 7; ++j) {
+      ep.state.at(i, j) = joint(t) * (j + 1) * 0.2;
+      ep.action.at(i, j) = joint(t + lag) * (j + 1) * 0.2;
+    }
+  }
+  Result<EpisodeCalibration> c = CalibrateEpisode(ep, Robot(), PandaOptions());
+  ASSERT_TRUE(c.ok()) << c.status().message();
+  ASSERT_TRUE(c->line["action_to_state_lag_s"].is_number()) << DumpLine(c->line);
+  EXPECT_NEAR(c->line["action_to_state_lag_s"].get<double>(), lag, 0.25 / rate);
+  EXPECT_TRUE(c->line["cameras"].empty());
+}
+
 TEST(CalibratePanda, ChooseStepsSpreadsConfigurations) {
   std::vector<std::vector<double>> q = {{0, 0}, {0.01, 0}, {1, 0}, {1, 1}, {0, 1}, {0.5, 0.5}};
   int distinct = 0;
