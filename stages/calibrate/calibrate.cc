@@ -263,6 +263,17 @@ Result<RobotSurfaceModel> RobotSurfaceModel::Load(const Options& opts) {
   m.robot_ = std::make_shared<const RobotModel>(std::move(robot));
   LASTCOT_ASSIGN_OR_RETURN(m.sha256_, Sha256OfFile(opts.urdf));
   const std::vector<RobotLinkGeometry>& links = m.robot_->links();
+  // The meshes as loaded (names, vertices, triangles): a changed mesh file re-runs the stage even
+  // when the URDF's bytes did not change.
+  Sha256 meshes;
+  for (const RobotLinkGeometry& g : links) {
+    meshes.Update(g.link);
+    meshes.Update(std::string_view(reinterpret_cast<const char*>(g.mesh.vertices.data()),
+                                   g.mesh.vertices.size() * sizeof(g.mesh.vertices[0])));
+    meshes.Update(std::string_view(reinterpret_cast<const char*>(g.mesh.triangles.data()),
+                                   g.mesh.triangles.size() * sizeof(g.mesh.triangles[0])));
+  }
+  m.meshes_sha256_ = meshes.HexDigest();
   for (const std::string& l : opts.links) {
     if (std::none_of(links.begin(), links.end(),
                      [&](const RobotLinkGeometry& g) { return g.link == l; })) {

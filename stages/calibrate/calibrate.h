@@ -37,6 +37,7 @@ class RobotSurfaceModel {
   Result<PosedSurface> Posed(std::span<const double> q, bool all_links = false) const;
   int64_t samples() const { return samples_; }
   const std::string& sha256() const { return sha256_; }  // of the URDF file
+  const std::string& meshes_sha256() const { return meshes_sha256_; }  // of the loaded meshes
 
  private:
   std::shared_ptr<const RobotModel> robot_;
@@ -44,7 +45,7 @@ class RobotSurfaceModel {
   std::vector<bool> selected_;                // per entry: in robot.links (or robot.links empty)
   Options opts_;
   int64_t samples_ = 0;
-  std::string sha256_;
+  std::string sha256_, meshes_sha256_;
 };
 
 enum class Verdict { kOk, kDegenerate, kFailed };

@@ -227,10 +227,12 @@ Result<StageOutcome> RunCalibrate(const CommonOptions& common, const Json& recip
   }
   LASTCOT_ASSIGN_OR_RETURN(Options opts, Options::FromJson(recipe.at("calibrate")));
   const Json options = opts.ToJson();
-  // The URDF's bytes are an input (a new robot model re-runs the stage); its meshes are read
-  // through it.
-  LASTCOT_ASSIGN_OR_RETURN(std::string urdf_sha, Sha256OfFile(opts.urdf));
-  const Json extra = {{"urdf_sha256", urdf_sha}};
+  // The robot model is an input: the URDF's bytes and the meshes as loaded (a changed mesh file
+  // re-runs the stage too). Loading it costs ~1 s, also when the stage turns out up to date.
+  LASTCOT_ASSIGN_OR_RETURN(calibrate::RobotSurfaceModel robot,
+                           calibrate::RobotSurfaceModel::Load(opts));
+  const std::string& urdf_sha = robot.sha256();
+  const Json extra = {{"urdf_sha256", urdf_sha}, {"meshes_sha256", robot.meshes_sha256()}};
   const std::vector<std::string> upstream = {"ingest"};
   if (common.shard.reduce) return Reduce(common, options, extra, upstream);
   const bool sharded = common.shard.sharded();
@@ -239,8 +241,6 @@ Result<StageOutcome> RunCalibrate(const CommonOptions& common, const Json& recip
   const Json run_extra = sharded ? ShardPartExtra(common.shard, common.shard.index, extra) : extra;
   LASTCOT_ASSIGN_OR_RETURN(StageStart start, BeginStage(common, name, options, upstream, run_extra));
   if (start.skipped) return *start.skipped;
-  LASTCOT_ASSIGN_OR_RETURN(calibrate::RobotSurfaceModel robot,
-                           calibrate::RobotSurfaceModel::Load(opts));
   int64_t first = 0, last = -1;
   if (sharded) {
     LASTCOT_ASSIGN_OR_RETURN(IngestedEpisodes episodes,
