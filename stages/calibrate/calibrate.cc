@@ -490,7 +490,7 @@ CameraCalibration CalibrateCamera(const Episode& ep, const CameraStream* cam,
     if (moves) {
       return finish(Verdict::kFailed,
                     "the camera's extrinsic changes during the episode (a wrist camera?): "
-                    "camera-to-flange calibration is not implemented yet; the source's "
+                    "wrist cameras (camera-to-flange) are not supported yet; the source's "
                     "extrinsics are kept");
     }
   }

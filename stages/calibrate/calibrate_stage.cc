@@ -77,6 +77,41 @@ Out ProcessEpisode(Item&& it, const Options& opts, const calibrate::RobotSurface
   return o;
 }
 
+// The stage's files in `dir`: calibrate.jsonl, failed.jsonl and previews/ (emptied first, so a
+// run leaves only its own previews), opened and finished in one place for the run and the reduce.
+struct Files {
+  std::unique_ptr<AtomicFile> lines, failed;
+  std::string previews_dir;
+  Json previews = Json::array();  // manifest output entries of the previews written
+
+  static Result<Files> Open(const std::string& dir) {
+    Files f;
+    LASTCOT_ASSIGN_OR_RETURN(f.lines, AtomicFile::Create(dir + "/calibrate.jsonl"));
+    LASTCOT_ASSIGN_OR_RETURN(f.failed, AtomicFile::Create(dir + "/failed.jsonl"));
+    f.previews_dir = dir + "/previews";
+    std::error_code ec;
+    std::filesystem::remove_all(f.previews_dir, ec);
+    std::filesystem::create_directories(f.previews_dir, ec);
+    if (ec) return IoError(f.previews_dir + ": " + ec.message());
+    return f;
+  }
+  Status AddPreview(const std::string& name, std::string_view png) {
+    FileInfo info;
+    LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(previews_dir + "/" + name, png, &info));
+    previews.push_back(OutputEntry("previews/" + name, info));
+    return Status::Ok();
+  }
+  // Commits the two files; the manifest's "outputs".
+  Result<Json> Finish() {
+    LASTCOT_ASSIGN_OR_RETURN(FileInfo lines_info, lines->Commit());
+    LASTCOT_ASSIGN_OR_RETURN(FileInfo failed_info, failed->Commit());
+    Json out = Json::array({OutputEntry("calibrate.jsonl", lines_info),
+                            OutputEntry("failed.jsonl", failed_info)});
+    for (const Json& p : previews) out.push_back(p);
+    return out;
+  }
+};
+
 Result<Json> ComputeRange(const CommonOptions& common, const Options& opts,
                           const calibrate::RobotSurfaceModel& robot, const std::string& dir,
                           int64_t first, int64_t last, const std::string& label) {
@@ -84,15 +119,7 @@ Result<Json> ComputeRange(const CommonOptions& common, const Options& opts,
                            IngestedEpisodes::Open(common.workspace, /*lowdim=*/false));
   if (last < 0) last = episodes.num_episodes();
   LASTCOT_RETURN_IF_ERROR(episodes.Restrict(first, last));
-  LASTCOT_ASSIGN_OR_RETURN(std::unique_ptr<AtomicFile> lines,
-                           AtomicFile::Create(dir + "/calibrate.jsonl"));
-  LASTCOT_ASSIGN_OR_RETURN(std::unique_ptr<AtomicFile> failed,
-                           AtomicFile::Create(dir + "/failed.jsonl"));
-  const std::string previews_dir = dir + "/previews";
-  std::error_code ec;
-  std::filesystem::remove_all(previews_dir, ec);
-  std::filesystem::create_directories(previews_dir, ec);
-  if (ec) return IoError(previews_dir + ": " + ec.message());
+  LASTCOT_ASSIGN_OR_RETURN(Files files, Files::Open(dir));
   Progress progress(label, "episodes", last - first);
   int64_t ordinal = first;
   Json counts = {{"episodes", 0}, {"failed", 0}, {"cameras_ok", 0}, {"cameras_degenerate", 0},
@@ -116,7 +143,7 @@ Result<Json> ComputeRange(const CommonOptions& common, const Options& opts,
           LogWarn("calibrate: episode failed, skipped: " + o.error);
           const Json line = {{"id", o.id}, {"error", o.error}};
           if (failed_preview.size() < kPreview) failed_preview.push_back(line);
-          LASTCOT_RETURN_IF_ERROR(failed->Write(DumpLine(line) + "\n"));
+          LASTCOT_RETURN_IF_ERROR(files.failed->Write(DumpLine(line) + "\n"));
         } else {
           counts["episodes"] = counts["episodes"].get<int64_t>() + 1;
         }
@@ -136,16 +163,13 @@ Result<Json> ComputeRange(const CommonOptions& common, const Options& opts,
           }
         }
         for (const auto& [name, png] : o.previews) {
-          LASTCOT_RETURN_IF_ERROR(WriteFileAtomic(previews_dir + "/" + name, png));
+          LASTCOT_RETURN_IF_ERROR(files.AddPreview(name, png));
         }
-        return lines->Write(DumpLine(o.line) + "\n");
+        return files.lines->Write(DumpLine(o.line) + "\n");
       });
   LASTCOT_RETURN_IF_ERROR(run);
-  LASTCOT_ASSIGN_OR_RETURN(FileInfo lines_info, lines->Commit());
-  LASTCOT_ASSIGN_OR_RETURN(FileInfo failed_info, failed->Commit());
   Json m;
-  m["outputs"] = Json::array({OutputEntry("calibrate.jsonl", lines_info),
-                              OutputEntry("failed.jsonl", failed_info)});
+  LASTCOT_ASSIGN_OR_RETURN(m["outputs"], files.Finish());
   m["counts"] = counts;
   m["failed_preview"] = failed_preview;
   m["cameras_preview"] = cameras_preview;
@@ -181,14 +205,7 @@ Result<StageOutcome> Reduce(const CommonOptions& common, const Json& options, co
                            BeginStage(common, "calibrate", options, upstream, extra));
   if (start.skipped) return *start.skipped;
   const std::string& dir = start.dir;
-  LASTCOT_ASSIGN_OR_RETURN(std::unique_ptr<AtomicFile> lines,
-                           AtomicFile::Create(dir + "/calibrate.jsonl"));
-  LASTCOT_ASSIGN_OR_RETURN(std::unique_ptr<AtomicFile> failed,
-                           AtomicFile::Create(dir + "/failed.jsonl"));
-  const std::string previews_dir = dir + "/previews";
-  std::error_code ec;
-  std::filesystem::remove_all(previews_dir, ec);
-  std::filesystem::create_directories(previews_dir, ec);
+  LASTCOT_ASSIGN_OR_RETURN(Files files, Files::Open(dir));
   Json counts, failed_preview = Json::array(), cameras_preview = Json::array();
   for (int64_t i = 0; i < shard.count; ++i) {
     const std::string part_dir = StageDir(common.workspace, ShardPart("calibrate", shard, i));
@@ -197,19 +214,18 @@ Result<StageOutcome> Reduce(const CommonOptions& common, const Json& options, co
     AddCounts(&counts, m["counts"]);
     AppendPreview(&failed_preview, m["failed_preview"], kPreview);
     AppendPreview(&cameras_preview, m["cameras_preview"], kPreview);
-    LASTCOT_RETURN_IF_ERROR(AppendFileTo(part_dir + "/calibrate.jsonl", lines.get()));
-    LASTCOT_RETURN_IF_ERROR(AppendFileTo(part_dir + "/failed.jsonl", failed.get()));
-    for (const auto& e : std::filesystem::directory_iterator(part_dir + "/previews", ec)) {
-      std::filesystem::copy_file(e.path(), previews_dir + "/" + e.path().filename().string(),
-                                 std::filesystem::copy_options::overwrite_existing, ec);
-      if (ec) return IoError(e.path().string() + ": " + ec.message());
+    LASTCOT_RETURN_IF_ERROR(AppendFileTo(part_dir + "/calibrate.jsonl", files.lines.get()));
+    LASTCOT_RETURN_IF_ERROR(AppendFileTo(part_dir + "/failed.jsonl", files.failed.get()));
+    // The part's previews, in its manifest's order (the shards' episode order).
+    for (const Json& o : m["outputs"]) {
+      const std::string rel = o.value("file", std::string());
+      if (!rel.starts_with("previews/")) continue;
+      LASTCOT_ASSIGN_OR_RETURN(std::string png, ReadFileToString(part_dir + "/" + rel));
+      LASTCOT_RETURN_IF_ERROR(files.AddPreview(rel.substr(std::string("previews/").size()), png));
     }
   }
-  LASTCOT_ASSIGN_OR_RETURN(FileInfo lines_info, lines->Commit());
-  LASTCOT_ASSIGN_OR_RETURN(FileInfo failed_info, failed->Commit());
   Json m;
-  m["outputs"] = Json::array({OutputEntry("calibrate.jsonl", lines_info),
-                              OutputEntry("failed.jsonl", failed_info)});
+  LASTCOT_ASSIGN_OR_RETURN(m["outputs"], files.Finish());
   m["counts"] = counts;
   m["failed_preview"] = failed_preview;
   m["cameras_preview"] = cameras_preview;
