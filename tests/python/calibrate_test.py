@@ -19,29 +19,38 @@ depth), so that one camera fails while the episode converts. With the real lastc
   2. calibrate.jsonl: episode0 front ok, within 10 mm / 1 deg of RLBench's stored (exact)
      extrinsic, change_mm / change_deg as numpy computes them from prior and result; overhead
      the anchor (ok, its own extrinsic kept); the two episodes' overhead data are the same, so
-     their world_from_base are the same numbers; episode1's front failed with reasons naming the
-     camera; previews for both episodes (an unregistered camera has none).
+     their world_from_base are the same numbers; that base pose against RLBench's own record of
+     the gripper (a numpy forward kinematics of the URDF, parsed with ElementTree, at every
+     step's joint_positions from low_dim_obs.pkl: TCP within 15 mm of gripper_pose); episode1's
+     front failed with reasons naming the camera; previews for both episodes (an unregistered
+     camera has none).
   3. determinism: --threads 1 and 2 give byte-identical DIR/calibrate (previews included) and
      DIR/pointcloud; lastcot-calibrate --shard-index 0/1 --num-shards 2 then --reduce gives the
      same calibrate.jsonl, failed.jsonl, previews and counts as the single run.
-  4. a re-run is up to date (every stage says so, manifests untouched); a changed calibrate
+  4. a re-run is up to date (every stage but validate says so, manifests untouched; validate
+     re-runs once, see check_up_to_date; the run after is all up to date); a changed calibrate
      option (verdict.max_rms_mm: 0.001) re-runs calibrate (every camera failed: the anchor
      first, so front too) and pointcloud, which then uses the source's extrinsics.
   5. validate (a validate: section added with --set): report.json's "calibration" section has the
      stage's counts, report.html its "Camera calibration" section.
 
 calibrate.frames is cut to 4 (default 6): registration cost is linear in it, and 4 distinct
-configurations still exceed min_configurations (3) and keep episode0's front within the bounds.
+configurations still exceed min_configurations (3); front's change is the same either way
+(8.21 mm / 0.318 deg with 4, 8.06 mm / 0.295 deg with 6). ~100 s on 2 cores (5 lastcot-run
+runs and one sharded lastcot-calibrate).
 """
 import glob
 import json
 import os
+import pickle
+import re
 import shutil
 import struct
 import subprocess
 import sys
 import tempfile
 import time
+import xml.etree.ElementTree as ET
 import zlib
 
 import numpy as np
@@ -53,13 +62,19 @@ EP0 = "reach_target/variation0/episode0"
 EP1 = "reach_target/variation0/episode1"
 CAMERAS = ("front", "overhead")
 POINT_TOL = 1e-5  # metres: float32 clouds of points 1-3 m away are exact to ~2e-7
+# metres: the calibrated base pose puts the URDF's TCP 9.5 mm (max; mean 8.8, a constant
+# (1.9, 5.6, 6.5) mm in the world) from RLBench's gripper_pose: the anchor's registration error,
+# which every camera placed through it inherits (front's 8 mm change from its exact extrinsic).
+TCP_TOL = 0.015
 
 
 # --- protobuf wire format (no google.protobuf on the test machine) -------------------------------
 def decode(buf, schema):
     """A message as a dict from its wire bytes. schema: {field number: (name, kind, repeated)};
     kind is "int", "bool", "str", "bytes", "f64" or a nested schema (packed or not)."""
-    out = {name: [] if rep else None for name, _, rep in schema.values()}
+    defaults = {"str": "", "bytes": b"", "f64": 0.0, "int": 0, "bool": False}
+    out = {name: [] if rep else defaults.get(kind) if isinstance(kind, str) else None
+           for name, kind, rep in schema.values()}  # proto3 leaves defaults off the wire
     for num, v in ct.fields(buf):
         if num not in schema:
             continue
@@ -144,8 +159,7 @@ def tree(path):
 # --- geometry (the numpy oracle) ---------------------------------------------------------------
 def pose_difference(a, b):
     """(|t_a - t_b| metres, angle of R_a^T R_b degrees): what change_mm / change_deg report."""
-    d = np.linalg.inv(a) @ b
-    c = np.clip((np.trace(d[:3, :3]) - 1) / 2, -1, 1)
+    c = np.clip((np.trace(a[:3, :3].T @ b[:3, :3]) - 1) / 2, -1, 1)
     return float(np.linalg.norm(a[:3, 3] - b[:3, 3])), float(np.degrees(np.arccos(c)))
 
 
@@ -174,6 +188,85 @@ def cloud_pose_errors(rec, depth, K, W):
         assert len(x) > 100, (rec["id"], fr["step"], len(x))
         worst = max(worst, float(nearest(x, back_project(depth[fr["step"]], K[fr["step"]], W)).max()))
     return worst
+
+
+# --- forward kinematics (the base pose's oracle: RLBench's own gripper positions) ------------------
+class _Plain:
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+
+
+class _Unpickler(pickle.Unpickler):
+    """low_dim_obs.pkl without RLBench installed: its classes become plain attribute bags."""
+    def find_class(self, module, name):
+        return _Plain if module.startswith("rlbench") else super().find_class(module, name)
+
+
+def rpy_matrix(r, p, y):
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+def axis_angle(axis, a):
+    k = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
+
+
+def urdf_chain(urdf, base, tip):
+    """[(joint, type, origin 4x4, axis)] from base to tip, parsed with ElementTree."""
+    by_child = {}
+    for j in ET.parse(urdf).getroot().findall("joint"):
+        o, T = j.find("origin"), np.eye(4)
+        if o is not None:
+            T[:3, :3] = rpy_matrix(*map(float, o.get("rpy", "0 0 0").split()))
+            T[:3, 3] = list(map(float, o.get("xyz", "0 0 0").split()))
+        ax = j.find("axis")
+        by_child[j.find("child").get("link")] = (
+            j.get("name"), j.get("type"), j.find("parent").get("link"), T,
+            None if ax is None else list(map(float, ax.get("xyz").split())))
+    out, link = [], tip
+    while link != base:
+        name, kind, parent, T, axis = by_child[link]
+        out.append((name, kind, T, axis))
+        link = parent
+    return out[::-1]
+
+
+def forward(chain, q):
+    T = np.eye(4)
+    for name, kind, origin, axis in chain:
+        T = T @ origin
+        if kind in ("revolute", "continuous"):
+            M = np.eye(4)
+            M[:3, :3] = axis_angle(axis, q[name])
+            T = T @ M
+    return T
+
+
+def base_pose_residuals(shared, urdf, repo, world_from_base):
+    """Per step, |world_from_base * FK(q)'s TCP - RLBench's gripper_pose position| (metres): the
+    calibrated base pose against the simulator's own record of where the gripper was. The joint
+    offsets are the recipe's (fitted from the same gripper_pose, but they fix the arm's shape,
+    not where the base stands, which comes from the overhead camera alone)."""
+    with open(os.path.join(repo, "configs", "rlbench-calibrate.yaml")) as f:
+        offsets = {m.group(1): float(m.group(2)) for m in re.finditer(
+            r"(panda_joint\d): \{column: joint_\d, offset: ([-0-9.e]+)\}", f.read())}
+    assert len(offsets) == 5, offsets
+    chain = urdf_chain(urdf, "panda_link0", "panda_hand_tcp")
+    pkl = os.path.join(shared, "rlbench", "reach_target", "variation0", "episodes", "episode0",
+                       "low_dim_obs.pkl")
+    with open(pkl, "rb") as f:
+        obs = _Unpickler(f).load()._observations
+    res = []
+    for o in obs:
+        q = {"panda_joint%d" % (i + 1): float(o.joint_positions[i]) +
+             offsets.get("panda_joint%d" % (i + 1), 0.0) for i in range(7)}
+        tcp = world_from_base @ forward(chain, q)
+        res.append(np.linalg.norm(tcp[:3, 3] - np.asarray(o.gripper_pose[:3], float)))
+    return np.array(res)
 
 
 # --- the dataset -----------------------------------------------------------------------------------
@@ -257,7 +350,7 @@ def by_camera(line):
 
 
 # --- the checks --------------------------------------------------------------------------------
-def check_calibration(ws):
+def check_calibration(ws, shared, urdf, repo):
     lines = load_jsonl(os.path.join(ws, "calibrate", "calibrate.jsonl"))
     assert [l["id"] for l in lines] == [EP0, EP1], [l.get("id") for l in lines]
     assert all("error" not in l for l in lines), lines
@@ -270,10 +363,12 @@ def check_calibration(ws):
     assert f0["reasons"] == [], f0["reasons"]
     assert not f0["anchor"] and f0["start"] in ("prior", "motion"), f0
     prior, got = np.array(f0["prior"]).reshape(4, 4), np.array(f0["world_from_camera"]).reshape(4, 4)
-    np.testing.assert_allclose(got[:3, :3].T @ got[:3, :3], np.eye(3), atol=1e-9)
+    # Rigid to the anchor's float32 extrinsic's own orthonormality (RLBench stores float32: 2e-7).
+    np.testing.assert_allclose(got[:3, :3].T @ got[:3, :3], np.eye(3), atol=1e-6)
     np.testing.assert_array_equal(got[3], [0, 0, 0, 1])
     dt, dr = pose_difference(prior, got)
-    assert abs(dt * 1000 - f0["change_mm"]) < 1e-6 and abs(dr - f0["change_deg"]) < 1e-6, \
+    # (the angle of a float32 prior, orthonormal to ~1e-7, is defined to ~1e-4 degrees only)
+    assert abs(dt * 1000 - f0["change_mm"]) < 1e-6 and abs(dr - f0["change_deg"]) < 1e-3, \
         (dt, dr, f0["change_mm"], f0["change_deg"])
     assert f0["change_mm"] < 10 and f0["change_deg"] < 1, (f0["change_mm"], f0["change_deg"])
     assert len(f0["steps"]) == 4 and f0["configurations"] >= 3, (f0["steps"], f0["configurations"])
@@ -287,7 +382,10 @@ def check_calibration(ws):
     # Same overhead data and joints in both episodes: the same base pose, to the bit.
     assert lines[0]["world_from_base"] == lines[1]["world_from_base"]
     wfb = np.array(lines[0]["world_from_base"]).reshape(4, 4)
-    np.testing.assert_allclose(wfb[:3, :3].T @ wfb[:3, :3], np.eye(3), atol=1e-9)
+    np.testing.assert_allclose(wfb[:3, :3].T @ wfb[:3, :3], np.eye(3), atol=1e-6)
+    # ... and where RLBench says the gripper was, at every step, to a few millimetres.
+    tcp = base_pose_residuals(shared, urdf, repo, wfb)
+    assert tcp.max() <= TCP_TOL, tcp.max()
     # episode1's front: no usable depth -> failed, reasons naming the camera, nothing registered.
     assert f1["verdict"] == "failed", f1
     assert f1["reasons"] and all(r.startswith("camera front: ") for r in f1["reasons"]), f1["reasons"]
@@ -304,7 +402,9 @@ def check_calibration(ws):
     for p in previews:
         with open(os.path.join(ws, "calibrate", "previews", p), "rb") as fh:
             assert png_size(fh.read(24)) == (512, 512), p  # 128 x 128, upscaled 4x
-    return lines, {"front change_mm": round(f0["change_mm"], 3),
+    return lines, {"base pose: TCP vs gripper_pose, max / mean mm": [round(tcp.max() * 1000, 2),
+                                                                     round(tcp.mean() * 1000, 2)],
+                   "front change_mm": round(f0["change_mm"], 3),
                    "front change_deg": round(f0["change_deg"], 4),
                    "front rms_mm": round(f0["rms_mm"], 3), "front start": f0["start"],
                    "front rotation/translation 1-sigma": [round(f0["rotation_std_deg"], 4),
@@ -346,11 +446,21 @@ def check_clouds(ws, lines, want=("calibrated", "source")):
 def check_up_to_date(run, ws):
     mans = {s: os.stat(os.path.join(ws, s, "manifest.json")).st_mtime_ns
             for s in os.listdir(ws) if os.path.exists(os.path.join(ws, s, "manifest.json"))}
+    # validate runs before pointcloud and adds pointcloud to its inputs once its manifest exists,
+    # so the first re-run of a recipe with both re-runs validate (every other stage is up to
+    # date); the second finds everything up to date.
     log = run(ws, quiet=False)
-    for s in ("ingest", "keyframes", "calibrate", "validate", "pointcloud", "tokenize", "assemble"):
+    for s in ("ingest", "keyframes", "calibrate", "pointcloud", "tokenize", "assemble"):
         assert f"{s}: up to date, nothing to do" in log, (s, log[-3000:])
         assert os.stat(os.path.join(ws, s, "manifest.json")).st_mtime_ns == mans[s], s
-    return sorted(mans)
+    validate_reran = "validate: up to date, nothing to do" not in log
+    mans["validate"] = os.stat(os.path.join(ws, "validate", "manifest.json")).st_mtime_ns
+    log = run(ws, quiet=False)
+    for s in mans:
+        assert f"{s}: up to date, nothing to do" in log, (s, log[-3000:])
+        assert os.stat(os.path.join(ws, s, "manifest.json")).st_mtime_ns == mans[s], s
+    assert "lastcot-run: 0 stage(s) ran" in log, log[-2000:]
+    return sorted(mans), validate_reran
 
 
 def check_option_change(run, ws_ref, tmp):
@@ -420,7 +530,7 @@ def main():
         run = Runner(lastcot_run, repo, task_copy(shared, tmp), os.path.abspath(urdf))
         ws2, ws1 = os.path.join(tmp, "ws_threads2"), os.path.join(tmp, "ws_threads1")
         run(ws2, threads=2)  # a camera failure is no episode failure: exit 0
-        lines, r = check_calibration(ws2)
+        lines, r = check_calibration(ws2, shared, urdf, repo)
         report.update(r)
         report["clouds: worst distance to the used pose's back-projection (m)"] = check_clouds(ws2, lines)
         report["validate: calibration"] = check_validate(ws2)
@@ -434,7 +544,7 @@ def main():
             report[f"determinism: {stage} files byte-identical (threads 1 vs 2)"] = len(a)
         t2 = time.time()
         report["sharded calibrate: files as the single run"] = check_sharded(run, calibrate_exe, ws2, tmp)
-        report["up to date on re-run"] = check_up_to_date(run, ws2)
+        report["up to date on re-run (stages), validate re-ran once"] = check_up_to_date(run, ws2)
         t3 = time.time()
         report["max_rms_mm=0.001: reasons"] = check_option_change(run, ws2, tmp)
         report["seconds: first run + checks, threads 1, sharded + re-run, option change"] = [
