@@ -189,12 +189,14 @@ Result<StageOutcome> Reduce(const CommonOptions& common, const Json& options, co
   std::error_code ec;
   std::filesystem::remove_all(previews_dir, ec);
   std::filesystem::create_directories(previews_dir, ec);
-  Json counts, failed_preview = Json::array(), cameras_preview = Json::array();
+  Json counts, failed_preview = Json::array(), cameras_preview = Json::array(), robot;
   for (int64_t i = 0; i < shard.count; ++i) {
     const std::string part_dir = StageDir(common.workspace, ShardPart("calibrate", shard, i));
     LASTCOT_ASSIGN_OR_RETURN(Json m, LoadFinishedPart(common, "calibrate", options, upstream, i,
                                                       extra));
     AddCounts(&counts, m["counts"]);
+    // Every part loaded the same URDF (its hash is in the fingerprint): the first's summary.
+    if (i == 0 && m.contains("robot")) robot = m["robot"];
     AppendPreview(&failed_preview, m["failed_preview"], kPreview);
     AppendPreview(&cameras_preview, m["cameras_preview"], kPreview);
     LASTCOT_RETURN_IF_ERROR(AppendFileTo(part_dir + "/calibrate.jsonl", lines.get()));
@@ -213,8 +215,9 @@ Result<StageOutcome> Reduce(const CommonOptions& common, const Json& options, co
   m["counts"] = counts;
   m["failed_preview"] = failed_preview;
   m["cameras_preview"] = cameras_preview;
-  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, "calibrate",
-                                             FullManifest(start.fingerprint, options, extra, std::move(m))));
+  Json full = FullManifest(start.fingerprint, options, extra, std::move(m));
+  if (!robot.is_null()) full["robot"] = robot;
+  LASTCOT_RETURN_IF_ERROR(WriteStageManifest(common.workspace, "calibrate", full));
   return ReduceDone("calibrate", dir, shard.count, counts["episodes"].get<int64_t>(),
                     counts["failed"].get<int64_t>());
 }

@@ -25,8 +25,8 @@ depth), so that one camera fails while the episode converts. With the real lastc
      front failed with reasons naming the camera; previews for both episodes (an unregistered
      camera has none).
   3. determinism: --threads 1 and 2 give byte-identical DIR/calibrate (previews included) and
-     DIR/pointcloud; lastcot-calibrate --shard-index 0/1 --num-shards 2 then --reduce gives the
-     same calibrate.jsonl, failed.jsonl, previews and counts as the single run.
+     DIR/pointcloud; lastcot-calibrate --shard-index 0/1 --num-shards 2 then --reduce gives
+     byte-identical DIR/calibrate (calibrate.jsonl, failed.jsonl, previews, manifest.json).
   4. a re-run is up to date (every stage but validate says so, manifests untouched; validate
      re-runs once, see check_up_to_date; the run after is all up to date); a changed calibrate
      option (verdict.max_rms_mm: 0.001) re-runs calibrate (every camera failed: the anchor
@@ -493,12 +493,8 @@ def check_sharded(run, calibrate_exe, ws_ref, tmp):
         run.exe([calibrate_exe, "--workspace", ws, "--quiet", "--threads", "2"] + flags)
     a, b = tree(os.path.join(ws_ref, "calibrate")), tree(os.path.join(ws, "calibrate"))
     assert sorted(a) == sorted(b), (sorted(a), sorted(b))
-    for f in a:
-        if f != "manifest.json":
-            assert a[f] == b[f], f"calibrate/{f} differs between the sharded and the single run"
-    ma, mb = json.loads(a["manifest.json"]), json.loads(b["manifest.json"])
-    for k in ("counts", "failed_preview", "cameras_preview", "options", "fingerprint"):
-        assert ma[k] == mb[k], (k, ma[k], mb[k])
+    for f in a:  # the manifest too (counts, previews, outputs' hashes, the robot's summary)
+        assert a[f] == b[f], f"calibrate/{f} differs between the sharded and the single run"
     return sorted(a)
 
 
