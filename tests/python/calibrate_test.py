@@ -526,6 +526,9 @@ def main():
         run = Runner(lastcot_run, repo, task_copy(shared, tmp), os.path.abspath(urdf))
         ws2, ws1 = os.path.join(tmp, "ws_threads2"), os.path.join(tmp, "ws_threads1")
         run(ws2, threads=2)  # a camera failure is no episode failure: exit 0
+        for stage in ("ingest", "keyframes", "pointcloud", "tokenize", "assemble"):
+            c = json.load(open(os.path.join(ws2, stage, "manifest.json")))["counts"]
+            assert c["episodes"] == 2 and c["failed"] == 0, (stage, c)  # episode1 converts
         lines, r = check_calibration(ws2, shared, urdf, repo)
         report.update(r)
         report["clouds: worst distance to the used pose's back-projection (m)"] = check_clouds(ws2, lines)
