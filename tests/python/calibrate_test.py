@@ -131,7 +131,7 @@ def ingested(ws):
             e = decode(r, EPISODE_PB)
             cams = {}
             for c in e["cameras"]:
-                t, h, w = len(c["depth_m"]), c["depth_height"], c["depth_width"]
+                h, w = c["depth_height"], c["depth_width"]
                 cams[c["name"]] = (
                     np.stack([np.frombuffer(d, "<f4").reshape(h, w) for d in c["depth_m"]]),
                     np.array(c["intrinsics"]).reshape(-1, 3, 3),
@@ -186,11 +186,12 @@ def cloud_pose_errors(rec, depth, K, W):
         x = np.frombuffer(fr["xyz"], "<f4").reshape(n, 3).astype(np.float64)
         x = x[np.frombuffer(fr["mask"], np.uint8) == 1]
         assert len(x) > 100, (rec["id"], fr["step"], len(x))
-        worst = max(worst, float(nearest(x, back_project(depth[fr["step"]], K[fr["step"]], W)).max()))
+        ref = back_project(depth[fr["step"]], K[fr["step"]], W)
+        worst = max(worst, float(nearest(x, ref).max()))
     return worst
 
 
-# --- forward kinematics (the base pose's oracle: RLBench's own gripper positions) ------------------
+# --- forward kinematics (the base pose's oracle: RLBench's own gripper positions) -------------
 class _Plain:
     def __setstate__(self, state):
         self.__dict__.update(state)
@@ -269,7 +270,7 @@ def base_pose_residuals(shared, urdf, repo, world_from_base):
     return np.array(res)
 
 
-# --- the dataset -----------------------------------------------------------------------------------
+# --- the dataset -------------------------------------------------------------------------------
 def png_rgb_zero(w, h):
     """An 8-bit RGB PNG of zeros (zlib + struct: no imaging library needed)."""
     def chunk(kind, data):
@@ -362,7 +363,8 @@ def check_calibration(ws, shared, urdf, repo):
     assert f0["verdict"] == "ok", f0
     assert f0["reasons"] == [], f0["reasons"]
     assert not f0["anchor"] and f0["start"] in ("prior", "motion"), f0
-    prior, got = np.array(f0["prior"]).reshape(4, 4), np.array(f0["world_from_camera"]).reshape(4, 4)
+    prior = np.array(f0["prior"]).reshape(4, 4)
+    got = np.array(f0["world_from_camera"]).reshape(4, 4)
     # Rigid to the anchor's float32 extrinsic's own orthonormality (RLBench stores float32: 2e-7).
     np.testing.assert_allclose(got[:3, :3].T @ got[:3, :3], np.eye(3), atol=1e-6)
     np.testing.assert_array_equal(got[3], [0, 0, 0, 1])
@@ -388,7 +390,8 @@ def check_calibration(ws, shared, urdf, repo):
     assert tcp.max() <= TCP_TOL, tcp.max()
     # episode1's front: no usable depth -> failed, reasons naming the camera, nothing registered.
     assert f1["verdict"] == "failed", f1
-    assert f1["reasons"] and all(r.startswith("camera front: ") for r in f1["reasons"]), f1["reasons"]
+    assert f1["reasons"] and all(r.startswith("camera front: ") for r in f1["reasons"]), \
+        f1["reasons"]
     assert "valid depth" in " ".join(f1["reasons"]), f1["reasons"]
     assert f1["world_from_camera"] is None and f1["prior"] == f0["prior"], f1
     man = json.load(open(os.path.join(ws, "calibrate", "manifest.json")))
@@ -439,7 +442,7 @@ def check_clouds(ws, lines, want=("calibrated", "source")):
         else:
             used = src
             assert used <= POINT_TOL, (eid, used)
-        out[eid] = used
+        out[eid] = {w: used, "source": src} if w == "calibrated" else {w: used}
     return out
 
 
@@ -479,7 +482,8 @@ def check_option_change(run, ws_ref, tmp):
     assert any("verdict.max_rms_mm 0.001" in r for r in c0["overhead"]["reasons"]), c0["overhead"]
     assert c0["front"]["verdict"] == "failed", c0["front"]
     assert c0["front"]["reasons"][0].startswith("camera front: "), c0["front"]["reasons"]
-    assert json.load(open(os.path.join(ws, "calibrate", "manifest.json")))["counts"]["cameras_ok"] == 0
+    counts = json.load(open(os.path.join(ws, "calibrate", "manifest.json")))["counts"]
+    assert counts["cameras_ok"] == 0 and counts["cameras_failed"] == 4, counts
     check_clouds(ws, lines, want=("source", "source"))
     return c0["front"]["reasons"] + c0["overhead"]["reasons"]
 
@@ -531,7 +535,8 @@ def main():
             assert c["episodes"] == 2 and c["failed"] == 0, (stage, c)  # episode1 converts
         lines, r = check_calibration(ws2, shared, urdf, repo)
         report.update(r)
-        report["clouds: worst distance to the used pose's back-projection (m)"] = check_clouds(ws2, lines)
+        report["clouds: worst distance to each pose's back-projection (m)"] = \
+            check_clouds(ws2, lines)
         report["validate: calibration"] = check_validate(ws2)
         t1 = time.time()
         run(ws1, threads=1)
@@ -542,7 +547,8 @@ def main():
                 assert a[f] == b[f], f"{stage}/{f} differs between --threads 1 and 2"
             report[f"determinism: {stage} files byte-identical (threads 1 vs 2)"] = len(a)
         t2 = time.time()
-        report["sharded calibrate: files as the single run"] = check_sharded(run, calibrate_exe, ws2, tmp)
+        report["sharded calibrate: files as the single run"] = \
+            check_sharded(run, calibrate_exe, ws2, tmp)
         report["up to date on re-run (stages), validate re-ran once"] = check_up_to_date(run, ws2)
         t3 = time.time()
         report["max_rms_mm=0.001: reasons"] = check_option_change(run, ws2, tmp)
