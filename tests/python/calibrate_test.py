@@ -36,7 +36,7 @@ depth), so that one camera fails while the episode converts. With the real lastc
 
 calibrate.frames is cut to 4 (default 6): registration cost is linear in it, and 4 distinct
 configurations still exceed min_configurations (3); front's change is the same either way
-(8.21 mm / 0.318 deg with 4, 8.06 mm / 0.295 deg with 6). ~105 s on 2 cores (6 lastcot-run
+(8.21 mm / 0.318 deg with 4, 8.06 mm / 0.295 deg with 6). ~105 s on 2 cores (5 lastcot-run
 runs and one sharded lastcot-calibrate).
 """
 import glob
