@@ -791,10 +791,9 @@ Result<EpisodeCalibration> CalibrateEpisode(const Episode& ep, const RobotSurfac
   return out;
 }
 
-Result<std::string> RenderOverlay(const Episode& ep, const CameraStream& cam, int64_t step,
+Result<std::string> RenderOverlay(const CameraStream& cam, int64_t step,
                                   const PosedSurface& surface, const Mat4& before,
                                   const Mat4& after) {
-  (void)ep;
   cv::Mat img;
   const Mat3& K = cam.intrinsics[std::min<size_t>(step, cam.intrinsics.size() - 1)];
   const bool colour_registered = !cam.rgb.empty() && cam.color_intrinsics.empty() &&

@@ -90,7 +90,7 @@ std::vector<int64_t> ChooseSteps(const std::vector<std::vector<double>>& q,
 // Overlay preview: the posed surface samples projected into the camera's image (colour when the
 // episode has colour registered to depth, else the depth as grey), before (red) and after (green).
 // PNG bytes; empty when the camera has no image at that step.
-Result<std::string> RenderOverlay(const Episode& ep, const CameraStream& cam, int64_t step,
+Result<std::string> RenderOverlay(const CameraStream& cam, int64_t step,
                                   const PosedSurface& surface, const Mat4& base_from_camera_before,
                                   const Mat4& base_from_camera_after);
 

@@ -70,7 +70,7 @@ Out ProcessEpisode(Item&& it, const Options& opts, const calibrate::RobotSurface
     const Mat4 base_from_world = calibrate::InverseRigid(c->world_from_base);
     const Mat4 before = cc.prior ? calibrate::Compose(base_from_world, *cc.prior)
                                  : cc.registration.base_from_camera;
-    Result<std::string> png = calibrate::RenderOverlay(*ep, *cam, step, *surface, before,
+    Result<std::string> png = calibrate::RenderOverlay(*cam, step, *surface, before,
                                                        cc.registration.base_from_camera);
     if (png.ok()) o.previews.emplace_back(Safe(ep->id) + "__" + Safe(cc.camera) + ".png", *png);
   }

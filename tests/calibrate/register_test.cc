@@ -61,8 +61,6 @@ std::vector<RegistrationFrame> Frames(const syn::PinholeCamera& cam,
   std::vector<RegistrationFrame> frames;
   std::mt19937_64 rng(seed);
   std::normal_distribution<double> g(0, 1);
-  const Mat4 camera_from_base = InverseRigid(cam.world_from_camera);
-  (void)camera_from_base;
   for (size_t i = 0; i < configs.size(); ++i) {
     const syn::Mesh mesh = Object(configs[i]);
     syn::MeshIndex index(mesh);
