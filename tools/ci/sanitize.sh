@@ -42,6 +42,14 @@ EXCLUDE=(
   # the no-prior front camera search 31 starts each) takes ~8 min per test under ASan; the same
   # code runs under ASan in calibrate_panda_test and calibrate_register_test.
   '^calibrate_rlbench_test[.]'
+  # Budgeted, not dropped: the calibrate stage end to end (~105 s in Release, past its 600 s
+  # timeout under ASan: five lastcot-run runs); under ASan the stage runs end to end in
+  # readme_commands (configs/rlbench-calibrate.yaml) and its parts in the calibrate_* tests.
+  '^python_calibrate$'
+  # Budgeted: the time offset on the Panda (3 lags x 24 frames re-posed each round; 16 s in
+  # Release, 250 s under ASan); the same solve runs under ASan in calibrate_register_test's
+  # SolvesTimeOffset and the stage's wiring in this test's Release run.
+  '^calibrate_panda_test[.]CalibratePanda[.]RecoversTimeOffset$'
 )
 exclude_re=$(IFS='|'; echo "${EXCLUDE[*]:-}")
 
