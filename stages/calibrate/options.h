@@ -7,7 +7,7 @@
 //       joints:                      # URDF joint -> state column (a name, or {column, scale, offset})
 //         panda_joint1: joint_0
 //         panda_finger_joint1: {column: gripper_open, scale: 0.04}
-//       world_from_base: identity    # identity | [16 numbers, row-major]
+//       world_from_base: identity    # identity | [16 numbers] | {anchor: CAMERA} | {hand_eye: ...}
 //     cameras: [front, overhead]     # default: every camera with depth
 #pragma once
 
