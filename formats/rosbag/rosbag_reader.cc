@@ -26,6 +26,80 @@
 #include "pipeline/json_util.h"
 #include "pipeline/log.h"
 
+// A message's bytes, read with every length checked against the chunk they sit in.
+//
+// rosbag_storage 1.15 trusts the lengths inside a chunk: Bag::readMessageDataIntoStream and
+// readMessageDataSize (behind MessageInstance::size) read the record header at the index entry's
+// offset and then memcpy data_size bytes, neither checked against the decompressed chunk, so a
+// corrupt length read 32 MB past a 30 KB buffer (found by fuzz/fuzz_rosbag.cc; regression
+// fuzz/regressions/fuzz_rosbag/chunk_message_data_overflow.bag). MessageInstance::write(stream)
+// calls readMessageDataIntoStream<Stream>; this explicit specialization for lastcot's own stream
+// type (a member, so it may use the chunk buffer) walks the records with bounds checks and
+// throws rosbag's BagFormatException instead of reading out of bounds. MessageInstance::size()
+// is never called: the stream grows its vector to the checked size.
+namespace lastcot {
+struct CheckedMessageStream {
+  std::vector<uint8_t>* out;
+};
+}  // namespace lastcot
+
+template <>
+void rosbag::Bag::readMessageDataIntoStream<lastcot::CheckedMessageStream>(
+    IndexEntry const& index_entry, lastcot::CheckedMessageStream& stream) const {
+  if (version_ != 200) {
+    throw BagFormatException("only ROS bag format 2.0 is read");
+  }
+  decompressChunk(index_entry.chunk_pos);
+  const uint8_t* data = current_buffer_->getData();
+  const uint64_t size = current_buffer_->getSize();
+  uint64_t at = index_entry.offset;
+  auto u32 = [&](uint64_t pos) {
+    uint32_t v = 0;
+    std::memcpy(&v, data + pos, 4);
+    return v;
+  };
+  // Connection and message-definition records may precede the message data record (rosbag's
+  // readMessageDataHeaderFromBuffer skips them the same way: header, then the 4-byte length).
+  for (int records = 0;; ++records) {
+    if (records > 1024 || at + 4 > size) {
+      throw BagFormatException("corrupt chunk: a message record at chunk offset " +
+                               std::to_string(at) + " lies past the chunk's " +
+                               std::to_string(size) + " bytes");
+    }
+    const uint64_t header_len = u32(at);
+    if (at + 4 + header_len + 4 > size) {
+      throw BagFormatException("corrupt chunk: the message header at chunk offset " +
+                               std::to_string(at) + " claims " + std::to_string(header_len) +
+                               " bytes, past the chunk's " + std::to_string(size));
+    }
+    ros::Header header;
+    std::string error;
+    if (!header.parse(const_cast<uint8_t*>(data + at + 4), static_cast<uint32_t>(header_len),
+                      error)) {
+      throw BagFormatException("corrupt message header at chunk offset " + std::to_string(at) +
+                               ": " + error);
+    }
+    const auto& fields = *header.getValues();
+    auto op_it = fields.find(OP_FIELD_NAME);
+    if (op_it == fields.end() || op_it->second.size() != 1) {
+      throw BagFormatException("corrupt message header at chunk offset " + std::to_string(at) +
+                               ": no op field");
+    }
+    const uint8_t op = static_cast<uint8_t>(op_it->second[0]);
+    const uint64_t data_size = u32(at + 4 + header_len);
+    at += 4 + header_len + 4;
+    if (op == OP_MSG_DEF || op == OP_CONNECTION) continue;
+    if (op != OP_MSG_DATA) throw BagFormatException("Expected MSG_DATA op not found");
+    if (at + data_size > size) {
+      throw BagFormatException("corrupt chunk: a message of " + std::to_string(data_size) +
+                               " bytes at chunk offset " + std::to_string(at) +
+                               " runs past the chunk's " + std::to_string(size) + " bytes");
+    }
+    stream.out->assign(data + at, data + at + data_size);
+    return;
+  }
+}
+
 namespace lastcot {
 namespace {
 
@@ -580,8 +654,7 @@ class BagFile {
 
   static Status Read(const rosbag::MessageInstance& m, std::vector<uint8_t>* buf) {
     try {
-      buf->resize(m.size());
-      ros::serialization::OStream s(buf->data(), static_cast<uint32_t>(buf->size()));
+      CheckedMessageStream s{buf};
       m.write(s);
     } catch (const std::exception& e) {
       return DataLoss(std::string("cannot read the message (corrupt bag?): ") + e.what());

@@ -1116,7 +1116,8 @@ TEST_F(TempDir, FolderSniffAndRegistryInterface) {
 }
 
 // Inputs fuzz/fuzz_rosbag.cc found: a corrupt connection record made rosbag_storage read past
-// its buffer or allocate 4 GB, an empty CameraInfo D array tripped UBSan. Each now reads or fails
+// its buffer or allocate 4 GB, a message length inside a chunk made it copy 32 MB from a 30 KB
+// chunk, an empty CameraInfo D array tripped UBSan. Each now reads or fails
 // with a message naming the byte, in bounded memory.
 TEST(RosbagFuzzRegressions, CorruptRecordsAreErrorsNotCrashes) {
   const fs::path dir = fs::path(LASTCOT_SOURCE_DIR) / "fuzz/regressions/fuzz_rosbag";
@@ -1128,13 +1129,21 @@ TEST(RosbagFuzzRegressions, CorruptRecordsAreErrorsNotCrashes) {
     if (name.rfind("rosbag_", 0) == 0) {
       ASSERT_FALSE(ep.ok()) << name;
       EXPECT_NE(ep.status().ToString().find("at byte"), std::string::npos) << ep.status().ToString();
+    } else if (name.rfind("chunk_", 0) == 0) {  // a length inside a chunk past its end
+      ASSERT_FALSE(ep.ok()) << name;
+      EXPECT_EQ(ep.status().code(), StatusCode::kDataLoss) << ep.status().ToString();
+      EXPECT_NE(ep.status().ToString().find("runs past the chunk's 30930 bytes"),
+                std::string::npos)
+          << ep.status().ToString();
+      EXPECT_NE(ep.status().ToString().find("message 0"), std::string::npos)
+          << ep.status().ToString();
     } else if (name.rfind("v12_", 0) == 0) {  // format 1.2: refused before rosbag reads it
       ASSERT_FALSE(ep.ok()) << name;
       EXPECT_NE(ep.status().ToString().find("format 1.2 is not supported"), std::string::npos)
           << ep.status().ToString();
     }
   }
-  EXPECT_GE(seen, 5);
+  EXPECT_GE(seen, 6);
 }
 
 }  // namespace
