@@ -169,7 +169,23 @@ Result<Start> FindStart(const CameraStream& cam, const std::vector<RegistrationF
     src.col(src.cols() - 1) = Eigen::Vector3d(a[0], a[1], a[2]);
     dst.col(dst.cols() - 1) = Eigen::Vector3d(b[0], b[1], b[2]);
     RegistrationFrame r = frames[f];
-    r.observed = std::move(moving[f]);
+    // The search refines ~31 starts: a regular subsample of the arm's points (every k-th, at most
+    // kSearchPoints per frame) locates the arm as well as all of them, at a fraction of the cost
+    // (the final registration uses every point).
+    constexpr size_t kSearchPoints = 1500;
+    const size_t keep_every = (moving[f].size() + kSearchPoints - 1) / kSearchPoints;
+    r.observed.clear();
+    for (size_t k = 0; k < moving[f].size(); k += keep_every) r.observed.push_back(moving[f][k]);
+    // And a sparser surface (every kSearchThin-th sample: ~8 mm apart at the default 3 mm
+    // spacing), well inside the search's 5 cm last gate; its k-d tree is 8x smaller.
+    constexpr size_t kSearchThin = 8;
+    PosedSurface thin;
+    const PosedSurface& full = frames[f].surface->surface();
+    for (size_t k = 0; k < full.points.size(); k += kSearchThin) {
+      thin.points.push_back(full.points[k]);
+      thin.normals.push_back(full.normals[k]);
+    }
+    r.surface = std::make_shared<const SurfaceIndex>(std::move(thin));
     arm.push_back(std::move(r));
   }
   std::vector<Start> candidates;
@@ -307,6 +323,13 @@ Result<RobotSurfaceModel> RobotSurfaceModel::Load(const Options& opts) {
                              ")");
     }
   }
+  for (const WristCamera& c : opts.wrist_cameras) {
+    const std::vector<double> zero(m.robot_->joint_names().size(), 0.0);
+    if (Result<Mat4> p = m.robot_->LinkPose(zero, c.link); !p.ok()) {
+      return InvalidArgument("calibrate.wrist_cameras." + c.camera + ".link: " +
+                             p.status().message());
+    }
+  }
   m.opts_ = opts;
   return m;
 }
@@ -398,6 +421,15 @@ Json CameraCalibration::ToJson() const {
   j["time_offset_s"] = registration.time_offset_s ? Json(*registration.time_offset_s) : Json();
   j["time_offset_std_s"] = registration.time_offset_s ? Json(registration.time_offset_std_s) : Json();
   j["time_offset_xcorr_s"] = time_offset_xcorr_s ? Json(*time_offset_xcorr_s) : Json();
+  if (!link.empty()) {
+    j["link"] = link;
+    j["link_from_camera_prior"] = link_from_camera_prior ? Json(*link_from_camera_prior) : Json();
+    j["prior_spread_mm"] = prior_spread ? Json(prior_spread->first * kMm) : Json();
+    j["prior_spread_deg"] = prior_spread ? Json(prior_spread->second) : Json();
+    j["scene_cameras"] = scene_cameras;
+    j["link_from_camera"] = registered ? Json(link_from_camera) : Json();
+    j["world_from_camera_per_step"] = registered ? Json(world_from_camera_per_step) : Json();
+  }
   if (registered) {
     const Registration& r = registration;
     j["world_from_camera"] = world_from_camera;
@@ -464,6 +496,131 @@ Result<Mat4> HandEyeWorldFromBase(const Episode& ep, const std::vector<std::vect
   return h.world_from_base;
 }
 
+// Per step, the camera-frame depth points (DepthPoints); `candidates` gets the steps with enough
+// of them for a registration. The reason when the camera cannot be registered at all.
+std::optional<std::string> StepPoints(const CameraStream& cam, const Options& opts,
+                                      std::vector<std::vector<Vec3>>* points,
+                                      std::vector<int64_t>* candidates) {
+  const int64_t steps = static_cast<int64_t>(cam.depth_m.size());
+  points->assign(steps, {});
+  const int w = cam.depth_width, h = cam.depth_height;
+  for (int64_t t = 0; t < steps; ++t) {
+    if (cam.depth_m[t].size() != static_cast<size_t>(w) * h) continue;
+    bool ok = false;
+    const Mat3 kinv = Invert3(cam.intrinsics[std::min<size_t>(t, cam.intrinsics.size() - 1)], &ok);
+    if (!ok) return "its intrinsic matrix is not invertible";
+    (*points)[t] = DepthPoints(cam.depth_m[t], w, h, kinv, opts);
+    if (static_cast<int64_t>((*points)[t].size()) >= opts.registration.min_correspondences) {
+      candidates->push_back(t);
+    }
+  }
+  if (candidates->empty()) {
+    return "no step has enough valid depth in [" + DumpLine(opts.min_depth_m) + ", " +
+           DumpLine(opts.max_depth_m) + "] m (depth holes?)";
+  }
+  return std::nullopt;
+}
+
+// `s` moved by the rigid `a` (points and normals).
+void TransformSurface(const Mat4& a, PosedSurface* s) {
+  for (Vec3& p : s->points) p = TransformPoint(a, p);
+  for (Vec3& n : s->normals) {
+    n = {a[0] * n[0] + a[1] * n[1] + a[2] * n[2], a[4] * n[0] + a[5] * n[1] + a[6] * n[2],
+         a[8] * n[0] + a[9] * n[1] + a[10] * n[2]};
+  }
+}
+
+// A camera's depth at step t as a surface in the frame `frame_from_camera` maps into: points on
+// DepthPoints' stride, each with the normal of the plane through its neighbours one stride away
+// (the cross product of the horizontal and vertical central differences). Pixels next to a depth
+// discontinuity (a neighbour more than 5 % nearer or farther) or a hole get no point: there the
+// "plane" would span two surfaces.
+PosedSurface DepthSurface(const CameraStream& cam, int64_t t, const Mat4& frame_from_camera,
+                          const Options& o) {
+  PosedSurface out;
+  const int w = cam.depth_width, h = cam.depth_height;
+  const std::vector<float>& d = cam.depth_m[t];
+  if (d.size() != static_cast<size_t>(w) * h || cam.intrinsics.empty()) return out;
+  bool ok = false;
+  const Mat3 kinv = Invert3(cam.intrinsics[std::min<size_t>(t, cam.intrinsics.size() - 1)], &ok);
+  if (!ok) return out;
+  const double cells = static_cast<double>(w) * h / o.max_points_per_frame;
+  const int stride = std::max(1, static_cast<int>(std::ceil(std::sqrt(cells))));
+  auto point = [&](int u, int v, double z) -> Vec3 {
+    return {z * (kinv[0] * u + kinv[1] * v + kinv[2]), z * (kinv[3] * u + kinv[4] * v + kinv[5]),
+            z * (kinv[6] * u + kinv[7] * v + kinv[8])};
+  };
+  auto valid = [&](double z) { return std::isfinite(z) && z >= o.min_depth_m && z <= o.max_depth_m; };
+  for (int v = stride; v + stride < h; v += stride) {
+    for (int u = stride; u + stride < w; u += stride) {
+      const double z = d[static_cast<size_t>(v) * w + u];
+      if (!valid(z)) continue;
+      const double zl = d[static_cast<size_t>(v) * w + u - stride];
+      const double zr = d[static_cast<size_t>(v) * w + u + stride];
+      const double zu = d[static_cast<size_t>(v - stride) * w + u];
+      const double zd = d[static_cast<size_t>(v + stride) * w + u];
+      bool smooth = true;
+      for (double n : {zl, zr, zu, zd}) smooth = smooth && valid(n) && std::abs(n - z) < 0.05 * z;
+      if (!smooth) continue;
+      const Vec3 a = point(u - stride, v, zl), b = point(u + stride, v, zr);
+      const Vec3 c = point(u, v - stride, zu), e = point(u, v + stride, zd);
+      const Eigen::Vector3d dx(b[0] - a[0], b[1] - a[1], b[2] - a[2]);
+      const Eigen::Vector3d dy(e[0] - c[0], e[1] - c[1], e[2] - c[2]);
+      Eigen::Vector3d n = dx.cross(dy);
+      if (!(n.norm() > 0)) continue;
+      n.normalize();
+      out.points.push_back(point(u, v, z));
+      out.normals.push_back({n.x(), n.y(), n.z()});
+    }
+  }
+  TransformSurface(frame_from_camera, &out);
+  return out;
+}
+
+// The verdict of a registered camera against the recipe's thresholds (Options: verdict).
+void Judge(const Options& opts, CameraCalibration* c) {
+  CameraCalibration& cc = *c;
+  const Registration* r = &cc.registration;
+  const std::string& name = cc.camera;
+  std::vector<std::string> failed, degenerate;
+  if (r->rms_m * kMm > opts.max_rms_mm) {
+    failed.push_back("inlier RMS " + DumpLine(r->rms_m * kMm) + " mm > verdict.max_rms_mm " +
+                     DumpLine(opts.max_rms_mm));
+  }
+  if (r->robot_points < opts.min_robot_points) {
+    failed.push_back(std::to_string(r->robot_points) + " robot points < verdict.min_robot_points " +
+                     std::to_string(opts.min_robot_points) + " (is the robot in view?)");
+  }
+  if (r->inlier_fraction < opts.min_inlier_fraction) {
+    failed.push_back("inlier fraction " + DumpLine(r->inlier_fraction) +
+                     " < verdict.min_inlier_fraction " + DumpLine(opts.min_inlier_fraction));
+  }
+  if (cc.configurations < opts.min_configurations) {
+    degenerate.push_back(std::to_string(cc.configurations) +
+                         " distinct arm configurations < min_configurations " +
+                         std::to_string(opts.min_configurations) + " (the arm barely moves)");
+  }
+  if (!r->covariance_ok) {
+    degenerate.push_back("the problem is rank deficient (no covariance)");
+  } else {
+    const double rs = BlockStd(r->covariance, 0) * kDeg, ts = BlockStd(r->covariance, 3) * kMm;
+    if (rs > opts.max_rotation_std_deg) {
+      degenerate.push_back("rotation 1-sigma " + DumpLine(rs) + " deg > " +
+                           DumpLine(opts.max_rotation_std_deg));
+    }
+    if (ts > opts.max_translation_std_mm) {
+      degenerate.push_back("translation 1-sigma " + DumpLine(ts) + " mm > " +
+                           DumpLine(opts.max_translation_std_mm));
+    }
+  }
+  cc.verdict = !failed.empty() ? Verdict::kFailed
+               : !degenerate.empty() ? Verdict::kDegenerate
+                                     : Verdict::kOk;
+  for (const auto* list : {&failed, &degenerate}) {
+    for (const std::string& s : *list) cc.reasons.push_back("camera " + name + ": " + s);
+  }
+}
+
 // One camera registered to the robot; world_from_base places the result in the episode's world
 // (identity while an anchor camera is registered in the base frame itself).
 CameraCalibration CalibrateCamera(const Episode& ep, const CameraStream* cam,
@@ -490,35 +647,14 @@ CameraCalibration CalibrateCamera(const Episode& ep, const CameraStream* cam,
     if (moves) {
       return finish(Verdict::kFailed,
                     "the camera's extrinsic changes during the episode (a wrist camera?): "
-                    "wrist cameras (camera-to-flange) are not supported yet; the source's "
+                    "name the link it is mounted on in calibrate.wrist_cameras; the source's "
                     "extrinsics are kept");
     }
   }
-  // Candidate steps: enough valid depth.
   std::vector<int64_t> candidates;
-  std::vector<std::vector<Vec3>> points(ep.num_steps());
-  const int w = cam->depth_width, h = cam->depth_height;
-  bool bad_k = false;
-  for (int64_t t = 0; t < ep.num_steps(); ++t) {
-    if (cam->depth_m[t].size() != static_cast<size_t>(w) * h) continue;
-    bool ok = false;
-    const Mat3 kinv = Invert3(cam->intrinsics[std::min<size_t>(t, cam->intrinsics.size() - 1)], &ok);
-    if (!ok) {
-      bad_k = true;
-      break;
-    }
-    points[t] = DepthPoints(cam->depth_m[t], w, h, kinv, opts);
-    if (static_cast<int64_t>(points[t].size()) >= opts.registration.min_correspondences) {
-      candidates.push_back(t);
-    }
-  }
-  if (bad_k) {
-    return finish(Verdict::kFailed, "its intrinsic matrix is not invertible");
-  }
-  if (candidates.empty()) {
-    return finish(Verdict::kFailed, "no step has enough valid depth in [" +
-                                 DumpLine(opts.min_depth_m) + ", " + DumpLine(opts.max_depth_m) +
-                                 "] m (depth holes?)");
+  std::vector<std::vector<Vec3>> points;
+  if (std::optional<std::string> why = StepPoints(*cam, opts, &points, &candidates)) {
+    return finish(Verdict::kFailed, *why);
   }
   cc.steps = ChooseSteps(q, candidates, opts.frames, opts.configuration_distance_rad,
                          &cc.configurations);
@@ -624,43 +760,107 @@ CameraCalibration CalibrateCamera(const Episode& ep, const CameraStream* cam,
   cc.registered = true;
   cc.registration = *r;
   cc.world_from_camera = Compose(world_from_base, r->base_from_camera);
-  std::vector<std::string> failed, degenerate;
-  if (r->rms_m * kMm > opts.max_rms_mm) {
-    failed.push_back("inlier RMS " + DumpLine(r->rms_m * kMm) + " mm > verdict.max_rms_mm " +
-                     DumpLine(opts.max_rms_mm));
+  Judge(opts, &cc);
+  return cc;
+}
+
+// A wrist camera: link_from_camera from its depth at several steps, registered in the link's frame
+// to the whole robot posed at that step (the hand and fingers it sees; the arm beyond it) and to
+// the scene cameras' depth at the same step (camera-to-camera terms: table, objects and arm as the
+// fixed cameras, already calibrated, see them). The start is the recipe's link_from_camera, or
+// the source's extrinsic at the first step mapped into the link's frame.
+CameraCalibration CalibrateWristCamera(const CameraStream* cam, const WristCamera& mount,
+                                       const std::vector<std::vector<double>>& q,
+                                       const RobotSurfaceModel& robot, const Options& opts,
+                                       const Mat4& world_from_base,
+                                       const std::vector<std::pair<const CameraStream*, Mat4>>& scene) {
+  CameraCalibration cc;
+  cc.camera = cam->name;
+  cc.link = mount.link;
+  auto finish = [&](Verdict v, std::string reason) {
+    cc.verdict = v;
+    if (!reason.empty()) cc.reasons.push_back("camera " + cam->name + ": " + reason);
+    return cc;
+  };
+  if (cam->depth_m.empty()) {
+    return finish(Verdict::kFailed, "no depth (calibration registers depth to the robot)");
   }
-  if (r->robot_points < opts.min_robot_points) {
-    failed.push_back(std::to_string(r->robot_points) + " robot points < verdict.min_robot_points " +
-                     std::to_string(opts.min_robot_points) + " (is the robot in view?)");
+  if (cam->intrinsics.empty()) return finish(Verdict::kFailed, "no intrinsics");
+  // world_from_link per step.
+  std::vector<Mat4> world_from_link;
+  for (const std::vector<double>& qt : q) {
+    Result<Mat4> b = robot.robot().LinkPose(qt, mount.link);
+    if (!b.ok()) return finish(Verdict::kFailed, "forward kinematics: " + b.status().message());
+    world_from_link.push_back(Compose(world_from_base, *b));
   }
-  if (r->inlier_fraction < opts.min_inlier_fraction) {
-    failed.push_back("inlier fraction " + DumpLine(r->inlier_fraction) +
-                     " < verdict.min_inlier_fraction " + DumpLine(opts.min_inlier_fraction));
-  }
-  if (cc.configurations < opts.min_configurations) {
-    degenerate.push_back(std::to_string(cc.configurations) +
-                         " distinct arm configurations < min_configurations " +
-                         std::to_string(opts.min_configurations) + " (the arm barely moves)");
-  }
-  if (!r->covariance_ok) {
-    degenerate.push_back("the problem is rank deficient (no covariance)");
-  } else {
-    const double rs = BlockStd(r->covariance, 0) * kDeg, ts = BlockStd(r->covariance, 3) * kMm;
-    if (rs > opts.max_rotation_std_deg) {
-      degenerate.push_back("rotation 1-sigma " + DumpLine(rs) + " deg > " +
-                           DumpLine(opts.max_rotation_std_deg));
+  if (!cam->world_from_camera.empty()) {
+    // The source's extrinsics as a mount: link_from_camera per step, and how far they stray from
+    // the first (a source whose wrist extrinsics are not one rigid mount on this URDF's link).
+    const size_t n = std::min(cam->world_from_camera.size(), world_from_link.size());
+    const Mat4 first = Compose(InverseRigid(world_from_link[0]), cam->world_from_camera[0]);
+    std::pair<double, double> spread = {0, 0};
+    for (size_t t = 1; t < n; ++t) {
+      const auto [dt, dr] = PoseDifference(
+          first, Compose(InverseRigid(world_from_link[t]), cam->world_from_camera[t]));
+      spread = {std::max(spread.first, dt), std::max(spread.second, dr)};
     }
-    if (ts > opts.max_translation_std_mm) {
-      degenerate.push_back("translation 1-sigma " + DumpLine(ts) + " mm > " +
-                           DumpLine(opts.max_translation_std_mm));
+    cc.prior_spread = spread;
+    if (opts.use_prior) cc.link_from_camera_prior = first;
+  }
+  if (mount.link_from_camera) cc.link_from_camera_prior = *mount.link_from_camera;
+  if (!cc.link_from_camera_prior) {
+    return finish(Verdict::kFailed,
+                  std::string("a wrist camera needs a start: the source's extrinsics") +
+                      (opts.use_prior ? "" : " (ignored: prior: none)") + " or calibrate." +
+                      "wrist_cameras." + cam->name + ".link_from_camera");
+  }
+  cc.prior = Compose(world_from_link[0], *cc.link_from_camera_prior);
+  std::vector<int64_t> candidates;
+  std::vector<std::vector<Vec3>> points;
+  if (std::optional<std::string> why = StepPoints(*cam, opts, &points, &candidates)) {
+    return finish(Verdict::kFailed, *why);
+  }
+  std::erase_if(candidates, [&](int64_t t) { return t >= static_cast<int64_t>(q.size()); });
+  cc.steps = ChooseSteps(q, candidates, opts.frames, opts.configuration_distance_rad,
+                         &cc.configurations);
+  if (opts.scene) {
+    for (const auto& [c, pose] : scene) cc.scene_cameras.push_back(c->name);
+  }
+  std::vector<RegistrationFrame> frames;
+  for (int64_t t : cc.steps) {
+    Result<PosedSurface> s = robot.Posed(q[t], /*all_links=*/true);
+    if (!s.ok()) return finish(Verdict::kFailed, "forward kinematics: " + s.status().message());
+    const Mat4 link_from_world = InverseRigid(world_from_link[t]);
+    TransformSurface(Compose(link_from_world, world_from_base), &*s);
+    if (opts.scene) {
+      for (const auto& [c, world_from_c] : scene) {
+        if (static_cast<size_t>(t) >= c->depth_m.size()) continue;
+        PosedSurface d = DepthSurface(*c, t, Compose(link_from_world, world_from_c), opts);
+        s->points.insert(s->points.end(), d.points.begin(), d.points.end());
+        s->normals.insert(s->normals.end(), d.normals.begin(), d.normals.end());
+      }
     }
+    RegistrationFrame f;
+    f.step = t;
+    f.observed = std::move(points[t]);
+    f.surface = std::make_shared<const SurfaceIndex>(std::move(s).value());
+    frames.push_back(std::move(f));
   }
-  cc.verdict = !failed.empty() ? Verdict::kFailed
-               : !degenerate.empty() ? Verdict::kDegenerate
-                                     : Verdict::kOk;
-  for (const auto* list : {&failed, &degenerate}) {
-    for (const std::string& s : *list) cc.reasons.push_back("camera " + cam->name + ": " + s);
+  cc.start = mount.link_from_camera ? "recipe" : "prior";
+  if (opts.estimate_time_offset) {
+    cc.notes.push_back("camera " + cam->name + ": the time offset is not estimated for wrist "
+                       "cameras");
   }
+  Result<Registration> r = RegisterCamera(frames, *cc.link_from_camera_prior, opts.registration);
+  if (!r.ok()) return finish(Verdict::kFailed, "registration: " + r.status().message());
+  cc.registered = true;
+  cc.registration = *r;
+  cc.link_from_camera = r->base_from_camera;
+  for (const Mat4& wl : world_from_link) {
+    cc.world_from_camera_per_step.push_back(Compose(wl, cc.link_from_camera));
+  }
+  cc.world_from_camera = cc.world_from_camera_per_step.front();
+  Judge(opts, &cc);
   return cc;
 }
 
@@ -720,23 +920,22 @@ Result<EpisodeCalibration> CalibrateEpisode(const Episode& ep, const RobotSurfac
                                 InverseRigid(anchor->registration.base_from_camera));
     }
   }
-  for (const CameraStream* cam : cams) {
+  // A fixed camera's calibration (or why it cannot be done: the base's place is unknown).
+  auto FixedCamera = [&](const CameraStream* cam) -> CameraCalibration {
     if (base_unknown) {
       CameraCalibration cc;
       cc.camera = cam->name;
       cc.verdict = Verdict::kFailed;
       if (!cam->world_from_camera.empty()) cc.prior = cam->world_from_camera[0];
       cc.reasons.push_back("camera " + cam->name + ": " + *base_unknown);
-      out.cameras.push_back(cc);
-      continue;
+      return cc;
     }
     if (anchor && cam->name == opts.anchor_camera) {
       // The anchor keeps its extrinsic (it defines the world): reported, never replaced.
       CameraCalibration cc = *anchor;
       cc.anchor = true;
       if (cc.verdict == Verdict::kOk) cc.world_from_camera = cam->world_from_camera[0];
-      out.cameras.push_back(cc);
-      continue;
+      return cc;
     }
     if (anchor && anchor->verdict != Verdict::kOk) {
       CameraCalibration cc;
@@ -746,12 +945,54 @@ Result<EpisodeCalibration> CalibrateEpisode(const Episode& ep, const RobotSurfac
       cc.reasons.push_back("camera " + cam->name + ": the anchor camera " + opts.anchor_camera +
                            " did not register (" + VerdictName(anchor->verdict) +
                            "), so the robot base's place in the world is unknown");
-      out.cameras.push_back(cc);
+      return cc;
+    }
+    return CalibrateCamera(ep, cam, q, robot, opts, world_from_base, opts.use_prior);
+  };
+  auto wrist_of = [&](const CameraStream* cam) -> const WristCamera* {
+    for (const WristCamera& w : opts.wrist_cameras) {
+      if (w.camera == cam->name) return &w;
+    }
+    return nullptr;
+  };
+  for (const WristCamera& w : opts.wrist_cameras) {
+    if (std::none_of(ep.cameras.begin(), ep.cameras.end(),
+                     [&](const CameraStream& c) { return c.name == w.camera; })) {
+      std::string known;
+      for (const CameraStream& c : ep.cameras) known += (known.empty() ? "" : ", ") + c.name;
+      return InvalidData("calibrate.wrist_cameras names '" + w.camera + "', which the episode "
+                         "does not have (its cameras: " + known + ")");
+    }
+  }
+  // Fixed cameras first (in `cams` order), then the wrist cameras against what those saw.
+  std::vector<std::optional<CameraCalibration>> results(cams.size());
+  std::vector<size_t> wrist_index;
+  for (size_t k = 0; k < cams.size(); ++k) {
+    const CameraStream* cam = cams[k];
+    if (!base_unknown && !(anchor && anchor->verdict != Verdict::kOk) && wrist_of(cam)) {
+      wrist_index.push_back(k);
       continue;
     }
-    out.cameras.push_back(
-        CalibrateCamera(ep, cam, q, robot, opts, world_from_base, opts.use_prior));
+    results[k] = FixedCamera(cam);
   }
+  std::vector<std::pair<const CameraStream*, Mat4>> scene;
+  for (size_t k = 0; k < cams.size(); ++k) {
+    if (results[k] && results[k]->verdict == Verdict::kOk) {
+      scene.emplace_back(cams[k], results[k]->world_from_camera);
+    }
+  }
+  if (anchor && anchor->verdict == Verdict::kOk &&
+      std::none_of(cams.begin(), cams.end(),
+                   [&](const CameraStream* c) { return c->name == opts.anchor_camera; })) {
+    for (const CameraStream& c : ep.cameras) {
+      if (c.name == opts.anchor_camera) scene.emplace_back(&c, c.world_from_camera[0]);
+    }
+  }
+  for (size_t k : wrist_index) {
+    results[k] = CalibrateWristCamera(cams[k], *wrist_of(cams[k]), q, robot, opts,
+                                      world_from_base, scene);
+  }
+  for (std::optional<CameraCalibration>& r : results) out.cameras.push_back(std::move(*r));
   out.world_from_base = world_from_base;
   out.line = {{"id", ep.id}, {"cameras", Json::array()}, {"world_from_base", out.world_from_base}};
   // Commanded vs measured, kept apart from the cameras' offsets: the lag between the action's and

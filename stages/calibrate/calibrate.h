@@ -65,6 +65,16 @@ struct CameraCalibration {
   std::string start;                 // where the registration started: "prior" or "motion"
   bool anchor = false;               // the anchor camera (robot.world_from_base.anchor)
   std::optional<double> time_offset_xcorr_s;  // the cross-correlation's start (time_offset)
+  // A wrist camera (Options::wrist_cameras): the link it is mounted on, its refined pose in that
+  // link's frame (registration.base_from_camera holds the same: the solve's frame is the link's),
+  // the start (the recipe's, or the source's first step), how far the source's own per-step
+  // extrinsics stray from one rigid mount (mm, degrees), and world_from_camera per step.
+  std::string link;
+  Mat4 link_from_camera{};
+  std::optional<Mat4> link_from_camera_prior;
+  std::optional<std::pair<double, double>> prior_spread;
+  std::vector<Mat4> world_from_camera_per_step;
+  std::vector<std::string> scene_cameras;  // whose depth gave camera-to-camera terms
   Json ToJson() const;
 };
 

@@ -68,10 +68,18 @@ Out ProcessEpisode(Item&& it, const Options& opts, const calibrate::RobotSurface
     Result<calibrate::PosedSurface> surface = robot.Posed((*q)[step]);
     if (!surface.ok()) continue;
     const Mat4 base_from_world = calibrate::InverseRigid(c->world_from_base);
-    const Mat4 before = cc.prior ? calibrate::Compose(base_from_world, *cc.prior)
-                                 : cc.registration.base_from_camera;
-    Result<std::string> png = calibrate::RenderOverlay(*cam, step, *surface, before,
-                                                       cc.registration.base_from_camera);
+    Mat4 before = cc.prior ? calibrate::Compose(base_from_world, *cc.prior)
+                           : cc.registration.base_from_camera;
+    Mat4 after = cc.registration.base_from_camera;
+    if (!cc.link.empty()) {  // a wrist camera: where the arm put it at this step
+      using calibrate::Compose;
+      after = Compose(base_from_world, cc.world_from_camera_per_step[step]);
+      before = cc.link_from_camera_prior
+                   ? Compose(Compose(after, calibrate::InverseRigid(cc.link_from_camera)),
+                             *cc.link_from_camera_prior)
+                   : after;
+    }
+    Result<std::string> png = calibrate::RenderOverlay(*cam, step, *surface, before, after);
     if (png.ok()) o.previews.emplace_back(Safe(ep->id) + "__" + Safe(cc.camera) + ".png", *png);
   }
   return o;

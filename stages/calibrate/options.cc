@@ -1,5 +1,6 @@
 #include "stages/calibrate/options.h"
 
+#include <algorithm>
 #include <cmath>
 #include <set>
 
@@ -47,6 +48,23 @@ Status Options::Validate() const {
       return InvalidArgument("calibrate.cameras: empty or repeated camera '" + c + "'");
     }
   }
+  seen.clear();
+  for (const WristCamera& c : wrist_cameras) {
+    if (c.camera.empty() || !seen.insert(c.camera).second) {
+      return InvalidArgument("calibrate.wrist_cameras: empty or repeated camera '" + c.camera +
+                             "'");
+    }
+    if (c.link.empty()) {
+      return InvalidArgument("calibrate.wrist_cameras." + c.camera + ".link: the link the "
+                             "camera is mounted on is required");
+    }
+    if (c.link_from_camera) {
+      if (Status s = CheckRigid(*c.link_from_camera, 1e-6); !s.ok()) {
+        return InvalidArgument("calibrate.wrist_cameras." + c.camera + ".link_from_camera: " +
+                               s.message());
+      }
+    }
+  }
   LASTCOT_RETURN_IF_ERROR(Range("frames", frames, 2, 64));
   LASTCOT_RETURN_IF_ERROR(Range("configuration_distance_rad", configuration_distance_rad, 0, 10, true));
   LASTCOT_RETURN_IF_ERROR(Range("min_configurations", min_configurations, 1, 64));
@@ -73,6 +91,12 @@ Json Options::ToJson() const {
     joints_json[j.joint] = {{"column", j.column}, {"scale", j.scale}, {"offset", j.offset}};
   }
   const RegisterOptions& r = registration;
+  Json wrist_json = Json::object();
+  for (const WristCamera& c : wrist_cameras) {
+    wrist_json[c.camera] = {{"link", c.link},
+                            {"link_from_camera",
+                             c.link_from_camera ? Json(*c.link_from_camera) : Json()}};
+  }
   return {{"robot",
            {{"urdf", urdf},
             {"base_link", base_link},
@@ -85,6 +109,8 @@ Json Options::ToJson() const {
                                        {"tool_columns", hand_eye_tool_columns}}}})
                  : Json(world_from_base)}}},
           {"cameras", cameras},
+          {"wrist_cameras", wrist_json},
+          {"scene", scene},
           {"prior", use_prior ? "auto" : "none"},
           {"frames", frames},
           {"configuration_distance_rad", configuration_distance_rad},
@@ -119,7 +145,7 @@ Result<Options> Options::FromJson(const Json& j) {
   }
   LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(
       j,
-      {"robot", "cameras", "prior", "frames", "configuration_distance_rad", "min_configurations",
+      {"robot", "cameras", "wrist_cameras", "scene", "prior", "frames", "configuration_distance_rad", "min_configurations",
        "max_points_per_frame", "min_depth_m", "max_depth_m", "surface_spacing_m", "registration",
        "time_offset",
        "verdict", "previews"},
@@ -182,6 +208,34 @@ Result<Options> Options::FromJson(const Json& j) {
     }
   }
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "cameras", &o.cameras, kW));
+  if (j.contains("wrist_cameras") && !j.at("wrist_cameras").is_null()) {
+    const Json& wc = j.at("wrist_cameras");
+    if (!wc.is_object()) {
+      return InvalidArgument("calibrate.wrist_cameras: expected a mapping CAMERA -> {link, "
+                             "link_from_camera}");
+    }
+    for (const auto& [name, v] : wc.items()) {
+      const std::string where = kW + ".wrist_cameras." + name;
+      if (!v.is_object()) return InvalidArgument(where + ": expected {link, link_from_camera}");
+      LASTCOT_RETURN_IF_ERROR(CheckKnownKeys(v, {"link", "link_from_camera"}, where));
+      WristCamera c;
+      c.camera = name;
+      LASTCOT_RETURN_IF_ERROR(GetOptional(v, "link", &c.link, where));
+      if (v.contains("link_from_camera") && !v.at("link_from_camera").is_null()) {
+        const Json& m = v.at("link_from_camera");
+        if (!m.is_array() || m.size() != 16 ||
+            !std::all_of(m.begin(), m.end(), [](const Json& x) { return x.is_number(); })) {
+          return InvalidArgument(where + ".link_from_camera: expected 16 numbers (row-major "
+                                 "4x4), got " + DumpLine(m));
+        }
+        Mat4 pose{};
+        for (int i = 0; i < 16; ++i) pose[i] = m[i].get<double>();
+        c.link_from_camera = pose;
+      }
+      o.wrist_cameras.push_back(c);
+    }
+  }
+  LASTCOT_RETURN_IF_ERROR(GetOptional(j, "scene", &o.scene, kW));
   std::string prior = "auto";
   LASTCOT_RETURN_IF_ERROR(GetOptional(j, "prior", &prior, kW));
   if (prior != "auto" && prior != "none") {

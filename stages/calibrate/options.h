@@ -9,6 +9,8 @@
 //         panda_finger_joint1: {column: gripper_open, scale: 0.04}
 //       world_from_base: identity    # identity | [16 numbers] | {anchor: CAMERA} | {hand_eye: ...}
 //     cameras: [front, overhead]     # default: every camera with depth
+//     wrist_cameras:                 # cameras mounted on a link: camera-to-link, not -to-base
+//       wrist: {link: panda_hand}    # + link_from_camera: [16 numbers] (a start, e.g. the CAD's)
 #pragma once
 
 #include <optional>
@@ -29,6 +31,17 @@ struct JointSource {
   std::string column;
   double scale = 1.0;
   double offset = 0.0;
+};
+
+// A camera rigidly mounted on a link of the robot (a wrist camera): what is calibrated is its pose
+// in that link's frame, link_from_camera; world_from_camera follows the arm, per step:
+// world_from_base * base_from_link(q_t) * link_from_camera.
+struct WristCamera {
+  std::string camera;
+  std::string link;
+  // The start of the registration, when given (a mount's CAD pose); else the source's per-step
+  // extrinsics give it (link_from_camera at the first step).
+  std::optional<Mat4> link_from_camera;
 };
 
 struct Options {
@@ -64,6 +77,15 @@ struct Options {
 
   // Cameras to calibrate; empty = every camera of the episode with depth.
   std::vector<std::string> cameras;
+  // Wrist cameras (wrist_cameras: {CAMERA: {link, link_from_camera}}). Each is registered after the
+  // fixed cameras, in its link's frame, to the robot's whole surface (the hand and fingers it
+  // sees) and, with `scene`, to what the fixed cameras with verdict ok see at the same step
+  // (table, objects, the arm: camera-to-camera terms on the shared view, which fix the pose where
+  // the fingers alone would not). A camera whose extrinsic changes within the episode and is not
+  // listed here fails with a reason. The time offset is not estimated for wrist cameras.
+  std::vector<WristCamera> wrist_cameras;
+  // Camera-to-camera terms for wrist cameras (scene: true | false, default true).
+  bool scene = true;
   // Use the episode's world_from_camera as the starting pose (prior: auto, when it has one) or
   // ignore it and search (prior: none).
   bool use_prior = true;

@@ -1,5 +1,6 @@
 #include "stages/pointcloud/pointcloud_stage.h"
 
+#include <algorithm>
 #include <atomic>
 #include <bit>
 #include <cstdio>
@@ -230,11 +231,29 @@ Status UseCalibration(const Json& line, const Options& opts, Episode* ep,
       return Internal("calibrate.jsonl: camera " + opts.cameras[k] + " of episode " + ep->id +
                       " has verdict ok but no world_from_camera (re-run lastcot-calibrate)");
     }
-    Mat4 pose;
-    for (int i = 0; i < 16; ++i) pose[i] = w[i].get<double>();
+    auto to_pose = [](const Json& m) {
+      Mat4 pose{};
+      for (int i = 0; i < 16; ++i) pose[i] = m[i].get<double>();
+      return pose;
+    };
+    // A wrist camera (calibrate.wrist_cameras) moves with the arm: a pose per step.
+    const Json per_step = entry->value("world_from_camera_per_step", Json());
+    if (!per_step.is_null() &&
+        (!per_step.is_array() || per_step.size() != static_cast<size_t>(ep->num_steps()) ||
+         !std::all_of(per_step.begin(), per_step.end(),
+                      [](const Json& m) { return m.is_array() && m.size() == 16; }))) {
+      return Internal("calibrate.jsonl: camera " + opts.cameras[k] + " of episode " + ep->id +
+                      " has world_from_camera_per_step that is not one pose per step of the "
+                      "episode's " + std::to_string(ep->num_steps()) + " (re-run lastcot-calibrate)");
+    }
     for (CameraStream& cam : ep->cameras) {
       if (cam.name != opts.cameras[k]) continue;
-      cam.world_from_camera.assign(static_cast<size_t>(ep->num_steps()), pose);
+      if (per_step.is_null()) {
+        cam.world_from_camera.assign(static_cast<size_t>(ep->num_steps()), to_pose(w));
+      } else {
+        cam.world_from_camera.clear();
+        for (const Json& m : per_step) cam.world_from_camera.push_back(to_pose(m));
+      }
       (*used)[k] = "calibrated";
     }
   }

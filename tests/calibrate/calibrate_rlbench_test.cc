@@ -29,11 +29,11 @@ const fs::path kUrdf = kShared / "robots/panda/panda.urdf";
                  << "this machine): the RLBench calibration test needs them";                \
   }
 
-Episode ReadEpisode() {
+Episode ReadEpisode(bool wrist = false) {
+  Json cameras = {"front", "overhead", "left_shoulder", "right_shoulder"};
+  if (wrist) cameras.push_back("wrist");
   Result<std::unique_ptr<EpisodeReader>> reader = RlbenchReaderRegistration().create(
-      Json{{"state", "joint_positions"},
-                      {"cameras", {"front", "overhead", "left_shoulder", "right_shoulder"}},
-                      {"depth", true}});
+      Json{{"state", "joint_positions"}, {"cameras", cameras}, {"depth", true}});
   EXPECT_TRUE(reader.ok()) << reader.status().message();
   Result<std::unique_ptr<ItemCursor>> cursor = (*reader)->Open(kEpisode.string());
   EXPECT_TRUE(cursor.ok()) << cursor.status().message();
@@ -70,6 +70,11 @@ Mat4 Perturbed(const Mat4& pose, std::array<double, 3> rot_deg, std::array<doubl
   Mat4 m = Compose(pose, PoseFromRotationTranslation(RotationFromAxisAngle(rot_deg), {0, 0, 0}));
   for (int i = 0; i < 3; ++i) m[4 * i + 3] += dt[i];
   return m;
+}
+
+bool SamePoseForTest(const Mat4& a, const Mat4& b) {
+  const auto [dt, dr] = PoseDifference(a, b);
+  return dt < 1e-3 && dr < 0.1;
 }
 
 CameraStream& Camera(Episode& ep, const std::string& name) {
@@ -124,6 +129,67 @@ TEST(CalibrateRlbench, FrontCameraWithoutPrior) {
   ASSERT_TRUE(c.ok()) << c.status().message();
   Check(*c, truth, "no prior");
   EXPECT_FALSE(c->cameras[0].prior.has_value());
+}
+
+// The wrist camera (on panda_hand, moving with the arm): its source extrinsics are one rigid
+// mount on the URDF's hand to within what the joint offsets and the anchor leave (prior_spread);
+// with that mount perturbed by 3 cm and 5 degrees (in the camera's frame, so it stays a rigid
+// mount), the registration to the hand and fingers it sees and to the front and overhead cameras'
+// view of the same step brings every step's world_from_camera back within 1 cm and 1
+// degree of the stored one.
+TEST(CalibrateRlbench, WristCameraOnTheHand) {
+  SKIP_WITHOUT_DATA();
+  Episode ep = ReadEpisode(/*wrist=*/true);
+  CameraStream& wrist = Camera(ep, "wrist");
+  const std::vector<Mat4> truth = wrist.world_from_camera;
+  ASSERT_EQ(truth.size(), static_cast<size_t>(ep.num_steps()));
+  ASSERT_FALSE(SamePoseForTest(truth.front(), truth.back())) << "the wrist camera should move";
+  const Mat4 offset = Perturbed(PoseFromRotationTranslation(RotationFromAxisAngle({0, 0, 0}),
+                                                            {0, 0, 0}),
+                                {3, -2, 3}, {0.02, -0.015, 0.015});
+  for (Mat4& m : wrist.world_from_camera) m = Compose(m, offset);
+  Options o = RlbenchOptions();
+  o.cameras = {"front", "overhead", "wrist"};
+  o.wrist_cameras = {{"wrist", "panda_hand", std::nullopt}};
+  Result<RobotSurfaceModel> robot = RobotSurfaceModel::Load(o);
+  ASSERT_TRUE(robot.ok()) << robot.status().message();
+  Result<EpisodeCalibration> c = CalibrateEpisode(ep, *robot, o);
+  ASSERT_TRUE(c.ok()) << c.status().message();
+  ASSERT_EQ(c->cameras.size(), 3u);
+  const CameraCalibration& w = c->cameras[2];
+  for (const CameraCalibration& cc : c->cameras) {
+    std::printf("%s: %s, rms %.2f mm, %lld points %s\n", cc.camera.c_str(), VerdictName(cc.verdict),
+                cc.registration.rms_m * 1e3,
+                static_cast<long long>(cc.registration.robot_points),
+                ::testing::PrintToString(cc.reasons).c_str());
+  }
+  ASSERT_EQ(w.camera, "wrist");
+  EXPECT_EQ(w.link, "panda_hand");
+  ASSERT_TRUE(w.prior_spread.has_value());
+  std::printf("wrist: the source's mount strays %.2f mm / %.3f deg over the episode\n",
+              w.prior_spread->first * 1e3, w.prior_spread->second);
+  EXPECT_EQ(w.scene_cameras.size(), 2u) << ::testing::PrintToString(w.scene_cameras);
+  EXPECT_EQ(VerdictName(w.verdict), std::string("ok")) << ::testing::PrintToString(w.reasons);
+  ASSERT_EQ(w.world_from_camera_per_step.size(), truth.size());
+  double worst_t = 0, worst_r = 0, start_t = 0, start_r = 0;
+  for (size_t t = 0; t < truth.size(); ++t) {
+    const auto [dt, dr] = PoseDifference(w.world_from_camera_per_step[t], truth[t]);
+    worst_t = std::max(worst_t, dt);
+    worst_r = std::max(worst_r, dr);
+    const auto [st, sr] = PoseDifference(wrist.world_from_camera[t], truth[t]);
+    start_t = std::max(start_t, st);
+    start_r = std::max(start_r, sr);
+  }
+  std::printf("wrist: start %.1f mm / %.2f deg off, refined worst step %.2f mm / %.3f deg off "
+              "(rms %.2f mm, %lld points, %d configurations)\n",
+              start_t * 1e3, start_r, worst_t * 1e3, worst_r, w.registration.rms_m * 1e3,
+              static_cast<long long>(w.registration.robot_points), w.configurations);
+  EXPECT_GT(start_t, 0.02);
+  EXPECT_LT(worst_t, 0.01);
+  EXPECT_LT(worst_r, 1.0);
+  const Json j = w.ToJson();
+  EXPECT_EQ(j["world_from_camera_per_step"].size(), truth.size());
+  EXPECT_EQ(j["link"], "panda_hand");
 }
 
 }  // namespace
