@@ -33,6 +33,9 @@ depth), so that one camera fails while the episode converts. With the real lastc
      first, so front too) and pointcloud, which then uses the source's extrinsics.
   5. validate (a validate: section added with --set): report.json's "calibration" section has the
      stage's counts, report.html its "Camera calibration" section.
+  6. a wrist camera (calibrate.wrist_cameras: {wrist: {link: panda_hand}}, episode0 alone): every
+     step's calibrated world_from_camera within 10 mm / 1 deg of RLBench's stored one, and the
+     wrist's clouds built with the pose of their own step (per-step numpy back-projection).
 
 calibrate.frames is cut to 4 (default 6): registration cost is linear in it, and 4 distinct
 configurations still exceed min_configurations (3); front's change is the same either way
@@ -514,6 +517,51 @@ def check_validate(ws):
     return {k: cal[k] for k in ("episodes", "cameras_ok", "cameras_degenerate", "cameras_failed")}
 
 
+
+def check_wrist(lastcot_run, repo, shared, urdf, tmp):
+    """A wrist camera end to end: episode0 with front, overhead and wrist; calibrate.wrist_cameras
+    puts the wrist on panda_hand; pointcloud builds the wrist's clouds. Each cloud frame is the
+    wrist depth back-projected with that step's calibrated world_from_camera (per step, not one
+    pose), within 10 mm / 1 deg of RLBench's stored (exact) wrist extrinsic of the step."""
+    task = os.path.join(tmp, "wrist_data", "reach_target")
+    src = os.path.join(shared, "rlbench", "reach_target", "variation0")
+    dst = os.path.join(task, "variation0", "episodes", "episode0")
+    os.makedirs(dst)
+    shutil.copy(os.path.join(src, "variation_descriptions.pkl"), os.path.join(task, "variation0"))
+    for f in ("front_rgb", "front_depth", "overhead_rgb", "overhead_depth", "wrist_rgb",
+              "wrist_depth", "low_dim_obs.pkl"):
+        a = os.path.join(src, "episodes", "episode0", f)
+        (shutil.copytree if os.path.isdir(a) else shutil.copy)(a, os.path.join(dst, f))
+    ws = os.path.join(tmp, "ws_wrist")
+    run = Runner(lastcot_run, repo, task, urdf)
+    run.sets += ["input.cameras=[front, overhead, wrist]",
+                 "calibrate.cameras=[front, overhead, wrist]",
+                 "calibrate.wrist_cameras={wrist: {link: panda_hand}}",
+                 "pointcloud.cameras=[wrist]", "assemble.cameras=[wrist]",
+                 "calibrate.frames=6"]  # 4 leave the wrist at 1.2 deg, 6 at 0.8
+    run(ws)
+    line = load_jsonl(os.path.join(ws, "calibrate", "calibrate.jsonl"))[0]
+    w = by_camera(line)["wrist"]
+    assert w["verdict"] == "ok" and w["link"] == "panda_hand", w
+    assert sorted(w["scene_cameras"]) == ["front", "overhead"], w["scene_cameras"]
+    per_step = np.array(w["world_from_camera_per_step"]).reshape(-1, 4, 4)
+    depth, K, W = ingested(ws)[EP0]["wrist"]
+    assert len(per_step) == len(W) == len(depth), (len(per_step), len(W))
+    worst = [max(pose_difference(per_step[t], W[t])[i] for t in range(len(W))) for i in (0, 1)]
+    assert worst[0] < 0.010 and worst[1] < 1.0, worst
+    rec = clouds(ws)[EP0]
+    assert rec["cameras"] == ["wrist"] and rec["extrinsics"] == ["calibrated"], rec["extrinsics"]
+    used = src_err = 0.0
+    for fr in rec["frames"]:
+        one = dict(rec, frames=[fr])
+        t = fr["step"]
+        used = max(used, cloud_pose_errors(one, depth, K, per_step[t]))
+        src_err = max(src_err, cloud_pose_errors(one, depth, K, W[t]))
+    assert used <= POINT_TOL < src_err, (used, src_err)
+    return {"wrist vs stored extrinsic, worst step (m, deg)": [round(x, 5) for x in worst],
+            "wrist clouds: worst distance to the per-step calibrated / source back-projection (m)":
+                [used, src_err], "seconds": round(run.seconds, 1)}
+
 def main():
     lastcot_run, repo = sys.argv[1], sys.argv[2]
     shared = sys.argv[3] if len(sys.argv) > 3 else os.path.join(repo, "..", "shared", "data")
@@ -552,6 +600,7 @@ def main():
         report["up to date on re-run (stages), validate re-ran once"] = check_up_to_date(run, ws2)
         t3 = time.time()
         report["max_rms_mm=0.001: reasons"] = check_option_change(run, ws2, tmp)
+        report["wrist camera"] = check_wrist(lastcot_run, repo, shared, os.path.abspath(urdf), tmp)
         report["seconds: first run + checks, threads 1, sharded + re-run, option change"] = [
             round(x, 1) for x in (t1 - t0, t2 - t1, t3 - t2, time.time() - t3)]
         report["runs, seconds in lastcot"] = [run.n, round(run.seconds, 1)]
