@@ -267,6 +267,59 @@ TEST(CalibratePanda, BadInputIsAFindingNotAChange) {
   Result<RobotSurfaceModel> r = RobotSurfaceModel::Load(o);
   ASSERT_FALSE(r.ok());
   EXPECT_NE(r.status().message().find("panda_joint9"), std::string::npos);
+
+  // Wrist cameras: a link the URDF lacks, a camera the episode lacks, no start, a moving camera
+  // not listed, and recipes that do not parse.
+  o = PandaOptions();
+  o.wrist_cameras = {{"front", "panda_wrist_mount", std::nullopt}};
+  r = RobotSurfaceModel::Load(o);
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("calibrate.wrist_cameras.front.link"), std::string::npos)
+      << r.status().message();
+  EXPECT_NE(r.status().message().find("panda_wrist_mount"), std::string::npos);
+  o.wrist_cameras = {{"wrist", "panda_hand", std::nullopt}};
+  bad = CalibrateEpisode(ep, Robot(), o);
+  ASSERT_FALSE(bad.ok());
+  EXPECT_NE(bad.status().message().find("calibrate.wrist_cameras names 'wrist'"),
+            std::string::npos)
+      << bad.status().message();
+  o.wrist_cameras = {{"front", "panda_hand", std::nullopt}};
+  Episode no_prior = ep;
+  no_prior.cameras[0].world_from_camera.clear();
+  c = CalibrateEpisode(no_prior, Robot(), o);
+  ASSERT_TRUE(c.ok()) << c.status().message();
+  EXPECT_EQ(VerdictName(c->cameras[0].verdict), std::string("failed"));
+  EXPECT_NE(c->cameras[0].reasons[0].find("a wrist camera needs a start"), std::string::npos)
+      << c->cameras[0].reasons[0];
+  EXPECT_FALSE(c->cameras[0].registered);
+  Episode moving = ep;
+  moving.cameras[0].world_from_camera.back()[3] += 0.1;
+  c = CalibrateEpisode(moving, Robot(), PandaOptions());
+  ASSERT_TRUE(c.ok());
+  EXPECT_NE(c->cameras[0].reasons[0].find("name the link it is mounted on in "
+                                          "calibrate.wrist_cameras"),
+            std::string::npos)
+      << c->cameras[0].reasons[0];
+  Json recipe = PandaOptions().ToJson();
+  recipe["wrist_cameras"] = {{"wrist", {{"link_from_camera", {1, 0, 0}}}}};
+  Result<Options> parsed = Options::FromJson(recipe);
+  ASSERT_FALSE(parsed.ok());
+  EXPECT_NE(parsed.status().message().find("calibrate.wrist_cameras.wrist.link_from_camera: "
+                                           "expected 16 numbers"),
+            std::string::npos)
+      << parsed.status().message();
+  recipe["wrist_cameras"] = {{"wrist", {{"lnk", "panda_hand"}}}};
+  EXPECT_FALSE(Options::FromJson(recipe).ok());
+  recipe["wrist_cameras"] = {{"wrist", Json::object()}};
+  parsed = Options::FromJson(recipe);
+  ASSERT_FALSE(parsed.ok());
+  EXPECT_NE(parsed.status().message().find("the link the camera is mounted on is required"),
+            std::string::npos)
+      << parsed.status().message();
+  recipe["wrist_cameras"] = {{"wrist", {{"link", "panda_hand"}}}};
+  parsed = Options::FromJson(recipe);
+  ASSERT_TRUE(parsed.ok()) << parsed.status().message();
+  EXPECT_EQ(parsed->ToJson()["wrist_cameras"]["wrist"]["link"], "panda_hand");
 }
 
 // Camera and joint-state clocks that disagree: the frame stamped t shows the arm of t + lag. The
