@@ -322,6 +322,72 @@ TEST(CalibratePanda, BadInputIsAFindingNotAChange) {
   EXPECT_EQ(parsed->ToJson()["wrist_cameras"]["wrist"]["link"], "panda_hand");
 }
 
+// A wrist camera on panda_hand (6 cm to the side of the hand and 5 cm behind it, looking past the
+// fingers at the table), ray cast at every step from where the arm puts it, with the front camera
+// fixed. Started from a mount off by 2.4 cm and 5 degrees (the recipe's link_from_camera), the
+// registration to the robot and to the front camera's view of the same step brings
+// link_from_camera back exactly (no noise), and with it every step's world_from_camera.
+TEST(CalibratePanda, WristCameraExactWithoutNoise) {
+  SKIP_WITHOUT_PANDA();
+  Rig rig;
+  rig.world_from_camera = FrontCamera();
+  const std::vector<std::vector<double>> q = Configurations(6, 0.5);
+  Episode ep = MakeEpisode(rig, q);
+  const Mat4 mount = syn::LookAt({0.06, 0, -0.05}, {0, 0, 0.25}, {1, 0, 0});
+  CameraStream wrist;
+  wrist.name = "wrist";
+  wrist.depth_width = 160;
+  wrist.depth_height = 120;
+  const Mat3 K = syn::MakeK(110, 110, 79.5, 59.5);
+  for (const std::vector<double>& qt : q) {
+    Result<Mat4> hand = Robot().robot().LinkPose(qt, "panda_hand");
+    ASSERT_TRUE(hand.ok()) << hand.status().message();
+    const Mat4 pose = Compose(*hand, mount);
+    syn::MeshIndex index(PosedMesh(qt));
+    Result<syn::RenderedDepth> r =
+        syn::RenderDepth(index, {wrist.depth_width, wrist.depth_height, K, pose},
+                         {.depth_quantum_m = 0});
+    ASSERT_TRUE(r.ok()) << r.status().message();
+    wrist.depth_m.push_back(r->depth_m);
+    wrist.intrinsics.push_back(K);
+    wrist.world_from_camera.push_back(pose);
+  }
+  ep.cameras.push_back(wrist);
+  ep.cameras[0].world_from_camera.assign(ep.num_steps(), rig.world_from_camera);
+  Options o = PandaOptions();
+  o.frames = 4;
+  o.wrist_cameras = {{"wrist", "panda_hand",
+                      Perturbed(mount, {3, -3, 2}, {0.015, -0.015, 0.01})}};
+  Result<EpisodeCalibration> c = CalibrateEpisode(ep, Robot(), o);
+  ASSERT_TRUE(c.ok()) << c.status().message();
+  ASSERT_EQ(c->cameras.size(), 2u);
+  EXPECT_EQ(VerdictName(c->cameras[0].verdict), std::string("ok"));
+  const CameraCalibration& w = c->cameras[1];
+  EXPECT_EQ(w.camera, "wrist");
+  EXPECT_EQ(w.start, "recipe");
+  EXPECT_EQ(w.scene_cameras, std::vector<std::string>{"front"});
+  ASSERT_TRUE(w.prior_spread.has_value());  // the source's poses are one rigid mount
+  EXPECT_LT(w.prior_spread->first, 1e-9);
+  EXPECT_EQ(VerdictName(w.verdict), std::string("ok")) << ::testing::PrintToString(w.reasons);
+  const auto [t0, r0] = PoseDifference(*w.link_from_camera_prior, mount);
+  const auto [dt, dr] = PoseDifference(w.link_from_camera, mount);
+  std::printf("wrist, no noise: start %.1f mm %.2f deg -> %.3f mm %.4f deg, rms %.3f mm, %lld "
+              "points\n", t0 * 1e3, r0, dt * 1e3, dr, w.registration.rms_m * 1e3,
+              static_cast<long long>(w.registration.robot_points));
+  EXPECT_GT(t0, 0.02);
+  EXPECT_LT(dt, 1e-3);
+  EXPECT_LT(dr, 0.1);
+  ASSERT_EQ(w.world_from_camera_per_step.size(), q.size());
+  for (size_t t = 0; t < q.size(); ++t) {
+    EXPECT_LT(PoseDifference(w.world_from_camera_per_step[t], wrist.world_from_camera[t]).first,
+              1e-3);
+  }
+  const Json& j = c->line["cameras"][1];
+  EXPECT_EQ(j["link"], "panda_hand");
+  EXPECT_EQ(j["world_from_camera_per_step"].size(), q.size());
+  EXPECT_NEAR(j["change_mm"].get<double>(), t0 * 1e3, 2.0);
+}
+
 // Camera and joint-state clocks that disagree: the frame stamped t shows the arm of t + lag. The
 // states are sampled at 15 Hz from a smooth trajectory; each depth frame is rendered from the
 // trajectory itself at t + lag. time_offset.estimate recovers the lag.
