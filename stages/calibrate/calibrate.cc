@@ -577,6 +577,20 @@ PosedSurface DepthSurface(const CameraStream& cam, int64_t t, const Mat4& frame_
   return out;
 }
 
+// Why a camera cannot be registered at all, before any work.
+std::optional<std::string> MissingInput(const CameraStream& cam) {
+  if (cam.depth_m.empty()) return "no depth (calibration registers depth to the robot)";
+  if (cam.intrinsics.empty()) return "no intrinsics";
+  return std::nullopt;
+}
+
+// `cc` with verdict `v` and, when given, the reason (each reason names the camera).
+CameraCalibration Finished(CameraCalibration cc, Verdict v, const std::string& reason) {
+  cc.verdict = v;
+  if (!reason.empty()) cc.reasons.push_back("camera " + cc.camera + ": " + reason);
+  return cc;
+}
+
 // The verdict of a registered camera against the recipe's thresholds (Options: verdict).
 void Judge(const Options& opts, CameraCalibration* c) {
   CameraCalibration& cc = *c;
@@ -629,17 +643,8 @@ CameraCalibration CalibrateCamera(const Episode& ep, const CameraStream* cam,
                                   const Mat4& world_from_base, bool use_prior) {
   CameraCalibration cc;
   cc.camera = cam->name;
-  auto finish = [&](Verdict v, std::string reason) {
-    cc.verdict = v;
-    if (!reason.empty()) cc.reasons.push_back("camera " + cam->name + ": " + reason);
-    return cc;
-  };
-  if (cam->depth_m.empty()) {
-    return finish(Verdict::kFailed, "no depth (calibration registers depth to the robot)");
-  }
-  if (cam->intrinsics.empty()) {
-    return finish(Verdict::kFailed, "no intrinsics");
-  }
+  auto finish = [&](Verdict v, const std::string& reason) { return Finished(cc, v, reason); };
+  if (std::optional<std::string> why = MissingInput(*cam)) return finish(Verdict::kFailed, *why);
   if (!cam->world_from_camera.empty()) {
     cc.prior = cam->world_from_camera[0];
     bool moves = false;
@@ -777,15 +782,8 @@ CameraCalibration CalibrateWristCamera(const CameraStream* cam, const WristCamer
   CameraCalibration cc;
   cc.camera = cam->name;
   cc.link = mount.link;
-  auto finish = [&](Verdict v, std::string reason) {
-    cc.verdict = v;
-    if (!reason.empty()) cc.reasons.push_back("camera " + cam->name + ": " + reason);
-    return cc;
-  };
-  if (cam->depth_m.empty()) {
-    return finish(Verdict::kFailed, "no depth (calibration registers depth to the robot)");
-  }
-  if (cam->intrinsics.empty()) return finish(Verdict::kFailed, "no intrinsics");
+  auto finish = [&](Verdict v, const std::string& reason) { return Finished(cc, v, reason); };
+  if (std::optional<std::string> why = MissingInput(*cam)) return finish(Verdict::kFailed, *why);
   // world_from_link per step.
   std::vector<Mat4> world_from_link;
   for (const std::vector<double>& qt : q) {
