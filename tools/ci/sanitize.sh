@@ -50,6 +50,10 @@ EXCLUDE=(
   # Release, 250 s under ASan); the same solve runs under ASan in calibrate_register_test's
   # SolvesTimeOffset and the stage's wiring in this test's Release run.
   '^calibrate_panda_test[.]CalibratePanda[.]RecoversTimeOffset$'
+  # Budgeted: the D435 noise bound (640 x 480, 6 frames: 10 s in Release, 82 s under ASan); the
+  # same registration code runs under ASan on 320 x 240 in RecoversPerturbedPriorExactlyWithout-
+  # Noise and WristCameraExactWithoutNoise, the bound itself in this test's Release run.
+  '^calibrate_panda_test[.]CalibratePanda[.]D435NoiseAndOutliersWithinStatedBound$'
 )
 exclude_re=$(IFS='|'; echo "${EXCLUDE[*]:-}")
 
