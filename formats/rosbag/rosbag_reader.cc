@@ -454,13 +454,19 @@ Status CheckHeaderFields(const std::string& h, uint64_t at, const char* what, ui
 // opens the file: rosbag trusts their lengths, and a corrupt length made it read past its
 // buffer or allocate 4 GB (both found by fuzz/fuzz_rosbag.cc; regressions in fuzz/regressions).
 // Connection records' data is itself a header (the connection header) and is checked too.
-Status CheckBagRecords(std::ifstream& in, uint64_t size) {
+// rosbag then seeks to positions the file gives (the bag header's index_pos, each chunk info's
+// chunk_pos) and reads a record there: each must be where the walk found a record (a chunk, for
+// chunk_pos), or rosbag reads a length out of the middle of one (the fuzzer had it allocate
+// 2.3 GB: fuzz/regressions/fuzz_rosbag/index_pos_inside_a_record.bag).
+Status CheckBagRecords(std::ifstream& in, uint64_t size, uint64_t index_pos) {
   constexpr uint32_t kMaxHeader = 1u << 20;     // record headers are a few hundred bytes
   constexpr uint32_t kMaxConnection = 1u << 24;  // a connection header holds the msg definition
   // rosbag allocates a chunk's uncompressed size before decompressing it; recorders write chunks
   // of ~768 KiB (rosbag record's default) to a few MiB.
   constexpr uint32_t kMaxChunk = 1u << 30;
-  constexpr uint8_t kConnection = 0x07, kChunk = 0x05;
+  constexpr uint8_t kConnection = 0x07, kChunk = 0x05, kChunkInfo = 0x06;
+  std::set<uint64_t> records, chunks;
+  std::vector<std::pair<uint64_t, uint64_t>> chunk_refs;  // (chunk info's byte, its chunk_pos)
   uint64_t pos = 13;
   while (pos < size) {
     auto read_u32 = [&](uint64_t at, uint32_t* v) {
@@ -482,6 +488,16 @@ Status CheckBagRecords(std::ifstream& in, uint64_t size) {
     uint8_t op = 0;
     uint32_t chunk_size = 0;
     LASTCOT_RETURN_IF_ERROR(CheckHeaderFields(header, pos, "record header", &op, &chunk_size));
+    records.insert(pos);
+    if (op == kChunk) chunks.insert(pos);
+    if (op == kChunkInfo) {
+      const size_t f = header.find("chunk_pos=");
+      if (f != std::string::npos && f + 10 + 8 <= header.size()) {
+        uint64_t chunk_pos = 0;
+        std::memcpy(&chunk_pos, header.data() + f + 10, 8);
+        chunk_refs.emplace_back(pos, chunk_pos);
+      }
+    }
     if (op == kChunk && chunk_size > kMaxChunk) {
       return DataLoss("corrupt chunk record at byte " + std::to_string(pos) + ": an uncompressed "
                       "size of " + std::to_string(chunk_size) + " bytes (more than 1 GiB)");
@@ -503,6 +519,17 @@ Status CheckBagRecords(std::ifstream& in, uint64_t size) {
       LASTCOT_RETURN_IF_ERROR(CheckHeaderFields(data, pos, "connection header", nullptr));
     }
     pos = data_at + 4 + data_len;
+  }
+  if (!records.contains(index_pos)) {
+    return DataLoss("corrupt: the bag's index_pos (byte " + std::to_string(index_pos) +
+                    ") is not the start of a record");
+  }
+  for (const auto& [at, chunk_pos] : chunk_refs) {
+    if (!chunks.contains(chunk_pos)) {
+      return DataLoss("corrupt chunk info record at byte " + std::to_string(at) +
+                      ": its chunk_pos (byte " + std::to_string(chunk_pos) +
+                      ") is not the start of a chunk record");
+    }
   }
   return Status::Ok();
 }
@@ -559,7 +586,7 @@ Status CheckBagFile(const std::string& path) {
                     std::to_string(*index_pos) + " but the file has " + std::to_string(size) +
                     " bytes");
   }
-  return CheckBagRecords(in, size);
+  return CheckBagRecords(in, size, *index_pos);
 }
 
 struct TopicInfo {

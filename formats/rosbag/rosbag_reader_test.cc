@@ -1117,7 +1117,8 @@ TEST_F(TempDir, FolderSniffAndRegistryInterface) {
 
 // Inputs fuzz/fuzz_rosbag.cc found: a corrupt connection record made rosbag_storage read past
 // its buffer or allocate 4 GB, a message length inside a chunk made it copy 32 MB from a 30 KB
-// chunk, an empty CameraInfo D array tripped UBSan. Each now reads or fails
+// chunk, an index_pos inside a record made it allocate 2.3 GB, an empty CameraInfo D array
+// tripped UBSan. Each now reads or fails
 // with a message naming the byte, in bounded memory.
 TEST(RosbagFuzzRegressions, CorruptRecordsAreErrorsNotCrashes) {
   const fs::path dir = fs::path(LASTCOT_SOURCE_DIR) / "fuzz/regressions/fuzz_rosbag";
@@ -1137,13 +1138,17 @@ TEST(RosbagFuzzRegressions, CorruptRecordsAreErrorsNotCrashes) {
           << ep.status().ToString();
       EXPECT_NE(ep.status().ToString().find("message 0"), std::string::npos)
           << ep.status().ToString();
+    } else if (name.rfind("index_", 0) == 0) {  // rosbag would seek into a record's middle
+      ASSERT_FALSE(ep.ok()) << name;
+      EXPECT_NE(ep.status().ToString().find("is not the start of a"), std::string::npos)
+          << ep.status().ToString();
     } else if (name.rfind("v12_", 0) == 0) {  // format 1.2: refused before rosbag reads it
       ASSERT_FALSE(ep.ok()) << name;
       EXPECT_NE(ep.status().ToString().find("format 1.2 is not supported"), std::string::npos)
           << ep.status().ToString();
     }
   }
-  EXPECT_GE(seen, 6);
+  EXPECT_GE(seen, 7);
 }
 
 }  // namespace
