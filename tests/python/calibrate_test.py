@@ -39,8 +39,8 @@ depth), so that one camera fails while the episode converts. With the real lastc
 
 calibrate.frames is cut to 4 (default 6): registration cost is linear in it, and 4 distinct
 configurations still exceed min_configurations (3); front's change is the same either way
-(8.21 mm / 0.318 deg with 4, 8.06 mm / 0.295 deg with 6). ~105 s on 2 cores (5 lastcot-run
-runs and one sharded lastcot-calibrate).
+(8.21 mm / 0.318 deg with 4, 8.06 mm / 0.295 deg with 6); the wrist run uses 6. ~75 s on 2 cores
+(6 lastcot-run runs and one sharded lastcot-calibrate).
 """
 import glob
 import json
@@ -600,9 +600,9 @@ def main():
         report["up to date on re-run (stages), validate re-ran once"] = check_up_to_date(run, ws2)
         t3 = time.time()
         report["max_rms_mm=0.001: reasons"] = check_option_change(run, ws2, tmp)
-        report["wrist camera"] = check_wrist(lastcot_run, repo, shared, os.path.abspath(urdf), tmp)
         report["seconds: first run + checks, threads 1, sharded + re-run, option change"] = [
             round(x, 1) for x in (t1 - t0, t2 - t1, t3 - t2, time.time() - t3)]
+        report["wrist camera"] = check_wrist(lastcot_run, repo, shared, os.path.abspath(urdf), tmp)
         report["runs, seconds in lastcot"] = [run.n, round(run.seconds, 1)]
     for k, v in report.items():
         print(f"{k}: {v}")
