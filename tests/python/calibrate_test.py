@@ -71,37 +71,7 @@ POINT_TOL = 1e-5  # metres: float32 clouds of points 1-3 m away are exact to ~2e
 TCP_TOL = 0.015
 
 
-# --- protobuf wire format (no google.protobuf on the test machine) -------------------------------
-def decode(buf, schema):
-    """A message as a dict from its wire bytes. schema: {field number: (name, kind, repeated)};
-    kind is "int", "bool", "str", "bytes", "f64" or a nested schema (packed or not)."""
-    defaults = {"str": "", "bytes": b"", "f64": 0.0, "int": 0, "bool": False}
-    out = {name: [] if rep else defaults.get(kind) if isinstance(kind, str) else None
-           for name, kind, rep in schema.values()}  # proto3 leaves defaults off the wire
-    for num, v in ct.fields(buf):
-        if num not in schema:
-            continue
-        name, kind, rep = schema[num]
-        if isinstance(kind, dict):
-            vals = [decode(bytes(v), kind)]
-        elif kind == "str":
-            vals = [bytes(v).decode()]
-        elif kind == "bytes":
-            vals = [bytes(v)]
-        elif kind == "f64":
-            vals = np.frombuffer(bytes(v), "<f8").tolist()
-        elif isinstance(v, int):
-            vals = [bool(v) if kind == "bool" else v]
-        else:
-            vals, p = [], 0
-            while p < len(v):
-                x, p = ct.varint(v, p)
-                vals.append(bool(x) if kind == "bool" else x)
-        if rep:
-            out[name].extend(vals)
-        else:
-            out[name] = vals[-1]
-    return out
+decode = ct.decode  # protobuf wire bytes -> dict (no google.protobuf here)
 
 
 # pipeline/episode.proto (only what is used here)

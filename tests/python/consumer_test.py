@@ -56,6 +56,47 @@ def fields(buf):
             raise ValueError("unsupported wire type %d" % wire)
 
 
+# --- a protobuf message as a dict (no google.protobuf on the test machine; shared by the tests
+# that read lastcot's own .proto records: predicted_geometry_test, calibrate_test) ---------------
+def _signed(v):
+    return v - (1 << 64) if v >= 1 << 63 else v
+
+
+def decode(buf, schema):
+    """A message as a dict from its wire bytes. schema: {field number: (name, kind, repeated)};
+    kind is "int", "bool", "str", "bytes", "f64", "f32" or a nested schema. Packed and unpacked
+    repeated scalars are both read."""
+    defaults = {"str": "", "bytes": b"", "f64": 0.0, "f32": 0.0, "int": 0, "bool": False}
+    out = {name: [] if rep else defaults.get(kind) if isinstance(kind, str) else None
+           for name, kind, rep in schema.values()}
+    for num, v in fields(buf):
+        if num not in schema:
+            continue
+        name, kind, rep = schema[num]
+        if isinstance(kind, dict):
+            vals = [decode(bytes(v), kind)]
+        elif kind == "str":
+            vals = [bytes(v).decode()]
+        elif kind == "bytes":
+            vals = [bytes(v)]
+        elif kind in ("f64", "f32"):
+            vals = np.frombuffer(bytes(v), "<f8" if kind == "f64" else "<f4").tolist()
+        else:  # varint, packed or not
+            if isinstance(v, int):
+                raw = [v]
+            else:
+                raw, p = [], 0
+                while p < len(v):
+                    x, p = varint(v, p)
+                    raw.append(x)
+            vals = [bool(x) if kind == "bool" else _signed(x) for x in raw]
+        if rep:
+            out[name].extend(vals)
+        else:
+            out[name] = vals[-1]
+    return out
+
+
 def parse_example(buf):
     out = {}
     for num, features in fields(buf):          # Example.features = 1
