@@ -432,7 +432,7 @@ std::mutex& BagLifetimeMutex() {
 
 // Header fields: (uint32 length, "name=value") until the end; every length within the header.
 Status CheckHeaderFields(const std::string& h, uint64_t at, const char* what, uint8_t* op,
-                         uint32_t* size = nullptr) {
+                         uint32_t* size = nullptr, std::optional<uint64_t>* chunk_pos = nullptr) {
   for (size_t i = 0; i < h.size();) {
     if (h.size() - i < 4) return DataLoss(std::string("corrupt ") + what + " at byte " + std::to_string(at));
     uint32_t n = 0;
@@ -445,6 +445,11 @@ Status CheckHeaderFields(const std::string& h, uint64_t at, const char* what, ui
     }
     if (op != nullptr && n == 4 && h.compare(i, 3, "op=") == 0) *op = static_cast<uint8_t>(h[i + 3]);
     if (size != nullptr && n == 9 && h.compare(i, 5, "size=") == 0) std::memcpy(size, h.data() + i + 5, 4);
+    if (chunk_pos != nullptr && n == 18 && h.compare(i, 10, "chunk_pos=") == 0) {
+      uint64_t v = 0;
+      std::memcpy(&v, h.data() + i + 10, 8);
+      *chunk_pos = v;
+    }
     i += n;
   }
   return Status::Ok();
@@ -487,17 +492,12 @@ Status CheckBagRecords(std::ifstream& in, uint64_t size, uint64_t index_pos) {
     if (!in) return DataLoss("truncated: the record header at byte " + std::to_string(pos));
     uint8_t op = 0;
     uint32_t chunk_size = 0;
-    LASTCOT_RETURN_IF_ERROR(CheckHeaderFields(header, pos, "record header", &op, &chunk_size));
+    std::optional<uint64_t> chunk_pos;
+    LASTCOT_RETURN_IF_ERROR(
+        CheckHeaderFields(header, pos, "record header", &op, &chunk_size, &chunk_pos));
     records.insert(pos);
     if (op == kChunk) chunks.insert(pos);
-    if (op == kChunkInfo) {
-      const size_t f = header.find("chunk_pos=");
-      if (f != std::string::npos && f + 10 + 8 <= header.size()) {
-        uint64_t chunk_pos = 0;
-        std::memcpy(&chunk_pos, header.data() + f + 10, 8);
-        chunk_refs.emplace_back(pos, chunk_pos);
-      }
-    }
+    if (op == kChunkInfo && chunk_pos) chunk_refs.emplace_back(pos, *chunk_pos);
     if (op == kChunk && chunk_size > kMaxChunk) {
       return DataLoss("corrupt chunk record at byte " + std::to_string(pos) + ": an uncompressed "
                       "size of " + std::to_string(chunk_size) + " bytes (more than 1 GiB)");
