@@ -772,8 +772,8 @@ CameraCalibration CalibrateCamera(const Episode& ep, const CameraStream* cam,
 // A wrist camera: link_from_camera from its depth at several steps, registered in the link's frame
 // to the whole robot posed at that step (the hand and fingers it sees; the arm beyond it) and to
 // the scene cameras' depth at the same step (camera-to-camera terms: table, objects and arm as the
-// fixed cameras, already calibrated, see them). The start is the recipe's link_from_camera, or
-// the source's extrinsic at the first step mapped into the link's frame.
+// fixed cameras, already calibrated, see them; `scene` is empty with scene: false). The start is
+// the recipe's link_from_camera, or the source's extrinsic at the first step in the link's frame.
 CameraCalibration CalibrateWristCamera(const CameraStream* cam, const WristCamera& mount,
                                        const std::vector<std::vector<double>>& q,
                                        const RobotSurfaceModel& robot, const Options& opts,
@@ -821,22 +821,18 @@ CameraCalibration CalibrateWristCamera(const CameraStream* cam, const WristCamer
   std::erase_if(candidates, [&](int64_t t) { return t >= static_cast<int64_t>(q.size()); });
   cc.steps = ChooseSteps(q, candidates, opts.frames, opts.configuration_distance_rad,
                          &cc.configurations);
-  if (opts.scene) {
-    for (const auto& [c, pose] : scene) cc.scene_cameras.push_back(c->name);
-  }
+  for (const auto& [c, pose] : scene) cc.scene_cameras.push_back(c->name);
   std::vector<RegistrationFrame> frames;
   for (int64_t t : cc.steps) {
     Result<PosedSurface> s = robot.Posed(q[t], /*all_links=*/true);
     if (!s.ok()) return finish(Verdict::kFailed, "forward kinematics: " + s.status().message());
     const Mat4 link_from_world = InverseRigid(world_from_link[t]);
     TransformSurface(Compose(link_from_world, world_from_base), &*s);
-    if (opts.scene) {
-      for (const auto& [c, world_from_c] : scene) {
-        if (static_cast<size_t>(t) >= c->depth_m.size()) continue;
-        PosedSurface d = DepthSurface(*c, t, Compose(link_from_world, world_from_c), opts);
-        s->points.insert(s->points.end(), d.points.begin(), d.points.end());
-        s->normals.insert(s->normals.end(), d.normals.begin(), d.normals.end());
-      }
+    for (const auto& [c, world_from_c] : scene) {
+      if (static_cast<size_t>(t) >= c->depth_m.size()) continue;
+      PosedSurface d = DepthSurface(*c, t, Compose(link_from_world, world_from_c), opts);
+      s->points.insert(s->points.end(), d.points.begin(), d.points.end());
+      s->normals.insert(s->normals.end(), d.normals.begin(), d.normals.end());
     }
     RegistrationFrame f;
     f.step = t;
@@ -973,13 +969,14 @@ Result<EpisodeCalibration> CalibrateEpisode(const Episode& ep, const RobotSurfac
     }
     results[k] = FixedCamera(cam);
   }
+  // The wrist cameras' camera-to-camera terms (scene: true): the fixed cameras with verdict ok.
   std::vector<std::pair<const CameraStream*, Mat4>> scene;
-  for (size_t k = 0; k < cams.size(); ++k) {
+  for (size_t k = 0; k < cams.size() && opts.scene; ++k) {
     if (results[k] && results[k]->verdict == Verdict::kOk) {
       scene.emplace_back(cams[k], results[k]->world_from_camera);
     }
   }
-  if (anchor && anchor->verdict == Verdict::kOk &&
+  if (opts.scene && anchor && anchor->verdict == Verdict::kOk &&
       std::none_of(cams.begin(), cams.end(),
                    [&](const CameraStream* c) { return c->name == opts.anchor_camera; })) {
     for (const CameraStream& c : ep.cameras) {
